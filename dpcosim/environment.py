@@ -1,0 +1,219 @@
+"""Environmental loads of section 3.2 (SVD, eq. 32-40) and the sinusoidal case (SF, eq. 46).
+
+All loads are returned in the **body frame**, i.e. as the paper's ``R(psi)^T b`` term of eq. 1,
+``[X, Y, N]`` in [N, N, N m].
+
+Direction conventions (one for wind, waves and current, so the parameters read alike):
+
+* ``*_direction_deg`` is the earth-fixed direction the wind / waves / current come **from**
+  (meteorological convention, 0 = from north, 90 = from east).
+* The relative angle of attack ``gamma`` is measured from the bow, positive to starboard:
+  0 = from ahead, 90 = from starboard, 180 = from astern.
+
+Signs are chosen so that the physics is right whatever the sign printing of the paper (eq. 34
+prints CX = +(...) and CY, CN = -(...), which pushes a ship into a head wind): loads act along the
+direction the medium flows *to* -- a head wind pushes astern, a beam wind pushes to the lee side.
+"""
+
+from dataclasses import dataclass
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .gnc import ssa
+
+DATA = Path(__file__).parent / "data" / "isherwood1972.csv"
+
+
+def _load_isherwood(path=DATA):
+    rows = []
+    with open(path, newline="") as f:
+        lines = [line for line in f if not line.startswith("#")]
+    for row in csv.DictReader(lines):
+        rows.append({k: float(v) for k, v in row.items()})
+    gamma = np.array([r["gamma_deg"] for r in rows])
+    A = np.array([[r[f"A{i}"] for i in range(7)] for r in rows])
+    B = np.array([[r[f"B{i}"] for i in range(7)] for r in rows])
+    C = np.array([[r[f"C{i}"] for i in range(6)] for r in rows])
+    return gamma, A, B, C
+
+
+ISHERWOOD_GAMMA_DEG, ISHERWOOD_A, ISHERWOOD_B, ISHERWOOD_C = _load_isherwood()
+
+
+@dataclass(frozen=True)
+class EnvironmentParams:
+    """Sea state and ship data of the environmental loads.
+
+    Ship data default to Table 1 of the paper as printed. Table 1 looks inconsistent (A_L = 320 m^2
+    lateral < A_T = 1480 m^2 frontal for a 185 m ship, A_SS = 3129 m^2 larger than both): we keep the
+    printed numbers and expose them (docs/notes.md). The paper gives no sea state: the defaults are a
+    moderate sea (Beaufort 5 wind, 2 m high regular waves, the paper's 0.5 m/s current).
+
+    Parameters
+    ----------
+    B, L : float
+        Beam and length of the ship [m] (Table 1).
+    A_L, A_T, A_SS : float
+        Lateral, transverse (frontal) and superstructure-lateral projected areas above water [m^2].
+    S : float
+        Perimeter of the lateral projection [m] (printed "450 m^2").
+    C : float
+        Distance from the bow to the centroid of A_L [m] (printed "95").
+    masts : float
+        Number of mast or king-post groups seen in the lateral view (Isherwood's M, the paper's G) [1].
+    rho_water, rho_air : float
+        Densities [kg/m^3]; 1024 is Table 1's rho.
+    wind_speed : float
+        True wind speed [m/s] (10 m/s: Beaufort 5).
+    wind_direction_deg : float
+        Direction the wind comes from, earth-fixed [deg].
+    wave_amplitude : float
+        Amplitude of the regular waves [m] (eq. 36's ``a``).
+    wave_length : float
+        Wave length lambda [m] of eq. 37 (100 m: lambda/L = 0.54, inside the regression's range).
+    wave_direction_deg : float
+        Direction the waves come from, earth-fixed [deg].
+    current_speed : float
+        Current speed V_c [m/s] (eq. 40: 0.5 m/s).
+    current_direction_deg : float
+        Direction the current comes from, earth-fixed [deg].
+    draft : float
+        Draft [m] for the underwater areas of eq. 40: A_T,c = B * draft, A_S = L * draft. 11 m makes
+        L B draft C_b rho ~ M11 of eq. 44 for a block coefficient ~0.9.
+    current_cx, current_cy, current_cn : float
+        Current coefficient amplitudes of eq. 40: C_X = -cx cos(gamma_c), C_Y = -cy sin(gamma_c),
+        C_N = -cn sin(2 gamma_c) (paper gives none; typical magnitudes of OCIMF-type data for a
+        loaded tanker hull) [1].
+    """
+
+    B: float = 39.2
+    L: float = 185.0
+    A_L: float = 320.0
+    A_T: float = 1480.0
+    A_SS: float = 3129.0
+    S: float = 450.0
+    C: float = 95.0
+    masts: float = 1.0
+    rho_water: float = 1024.0
+    rho_air: float = 1.226
+    wind_speed: float = 10.0
+    wind_direction_deg: float = 30.0
+    wave_amplitude: float = 1.0
+    wave_length: float = 100.0
+    wave_direction_deg: float = 45.0
+    current_speed: float = 0.5
+    current_direction_deg: float = 60.0
+    draft: float = 11.0
+    current_cx: float = 0.6
+    current_cy: float = 0.8
+    current_cn: float = 0.05
+
+
+def relative_angle(direction_from_deg, psi):
+    """Angle of attack [rad] from the bow (positive to starboard) of a medium coming from
+    ``direction_from_deg`` (earth-fixed), for a vessel at heading ``psi`` [rad]; in (-pi, pi]."""
+    return ssa(math.radians(direction_from_deg) - psi)
+
+
+def isherwood_coefficients(gamma, p):
+    """Isherwood (1972) coefficients (CX, CY, CN) at relative wind angle ``gamma`` [rad].
+
+    The regression (eq. 34) is evaluated at the tabulated angles 0, 10, ..., 180 deg and linearly
+    interpolated in |gamma|. Signs: CX < 0 for a head wind (pushes astern); CY, CN are odd in gamma,
+    with CY < 0 for a wind from starboard (gamma > 0 pushes to port, the lee side).
+    """
+    L, B = p.L, p.B
+    terms = np.array([1.0, 2 * p.A_L / L**2, 2 * p.A_T / B**2, L / B, p.S / L, p.C / L])
+    cx_tab = -(ISHERWOOD_A @ np.append(terms, p.masts))
+    cy_tab = ISHERWOOD_B @ np.append(terms, p.A_SS / p.A_L)
+    cn_tab = ISHERWOOD_C @ terms
+    a = abs(math.degrees(gamma))
+    sign = 1.0 if gamma >= 0 else -1.0
+    cx = float(np.interp(a, ISHERWOOD_GAMMA_DEG, cx_tab))
+    # Table sign (MSS): CY(table) > 0 pushes to starboard for a wind from port; our gamma is
+    # positive for a wind from starboard, so the force is -sign * CY(|gamma|).
+    cy = -sign * float(np.interp(a, ISHERWOOD_GAMMA_DEG, cy_tab))
+    cn = -sign * float(np.interp(a, ISHERWOOD_GAMMA_DEG, cn_tab))
+    return cx, cy, cn
+
+
+def wind_load(eta, nu, p):
+    """Wind load, eq. 33-35, body frame [N, N, N m], from the wind relative to the moving ship."""
+    beta = math.radians(p.wind_direction_deg)
+    # Wind velocity (blowing towards beta + pi), earth frame, rotated to the body frame.
+    vn, ve = -p.wind_speed * math.cos(beta), -p.wind_speed * math.sin(beta)
+    c, s = math.cos(eta[2]), math.sin(eta[2])
+    uw, vw = c * vn + s * ve, -s * vn + c * ve
+    # Air velocity relative to the ship is (uw - u, vw - v); it comes from gamma.
+    urw, vrw = nu[0] - uw, nu[1] - vw
+    VR2 = urw * urw + vrw * vrw
+    if VR2 == 0.0:
+        return np.zeros(3)
+    gamma = math.atan2(vrw, urw)
+    cx, cy, cn = isherwood_coefficients(gamma, p)
+    q = 0.5 * p.rho_air * VR2
+    return np.array([q * cx * p.A_T, q * cy * p.A_L, q * cn * p.A_L * p.L])
+
+
+def wave_drift_coefficients(wave_length, L):
+    """Second-order wave drift coefficients of eq. 37 as functions of lambda / L."""
+    k = wave_length / L
+    cx = 0.05 - 0.2 * k + 0.75 * k**2 - 0.51 * k**3
+    cy = 0.46 + 6.83 * k - 15.65 * k**2 + 8.44 * k**3
+    cn = -0.11 + 0.68 * k - 0.79 * k**2 + 0.21 * k**3
+    return cx, cy, cn
+
+
+def wave_load(eta, p):
+    """Mean wave drift load of regular waves, eq. 36, body frame [N, N, N m].
+
+    chi is the encounter angle between the direction the waves travel to and the bow
+    (0 = following seas), so the drift force acts along the propagation direction.
+    """
+    chi = relative_angle(p.wave_direction_deg, eta[2]) + math.pi
+    cx, cy, cn = wave_drift_coefficients(p.wave_length, p.L)
+    q = 0.5 * p.rho_water * p.L * p.wave_amplitude**2
+    return np.array([q * cx * math.cos(chi), q * cy * math.sin(chi), q * cn * math.sin(chi)])
+
+
+def current_load(eta, p):
+    """Current load, eq. 40, body frame [N, N, N m].
+
+    Depends on the current relative to the heading only: the velocity-dependent hydrodynamic force
+    of the ship's own motion is already the linear damping D of eq. 45, and is not counted twice.
+    """
+    gamma = relative_angle(p.current_direction_deg, eta[2])
+    q = 0.5 * p.rho_water * p.current_speed**2
+    A_T, A_S = p.B * p.draft, p.L * p.draft
+    return np.array([
+        -q * A_T * p.current_cx * math.cos(gamma),
+        -q * A_S * p.current_cy * math.sin(gamma),
+        -q * A_T * p.L * p.current_cn * math.sin(2.0 * gamma),
+    ])
+
+
+def svd_load(eta, nu, p):
+    """Slowly varying disturbance b = tau_wind + tau_wave + tau_current (eq. 32), body frame."""
+    return wind_load(eta, nu, p) + wave_load(eta, p) + current_load(eta, p)
+
+
+def sf_load(t):
+    """Sinusoidal disturbance of eq. 46, given directly in the body frame [N, N, N m]."""
+    return 1e6 * np.array([math.sin(1.5 * t), math.cos(1.5 * t), math.sin(1.5 * t)])
+
+
+DISTURBANCES = ("svd", "sf", "none")
+
+
+def load(disturbance, t, eta, nu, p):
+    """Body-frame environmental load ``R(psi)^T b`` of the named ``disturbance`` at time ``t``."""
+    if disturbance == "svd":
+        return svd_load(eta, nu, p)
+    if disturbance == "sf":
+        return sf_load(t)
+    if disturbance == "none":
+        return np.zeros(3)
+    raise ValueError(f"disturbance must be one of {DISTURBANCES}, got {disturbance!r}")

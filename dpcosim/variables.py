@@ -1,0 +1,60 @@
+"""One vocabulary of signal names and units, shared by the FMUs, the systems, the results and plots.
+
+``SIGNALS`` maps a variable name to ``(unit, description)``. ``UNITS`` gives each unit's SI base-unit
+exponents, written into every FMU's ``UnitDefinitions``.
+"""
+
+# unit -> SI base-unit exponents (FMI 2.0 BaseUnit attributes)
+UNITS = {
+    "1": {},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "m": {"m": 1},
+    "m2": {"m": 2},
+    "rad": {"rad": 1},
+    "deg": {"rad": 1, "factor": 0.017453292519943295},
+    "m/s": {"m": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1},
+    "kg/m3": {"kg": 1, "m": -3},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "N/m": {"kg": 1, "s": -2},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N/(m.s)": {"kg": 1, "s": -3},
+    "N.m/(rad.s)": {"kg": 1, "m": 2, "s": -3, "rad": -1},
+    "N.s2/m2": {"kg": 1, "m": -1},
+    "N.m.s2/rad2": {"kg": 1, "m": 2, "rad": -2},
+    "J": {"kg": 1, "m": 2, "s": -2},
+}
+
+DOF = ("x", "y", "n")  # surge / sway / yaw channel suffixes of force-like signals
+
+# name -> (unit, description)
+SIGNALS = {
+    "x": ("m", "North position of the vessel, earth-fixed (eta[0])"),
+    "y": ("m", "East position of the vessel, earth-fixed (eta[1])"),
+    "psi": ("rad", "Heading of the vessel, earth-fixed (eta[2])"),
+    "u": ("m/s", "Surge velocity, body-fixed (nu[0])"),
+    "v": ("m/s", "Sway velocity, body-fixed (nu[1])"),
+    "r": ("rad/s", "Yaw rate, body-fixed (nu[2])"),
+    "tau_x": ("N", "Thrust surge force, body-fixed"),
+    "tau_y": ("N", "Thrust sway force, body-fixed"),
+    "tau_n": ("N.m", "Thrust yaw moment, body-fixed"),
+    "tau_env_x": ("N", "Environmental surge force R(psi)^T b, body-fixed"),
+    "tau_env_y": ("N", "Environmental sway force R(psi)^T b, body-fixed"),
+    "tau_env_n": ("N.m", "Environmental yaw moment R(psi)^T b, body-fixed"),
+}
+
+STATE = ("x", "y", "psi", "u", "v", "r")
+THRUST = ("tau_x", "tau_y", "tau_n")
+ENV_LOAD = ("tau_env_x", "tau_env_y", "tau_env_n")
+
+
+def unit_of(name):
+    """Unit of a signal name; raises KeyError naming the signal if it is not in the vocabulary."""
+    try:
+        return SIGNALS[name][0]
+    except KeyError:
+        raise KeyError(f"signal {name!r} is not in the vocabulary dpcosim.variables.SIGNALS") from None

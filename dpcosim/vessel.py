@@ -1,0 +1,128 @@
+"""The DP vessel: 3-DOF low-frequency model, eq. 1-3, with M and D of eq. 44-45.
+
+State ``x = [eta, nu] = [x, y, psi, u, v, r]``; input ``u = [tau (delivered thrust), tau_env]``,
+both body-fixed. The delay T of eq. 3 is *not* here: it lives on the thrust connection of the
+co-simulation (the vessel integrates the thrust as delivered to the hull).
+
+The vessel may differ from the controllers' nominal model (the paper's Delta of eq. 1, which it
+does not define). The mismatch is parameterised as
+
+    M_true = mass_scale * M,   D_true = damping_scale * D,
+    Delta_v = -diag(d_quad) |nu| nu + bias          (quadratic damping, constant unmodelled load)
+
+so that  M_true nu_dot + D_true nu = tau + tau_env + Delta_v.  Relative to the nominal model,
+Delta = (M - M_true) nu_dot + (D - D_true) nu + Delta_v. The defaults (1, 1, 0, 0) give Delta = 0
+exactly: the paper's nominal model.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from .gnc import rotation
+
+# eq. 44: total mass matrix (rigid body + added mass) [kg, kg m, kg m^2]
+M_PAPER = np.array([
+    [9.1948e7, 0.0, 0.0],
+    [0.0, 9.1948e7, 9.6979e8],
+    [0.0, 9.6979e8, 1.0724e11],
+])
+# eq. 45: linear damping matrix [N s/m, N s, N m s]; D23 = M23 as printed.
+D_PAPER = np.array([
+    [1.5073e6, 0.0, 0.0],
+    [0.0, 8.1687e6, 9.6979e8],
+    [0.0, 9.6979e8, 1.2568e11],
+])
+# Section 4: initial pose [m, m, rad] and input delay T [s] (surge, sway, yaw).
+ETA0_PAPER = np.array([-10.0, -5.0, math.radians(-10.0)])
+DELAY_PAPER = np.array([15.0, 10.0, 12.0])
+
+
+@dataclass(frozen=True)
+class VesselParams:
+    """Physical parameters of the simulated (true) vessel.
+
+    Parameters
+    ----------
+    M, D : (3, 3) ndarray
+        Nominal mass and damping matrices (eq. 44-45).
+    mass_scale, damping_scale : float
+        Mismatch factors of the true vessel against the nominal model [1].
+    d_quad : (3,) ndarray
+        Quadratic damping [N s^2/m^2, N s^2/m^2, N m s^2/rad^2].
+    bias : (3,) ndarray
+        Constant unmodelled body-frame load [N, N, N m].
+    max_substep : float
+        Largest RK4 step [s]; a communication step is split into equal substeps no longer than this.
+    """
+
+    M: np.ndarray = field(default_factory=lambda: M_PAPER.copy())
+    D: np.ndarray = field(default_factory=lambda: D_PAPER.copy())
+    mass_scale: float = 1.0
+    damping_scale: float = 1.0
+    d_quad: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    max_substep: float = 0.01
+
+    def __post_init__(self):
+        if not (self.mass_scale > 0 and math.isfinite(self.mass_scale)):
+            raise ValueError(f"mass_scale must be positive and finite, got {self.mass_scale!r}")
+        if not (self.damping_scale > 0 and math.isfinite(self.damping_scale)):
+            raise ValueError(f"damping_scale must be positive and finite, got {self.damping_scale!r}")
+        if not (self.max_substep > 0 and math.isfinite(self.max_substep)):
+            raise ValueError(f"max_substep must be positive and finite, got {self.max_substep!r}")
+        # Cache the factorised true mass matrix: the RHS is evaluated 4 times per substep.
+        object.__setattr__(self, "_Minv", np.linalg.inv(self.mass_scale * np.asarray(self.M)))
+        object.__setattr__(self, "_D", self.damping_scale * np.asarray(self.D))
+
+    @property
+    def is_nominal(self):
+        """True when the vessel is the paper's nominal model (Delta = 0)."""
+        return self.mass_scale == 1.0 and self.damping_scale == 1.0 and not np.any(self.d_quad) and not np.any(self.bias)
+
+
+def rhs(t, x, u, params):
+    """State derivative of eq. 1 (eq. 3 with the delay taken out to the connection).
+
+    Parameters
+    ----------
+    t : float
+        Time [s] (the model is time invariant).
+    x : (6,) ndarray
+        ``[x, y, psi, u, v, r]`` [m, m, rad, m/s, m/s, rad/s].
+    u : (6,) ndarray
+        ``[tau_x, tau_y, tau_n, tau_env_x, tau_env_y, tau_env_n]`` [N, N, N m, N, N, N m].
+    params : VesselParams
+
+    Returns
+    -------
+    (6,) ndarray
+        ``[eta_dot, nu_dot]``.
+    """
+    nu = x[3:]
+    eta_dot = rotation(x[2]) @ nu                                     # eq. 1, kinematics
+    force = u[:3] + u[3:] - params._D @ nu - params.d_quad * np.abs(nu) * nu + params.bias
+    nu_dot = params._Minv @ force                                     # eq. 1, kinetics
+    return np.concatenate((eta_dot, nu_dot))
+
+
+def step(x, u, h, params):
+    """Advance the state over one communication step ``h`` [s] with ``u`` held constant (ZOH).
+
+    Classical RK4 on ``ceil(h / max_substep)`` equal substeps. With max_substep = 0.01 s and the
+    fastest mode of -M^-1 D at 1.17 1/s, the local error per substep is ~(0.012)^5 / 120 of the
+    state scale, so the trajectory does not depend on the communication step beyond ~1e-10.
+    """
+    if not h > 0:
+        raise ValueError(f"step size must be positive, got {h!r}")
+    n = max(1, math.ceil(h / params.max_substep - 1e-9))
+    dt = h / n
+    x = np.array(x, dtype=float)
+    for _ in range(n):
+        k1 = rhs(0.0, x, u, params)
+        k2 = rhs(0.0, x + 0.5 * dt * k1, u, params)
+        k3 = rhs(0.0, x + 0.5 * dt * k2, u, params)
+        k4 = rhs(0.0, x + dt * k3, u, params)
+        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x

@@ -1,0 +1,281 @@
+"""Shared pythonfmu base class of the four DP FMUs: the FMI bookkeeping, none of the physics.
+
+It owns, once for every FMU (scipy.integrate-style: subclasses implement only their physics):
+
+* variable registration with a unit and a description from one vocabulary (``dpcosim.variables``);
+* the modelDescription that pythonfmu 0.7.0 leaves incomplete: UnitDefinitions, ``unit`` on every
+  Real, ModelStructure Outputs with their direct-feedthrough dependencies, InitialUnknowns;
+* validation at the FMI boundary: non-finite Real inputs, non-positive steps and a current time
+  that is not the FMU's own are refused with an error status and a log message;
+* direct feedthrough: outputs are recomputed lazily from the inputs set at the communication point;
+* FMU state: getFMUstate / setFMUstate / serialisation save *all* internal state (integrators,
+  theta, histories), not only the registered variables.
+
+Subclasses implement ``initialize()`` (after start values), ``compute_outputs()`` (from inputs and
+state, at the communication point) and ``advance(t, h)`` (internal state over [t, t + h)).
+
+This file is copied into each FMU under a package name of its own (see orchestration/build.py).
+"""
+
+import base64
+import json
+import math
+from pathlib import Path
+from xml.etree.ElementTree import Element, SubElement
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Initial
+from pythonfmu.variables import Integer, Real, String
+
+from .dpcosim.variables import SIGNALS, UNITS
+
+
+def _escape(msg):
+    # pythonfmu passes log messages to the host as printf formats: a bare '%' is undefined behaviour.
+    return str(msg).replace("%", "%%")
+
+
+def _encode(value):
+    if isinstance(value, np.ndarray):
+        return {"__ndarray__": base64.b64encode(np.ascontiguousarray(value).tobytes()).decode("ascii"),
+                "dtype": value.dtype.str, "shape": list(value.shape)}
+    if isinstance(value, float):
+        return {"__float__": value.hex()}  # bit-exact, and legal for inf / nan
+    return value
+
+
+def _decode(value):
+    if isinstance(value, dict) and "__ndarray__" in value:
+        raw = base64.b64decode(value["__ndarray__"])
+        return np.frombuffer(raw, dtype=np.dtype(value["dtype"])).reshape(value["shape"]).copy()
+    if isinstance(value, dict) and "__float__" in value:
+        return float.fromhex(value["__float__"])
+    return value
+
+
+class DPSlave(Fmi2Slave):
+    """Base class of the DP FMUs. See the module docstring."""
+
+    author = "DP co-simulation project"
+    license = "MIT"
+    #: names of attributes that are internal state, saved by getFMUstate (besides registered vars)
+    internal_state = ()
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        info = self._build_info()
+        self.version = info.get("version", "dev")
+        self.guid = info.get("guid", self.guid)
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=600.0, step_size=0.1)
+        self._units = {}
+        self._time = 0.0
+        self._initialized = False
+        self._outputs_valid = False
+        self._output_values = {}
+
+    def _build_info(self):
+        try:
+            return json.loads((Path(self.resources) / "build_info.json").read_text())
+        except (TypeError, OSError, ValueError):
+            return {}
+
+    # ---- registration ---------------------------------------------------------------------
+    def real(self, name, causality, start=None, unit=None, description=None, variability=None,
+             initial=None):
+        """Register a Real with its unit; signals take unit and description from the vocabulary."""
+        if name in SIGNALS:
+            unit = unit or SIGNALS[name][0]
+            description = description or SIGNALS[name][1]
+        if unit is None or description is None:
+            raise ValueError(f"variable {name!r} needs a unit and a description")
+        if unit not in UNITS:
+            raise ValueError(f"variable {name!r}: unit {unit!r} is not in dpcosim.variables.UNITS")
+        if causality == Fmi2Causality.output:
+            getter = lambda: self._output(name)
+            var = Real(name, causality=causality, description=description, getter=getter,
+                       variability=Fmi2Variability.continuous)
+        else:
+            if start is not None:
+                setattr(self, name, float(start))
+            if causality == Fmi2Causality.parameter:
+                variability = variability or Fmi2Variability.fixed
+            else:
+                variability = variability or Fmi2Variability.continuous
+            var = Real(name, causality=causality, description=description, variability=variability,
+                       initial=initial)
+        self.register_variable(var)
+        self._units[name] = unit
+        return var
+
+    def inputs(self, *names):
+        for name in names:
+            self.real(name, Fmi2Causality.input, start=0.0)
+
+    def outputs(self, *names):
+        for name in names:
+            self.real(name, Fmi2Causality.output)
+
+    def parameter(self, name, start, unit, description):
+        return self.real(name, Fmi2Causality.parameter, start=start, unit=unit, description=description)
+
+    def string_parameter(self, name, start, description):
+        setattr(self, name, start)
+        self.register_variable(String(name, causality=Fmi2Causality.parameter, description=description,
+                                      variability=Fmi2Variability.fixed))
+
+    def integer_parameter(self, name, start, description):
+        setattr(self, name, int(start))
+        self.register_variable(Integer(name, causality=Fmi2Causality.parameter, description=description,
+                                       variability=Fmi2Variability.fixed))
+
+    # ---- what subclasses implement ----------------------------------------------------------
+    #: names of inputs each output depends on directly (direct feedthrough); default: none
+    feedthrough = ()
+
+    def initialize(self):
+        """Build parameters and initial state from the start values (called once, after them)."""
+
+    def compute_outputs(self):
+        """Return a dict {output name: value} at the current communication point."""
+        raise NotImplementedError
+
+    def advance(self, t, h):
+        """Advance internal state from t to t + h with the inputs held (zero-order hold)."""
+        raise NotImplementedError
+
+    # ---- FMI life cycle ----------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self._time = float(start_time)
+
+    def exit_initialization_mode(self):
+        try:
+            self.initialize()
+        except Exception as exc:  # a bad start value: tell the host which, then fail the call
+            self.log(f"{self.instance_name}: initialisation failed: {exc}", Fmi2Status.error)
+            raise
+        self._initialized = True
+        self._outputs_valid = False
+
+    def _output(self, name):
+        if not self._outputs_valid:
+            if not self._initialized:
+                # Before initialisation, outputs are those of the start values (InitialUnknowns).
+                self.initialize()
+            self._output_values = self.compute_outputs()
+            self._outputs_valid = True
+        return self._output_values[name]
+
+    def set_real(self, vrs, values):
+        for vr, value in zip(vrs, values):
+            if not math.isfinite(value):
+                name = self.vars[vr].name
+                self.log(f"{self.instance_name}: refused non-finite value {value!r} for {name}",
+                         Fmi2Status.error)
+                raise ValueError(f"non-finite value {value!r} for {name}")
+        super().set_real(vrs, values)
+        self._outputs_valid = False
+
+    def set_string(self, vrs, values):
+        super().set_string(vrs, values)
+        self._outputs_valid = False
+
+    def set_integer(self, vrs, values):
+        super().set_integer(vrs, values)
+        self._outputs_valid = False
+
+    def do_step(self, current_time, step_size):
+        if not (step_size > 0 and math.isfinite(step_size)):
+            self.log(f"{self.instance_name}: refused step size {step_size!r} (must be > 0)",
+                     Fmi2Status.error)
+            return False
+        if abs(current_time - self._time) > 1e-9 * max(1.0, abs(self._time)):
+            self.log(f"{self.instance_name}: refused doStep at t = {current_time!r}: the FMU is at "
+                     f"t = {self._time!r}", Fmi2Status.error)
+            return False
+        try:
+            self.advance(self._time, step_size)
+        except Exception as exc:
+            self.log(f"{self.instance_name}: doStep failed at t = {current_time!r}: {exc}",
+                     Fmi2Status.error)
+            return False
+        self._time = current_time + step_size
+        self._outputs_valid = False
+        return True
+
+    def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
+        super().log(_escape(msg), status, category)
+
+    # ---- FMU state ---------------------------------------------------------------------------
+    def _get_fmu_state(self):
+        state = {name: _encode(np.array(getattr(self, name)) if isinstance(getattr(self, name), np.ndarray)
+                               else getattr(self, name))
+                 for name in ("_time", "_initialized") + tuple(self.internal_state)}
+        for var in self.vars.values():
+            if var.causality != Fmi2Causality.output:
+                state[var.name] = _encode(var.getter())
+        return state
+
+    def _set_fmu_state(self, state):
+        by_name = {v.name: v for v in self.vars.values()}
+        for name, value in state.items():
+            value = _decode(value)
+            if name in by_name:
+                by_name[name].setter(value)
+            else:
+                setattr(self, name, value.copy() if isinstance(value, np.ndarray) else value)
+        self._outputs_valid = False
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return json.dumps(state).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        return json.loads(state.decode("utf-8"))
+
+    # ---- modelDescription ---------------------------------------------------------------------
+    def to_xml(self, model_options=dict()):
+        root = super().to_xml(model_options)
+        # UnitDefinitions go right after CoSimulation (FMI 2.0 schema order).
+        children = list(root)
+        cs_index = [c.tag for c in children].index("CoSimulation")
+        unit_defs = Element("UnitDefinitions")
+        for unit in sorted(set(self._units.values())):
+            u = SubElement(unit_defs, "Unit", name=unit)
+            exps = dict(UNITS[unit])
+            factor = exps.pop("factor", None)
+            attrs = {k: str(v) for k, v in exps.items()}
+            if factor is not None:
+                attrs["factor"] = repr(factor)
+            SubElement(u, "BaseUnit", attrs)
+            if unit == "rad":
+                SubElement(u, "DisplayUnit", name="deg", factor=repr(180.0 / math.pi))
+        root.insert(cs_index + 1, unit_defs)
+
+        index = {}
+        for i, sv in enumerate(root.find("ModelVariables"), start=1):
+            name = sv.get("name")
+            index[name] = i
+            real = sv.find("Real")
+            if real is not None and name in self._units:
+                real.set("unit", self._units[name])
+
+        structure = root.find("ModelStructure")
+        for child in list(structure):
+            structure.remove(child)
+        out_names = [v.name for v in self.vars.values() if v.causality == Fmi2Causality.output]
+        deps = " ".join(str(index[n]) for n in self.feedthrough)
+        if out_names:
+            outs = SubElement(structure, "Outputs")
+            for n in out_names:
+                attrs = {"index": str(index[n]), "dependencies": deps}
+                if deps:
+                    attrs["dependenciesKind"] = " ".join("dependent" for _ in self.feedthrough)
+                SubElement(outs, "Unknown", attrs)
+            inits = SubElement(structure, "InitialUnknowns")
+            for n in out_names:
+                SubElement(inits, "Unknown", index=str(index[n]))
+        return root

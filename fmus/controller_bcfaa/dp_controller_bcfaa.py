@@ -1,0 +1,63 @@
+"""BCFAA controller FMU: thin pythonfmu wrapper of dpcosim.bcfaa (eq. 7-30).
+
+Outputs the commanded body-frame thrust from the inputs at the communication point (direct
+feedthrough); the fuzzy weights theta (eq. 30) advance in doStep. theta(0) = 0.
+"""
+
+import numpy as np
+
+from dp_controller_bcfaa_lib.dpcosim import bcfaa
+from dp_controller_bcfaa_lib.dpcosim.fuzzy import FuzzyBasis
+from dp_controller_bcfaa_lib.dpcosim.variables import ENV_LOAD, STATE, THRUST
+from dp_controller_bcfaa_lib.fmu_base import DPSlave
+
+POSE = ("x", "y", "psi")
+BODY = ("u", "v", "r")
+DEFAULTS = bcfaa.BCFAAParams()
+
+
+class DPControllerBCFAA(DPSlave):
+    description = ("Backstepping control with fuzzy approximation (BCFAA) of Xia, Xue & Jiao (2017) "
+                   "eq. 7-30; body-frame thrust command")
+    feedthrough = STATE + ENV_LOAD
+    internal_state = ("_theta",)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.inputs(*STATE, *ENV_LOAD)
+        self.outputs(*THRUST)
+        for axis, unit in zip(POSE, ("m", "m", "rad")):
+            self.parameter(f"{axis}_d", 0.0, unit, f"Desired {axis} (eta_d)")
+        for axis, value in zip(POSE, DEFAULTS.K1):
+            self.parameter(f"K1_{axis}", value, "1/s", f"K1 gain on z1 {axis} (eq. 8)")
+        for axis, unit, value in zip(BODY, ("N.s/m", "N.s/m", "N.m.s/rad"), DEFAULTS.K2):
+            self.parameter(f"K2_{axis}", value, unit, f"K2 gain on z2 {axis} (eq. 14)")
+        for dof, value in zip(("x", "y", "n"), DEFAULTS.gamma):
+            self.parameter(f"gamma_{dof}", value, "1",
+                           f"Adaptation gain Gamma of eq. 30 for tau_{dof} (0 freezes theta)")
+        self.integer_parameter("n_sets", DEFAULTS.basis.n_sets,
+                               "Gaussian fuzzy sets per input (rules = n_sets^6)")
+        self._theta = None
+
+    def initialize(self):
+        self._params = bcfaa.BCFAAParams(
+            K1=np.array([getattr(self, f"K1_{a}") for a in POSE]),
+            K2=np.array([getattr(self, f"K2_{a}") for a in BODY]),
+            gamma=np.array([self.gamma_x, self.gamma_y, self.gamma_n]),
+            eta_d=np.array([self.x_d, self.y_d, self.psi_d]),
+            basis=FuzzyBasis(n_sets=self.n_sets))
+        if self._theta is None or self._theta.shape[0] != self._params.basis.size:
+            self._theta = bcfaa.initial_theta(self._params)
+
+    def _measurement(self):
+        return np.array([self.x, self.y, self.psi]), np.array([self.u, self.v, self.r])
+
+    def compute_outputs(self):
+        eta, nu = self._measurement()
+        ff = np.array([getattr(self, n) for n in ENV_LOAD])
+        tau = bcfaa.control(eta, nu, self._theta, ff, self._params)
+        return dict(zip(THRUST, tau.tolist()))
+
+    def advance(self, t, h):
+        eta, nu = self._measurement()
+        self._theta = self._theta + h * bcfaa.theta_dot(eta, nu, self._params)
