@@ -1,0 +1,102 @@
+"""Run a DP co-simulation system: ``python orchestration/cosim.py --system bcfaa_svd``.
+
+Builds the FMUs when missing or stale, runs the FMPy master with a progress display, prints a
+summary table and writes results.csv, metadata.json, metrics.json and figures to ``--out``
+(default ``results/<system>/``). Exit status: 0 ok, 1 bad input or FMU error, 3 divergence.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):   # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from orchestration import system as system_mod  # noqa: E402
+from orchestration.errors import CosimError, DivergenceError  # noqa: E402
+from orchestration.metrics import table  # noqa: E402
+
+
+def parse_set(items):
+    """``comp.var=value`` strings -> dict (numbers as float, anything else as a string)."""
+    out = {}
+    for item in items or []:
+        ref, sep, value = item.partition("=")
+        if not sep or "." not in ref:
+            raise system_mod.SystemFileError(f"--set {item!r}: expected component.variable=value")
+        try:
+            out[ref] = float(value)
+        except ValueError:
+            out[ref] = value
+    return out
+
+
+class Progress:
+    """A one-line progress display on stderr (a bar on a terminal, every 10 % otherwise)."""
+
+    def __init__(self, label, stream=sys.stderr):
+        self.label, self.stream = label, stream
+        self.tty = stream.isatty()
+        self._last = -1
+
+    def __call__(self, k, n):
+        pct = (100 * k) // n
+        if self.tty and pct != self._last:
+            bar = "#" * (pct // 4)
+            self.stream.write(f"\r{self.label} [{bar:<25}] {pct:3d} % ")
+        elif not self.tty and pct // 10 != self._last // 10:
+            self.stream.write(f"{self.label}: {pct} %\n")
+        self._last = pct
+        if k == n and self.tty:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def list_systems():
+    for name in system_mod.catalogue_names():
+        try:
+            s = system_mod.load(name)
+            print(f"{name:<28} {s.description}")
+        except CosimError as exc:
+            print(f"{name:<28} (invalid: {exc})")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description="Run a DP co-simulation system of the catalogue (systems/).")
+    p.add_argument("--system", help="catalogue name or path to a system .toml")
+    p.add_argument("--out", help="output folder (default results/<system>)")
+    p.add_argument("--stop-time", type=float, help="override the stop time [s]")
+    p.add_argument("--step-size", type=float, help="override the communication step [s]")
+    p.add_argument("--algorithm", choices=system_mod.ALGORITHMS, help="master ordering")
+    p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="start value (repeatable)")
+    p.add_argument("--no-plot", action="store_true", help="do not draw figures")
+    p.add_argument("--list", action="store_true", help="list the catalogue, one line per system")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    args = p.parse_args(argv)
+    if args.list:
+        list_systems()
+        return 0
+    if not args.system:
+        p.error("--system is required (or --list)")
+    from orchestration.run import run_system
+    try:
+        result = run_system(args.system, out=args.out, stop_time=args.stop_time, step_size=args.step_size,
+                            algorithm=args.algorithm, start=parse_set(args.set), plot=not args.no_plot,
+                            progress=Progress(args.system))
+    except CosimError as exc:
+        if args.debug:
+            raise
+        partial = getattr(exc, "result", None)
+        kept = f" (results up to the failure kept in {partial.out_dir})" if partial else ""
+        print(f"error: {exc}{kept}", file=sys.stderr)
+        return 3 if isinstance(exc, DivergenceError) else 1
+    md = result.metadata
+    print(f"{result.system.name}: {md['rows']} points, wall {md['wall_time_s']:.1f} s, "
+          f"real-time factor {md['real_time_factor']:.0f}")
+    print(table(result.metrics))
+    print(f"results in {result.out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,270 @@
+"""Fixed-step co-simulation master on FMPy, with exact per-element connection delays.
+
+Timing contract (SPEC section 6), on the grid ``t_k = t0 + k h`` (computed from the integer k):
+
+1. *Communication point t_k*: outputs of components without direct feedthrough (the vessel) are
+   read; then, in dependency order, each feedthrough component (environment, controller) gets its
+   inputs and gives its outputs at t_k. Every output read at t_k is pushed into the delay line of
+   each connection it feeds; a destination receives the value pushed ``n = T / h`` points earlier
+   (the connection's initial value 0 before that), so with T = 0 the vessel receives the command
+   computed from the measurement at t_k.
+2. *Step* [t_k, t_k + h): ``jacobi`` steps all components with the inputs of t_k.
+   ``gauss-seidel`` steps them one after another (no-feedthrough components first, then the
+   dependency order) and, before each step, refreshes the inputs of undelayed connections from
+   components already at t_k + h. Delayed inputs are the same in both (their values are history).
+
+One getReal and one setReal per FMU per communication point; value references resolved once.
+"""
+
+from dataclasses import dataclass
+import math
+import time
+
+import numpy as np
+
+from .errors import DivergenceError, SystemFileError
+from .fmu import Slave
+
+
+class DelayLine:
+    """Ring buffer delaying each element of a signal by its own integer number of steps.
+
+    ``push(k, values)`` records the values at step k; ``read(k)`` returns, per element i, the value
+    pushed at step ``k - n_i``, or ``initial`` if ``k - n_i < 0``. O(1) per step.
+    """
+
+    def __init__(self, steps, initial=0.0):
+        self.steps = np.asarray(steps, dtype=int)
+        if np.any(self.steps < 0):
+            raise ValueError(f"delay steps must be >= 0, got {self.steps}")
+        self.length = int(self.steps.max(initial=0)) + 1
+        self.buffer = np.full((self.length, len(self.steps)), float(initial))
+        self.initial = float(initial)
+        self._cols = np.arange(len(self.steps))
+
+    def push(self, k, values):
+        self.buffer[k % self.length] = values
+
+    def read(self, k):
+        lag = k - self.steps
+        out = self.buffer[lag % self.length, self._cols]
+        return np.where(lag >= 0, out, self.initial)
+
+
+@dataclass
+class _Route:
+    """Connections from one source component to one destination component."""
+    src: str
+    dst: str
+    src_index: np.ndarray    # positions in the source's output vector
+    dst_index: np.ndarray    # positions in the destination's input vector
+    line: DelayLine
+    direct: bool             # True if any element has zero delay (a dependency at t_k)
+
+
+class Master:
+    """Run a :class:`~orchestration.system.System` (already loaded and overridden).
+
+    Parameters
+    ----------
+    system : System
+    fmus : dict
+        FMU name -> path, for components whose ``fmu`` is a catalogue name.
+    """
+
+    def __init__(self, system, fmus):
+        self.system = system
+        self.h = float(system.experiment["step_size"])
+        self.t0 = float(system.experiment["start_time"])
+        self.n_steps = int(round((system.experiment["stop_time"] - self.t0) / self.h))
+        if abs(self.t0 + self.n_steps * self.h - system.experiment["stop_time"]) > 1e-9 * max(1, self.n_steps):
+            raise SystemFileError(f"{system.path}: stop_time - start_time is not a multiple of step_size")
+        self.algorithm = system.experiment["algorithm"]
+        self.slaves = {}
+        for name, comp in system.components.items():
+            path = fmus.get(comp.fmu, comp.fmu)
+            self.slaves[name] = Slave(name, path)
+        self._wire()
+
+    # ---- static checks and wiring --------------------------------------------------------------
+    def _wire(self):
+        where = f"{self.system.path}"
+        inputs = {n: [] for n in self.slaves}        # connected inputs per component, in order
+        outputs = {n: list(s.outputs) for n, s in self.slaves.items()}
+        seen_dst = {}
+        for c in self.system.connections:
+            src, svar = c.source.split(".", 1)
+            dst, dvar = c.destination.split(".", 1)
+            tag = f"{where}: connection {c.source} -> {c.destination}"
+            sv = self.slaves[src].variable(svar, tag)
+            dv = self.slaves[dst].variable(dvar, tag)
+            if sv.causality != "output":
+                raise SystemFileError(f"{tag}: {c.source} is a {sv.causality}, not an output")
+            if dv.causality != "input":
+                raise SystemFileError(f"{tag}: {c.destination} is a {dv.causality}, not an input")
+            if sv.type != "Real" or dv.type != "Real":
+                raise SystemFileError(f"{tag}: only Real connections are supported "
+                                      f"({c.source} is {sv.type}, {c.destination} is {dv.type})")
+            if c.destination in seen_dst:
+                raise SystemFileError(f"{tag}: {c.destination} is already driven by {seen_dst[c.destination]}")
+            seen_dst[c.destination] = c.source
+            inputs[dst].append(dvar)
+        self.inputs = inputs
+        self.outputs = outputs
+        self._out_vrs = {n: self.slaves[n].vrs(outputs[n]) for n in self.slaves}
+        self._in_vrs = {n: self.slaves[n].vrs(inputs[n]) for n in self.slaves}
+
+        grouped = {}
+        for c in self.system.connections:
+            src, svar = c.source.split(".", 1)
+            dst, dvar = c.destination.split(".", 1)
+            g = grouped.setdefault((src, dst), ([], [], []))
+            g[0].append(outputs[src].index(svar))
+            g[1].append(inputs[dst].index(dvar))
+            g[2].append(self.system.delay_steps(c, self.h))
+        self.routes = [_Route(s, d, np.array(si), np.array(di), DelayLine(n), bool(min(n) == 0))
+                       for (s, d), (si, di, n) in grouped.items()]
+        self._routes_from = {n: [r for r in self.routes if r.src == n] for n in self.slaves}
+        self._routes_to = {n: [r for r in self.routes if r.dst == n] for n in self.slaves}
+
+        # Dependency order at a communication point: feedthrough components after the sources of
+        # their undelayed inputs; components without feedthrough break every loop.
+        ft = [n for n in self.slaves if self.slaves[n].feedthrough]
+        order, placed = [], set(n for n in self.slaves if n not in ft)
+        remaining = list(ft)
+        while remaining:
+            ready = [n for n in remaining
+                     if all(r.src in placed for r in self._routes_to[n] if r.direct)]
+            if not ready:
+                raise SystemFileError(f"{where}: algebraic loop through undelayed connections between "
+                                      f"{', '.join(remaining)}")
+            order.extend(ready)
+            placed.update(ready)
+            remaining = [n for n in remaining if n not in ready]
+        self.no_feedthrough = [n for n in self.slaves if n not in ft]
+        self.feedthrough_order = order
+
+        # Recorded columns: every output, plus every input fed by a connection that declares a
+        # delay (e.g. the thrust as delivered to the hull, vessel.tau_x).
+        self.recorded_inputs = {n: [] for n in self.slaves}
+        for c in self.system.connections:
+            if c.delay is not None:
+                dst, dvar = c.destination.split(".", 1)
+                self.recorded_inputs[dst].append(dvar)
+        self.columns = ["time"]
+        for n in self.slaves:
+            self.columns += [f"{n}.{v}" for v in outputs[n]]
+        for n in self.slaves:
+            self.columns += [f"{n}.{v}" for v in self.recorded_inputs[n]]
+        self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
+
+        self._div = []
+        for ref, limit in self.system.divergence.items():
+            comp, _, var = ref.partition(".")
+            if comp not in self.slaves or var not in outputs[comp]:
+                raise SystemFileError(f"{where}: divergence.{ref}: not an output of the system")
+            self._div.append((comp, outputs[comp].index(var), float(limit), ref))
+
+    # ---- one communication point ---------------------------------------------------------------
+    def _gather(self, name, k, current):
+        """Input vector of component ``name`` at step k; ``current`` maps name -> outputs at k."""
+        u = np.zeros(len(self.inputs[name]))
+        for r in self._routes_to[name]:
+            delayed = r.line.read(k)
+            if r.direct and r.src in current:
+                fresh = current[r.src][r.src_index]
+                delayed = np.where(r.line.steps == 0, fresh, delayed)
+            u[r.dst_index] = delayed
+        return u
+
+    def _read(self, name, k, current):
+        y = np.asarray(self.slaves[name].get_real(self._out_vrs[name]), dtype=float)
+        current[name] = y
+        for r in self._routes_from[name]:
+            r.line.push(k, y[r.src_index])
+        return y
+
+    def _set(self, name, u):
+        if len(u):
+            self.slaves[name].set_real(self._in_vrs[name], u.tolist())
+
+    def _communicate(self, k):
+        current, given = {}, {}
+        for n in self.no_feedthrough:
+            self._read(n, k, current)
+        for n in self.feedthrough_order:
+            given[n] = self._gather(n, k, current)
+            self._set(n, given[n])
+            self._read(n, k, current)
+        for n in self.no_feedthrough:
+            given[n] = self._gather(n, k, current)
+            self._set(n, given[n])
+        return current, given
+
+    def _step(self, k, t, current):
+        if self.algorithm == "jacobi":
+            for n in self.slaves:
+                self.slaves[n].do_step(t, self.h)
+            return
+        # Gauss-Seidel: components already at t + h feed the undelayed inputs of the next ones.
+        fresh = {}
+        for n in self.no_feedthrough + self.feedthrough_order:
+            if any(r.direct and r.src in fresh for r in self._routes_to[n]):
+                merged = {**current, **fresh}
+                u = np.zeros(len(self.inputs[n]))
+                for r in self._routes_to[n]:
+                    value = r.line.read(k)          # history (delayed elements) at step k
+                    src_now = merged[r.src][r.src_index]
+                    u[r.dst_index] = np.where(r.line.steps == 0, src_now, value)
+                self._set(n, u)
+            self.slaves[n].do_step(t, self.h)
+            if any(r.direct for r in self._routes_from[n]):
+                fresh[n] = np.asarray(self.slaves[n].get_real(self._out_vrs[n]), dtype=float)
+
+    def _row(self, t, current, given):
+        row = [t]
+        for n in self.slaves:
+            row.extend(current[n])
+        for n in self.slaves:
+            row.extend(given.get(n, np.zeros(len(self.inputs[n])))[self._rec_in_index[n]])
+        return row
+
+    def _check(self, t, current):
+        for n, y in current.items():
+            if not np.all(np.isfinite(y)):
+                bad = [self.outputs[n][i] for i in np.flatnonzero(~np.isfinite(y))]
+                raise DivergenceError(f"diverged at t = {t:g} s: {n}.{bad[0]} is not finite")
+        for comp, i, limit, ref in self._div:
+            value = current[comp][i]
+            if abs(value) > limit:
+                raise DivergenceError(f"diverged at t = {t:g} s: |{ref}| = {abs(value):.4g} exceeds "
+                                      f"the system's divergence limit {limit:g}")
+
+    # ---- the run ---------------------------------------------------------------------------------
+    def run(self, sink, progress=None, logging_on=False):
+        """Run the experiment, handing each communication-point row to ``sink(row)``.
+
+        Terminates and frees every FMU on every path. Rows up to a failure have been handed to
+        the sink when the exception propagates.
+        """
+        t_stop = self.system.experiment["stop_time"]
+        try:
+            for name, slave in self.slaves.items():
+                slave.instantiate(logging_on=logging_on)
+                slave.set_start(self.system.components[name].start,
+                                f"{self.system.path}: components.{name}.start")
+            for slave in self.slaves.values():
+                slave.initialize(self.t0, t_stop)
+            for k in range(self.n_steps + 1):
+                t = self.t0 + k * self.h
+                current, given = self._communicate(k)
+                sink(self._row(t, current, given))
+                self._check(t, current)
+                if k == self.n_steps:
+                    break
+                self._step(k, t, current)
+                if progress is not None:
+                    progress(k + 1, self.n_steps)
+        finally:
+            for slave in self.slaves.values():
+                slave.close()

@@ -1,0 +1,133 @@
+"""Run a named system end to end: build FMUs if stale, co-simulate, write results, metrics, figures.
+
+``run_system`` is the library entry point (used by ``cosim.py``, tests, sweeps and the report).
+Output folder (default ``results/<system>/``):
+
+* ``results.csv``  -- one row per communication point (see results.py)
+* ``metadata.json`` -- system, experiment, start values, FMU SHA-256, versions, wall time, status
+* ``metrics.json`` -- metrics.py, also on a failed run (over the rows it has)
+* ``motion.png``, ``errors.png``, ``forces.png`` -- unless ``plot=False``
+"""
+
+from dataclasses import dataclass
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+from . import metrics as metrics_mod
+from . import system as system_mod
+from .build import DEFAULT_OUT, ensure_fmus
+from .errors import CosimError
+from .fmu import sha256
+from .master import Master
+from .results import CSVSink
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class RunResult:
+    system: object
+    out_dir: Path
+    results: object        # structured numpy array
+    metrics: dict
+    metadata: dict
+    error: Exception | None = None
+
+    @property
+    def ok(self):
+        return self.error is None
+
+
+def _versions():
+    import fmpy
+    import numpy
+    import pythonfmu
+
+    import dpcosim
+    return {"python": sys.version.split()[0], "numpy": numpy.__version__, "fmpy": fmpy.__version__,
+            "pythonfmu": pythonfmu.__version__, "dpcosim": dpcosim.__version__,
+            "platform": platform.platform()}
+
+
+def eta_d_of(master):
+    """Desired pose from the controller's start values (or its FMU defaults)."""
+    ctrl = master.slaves.get("controller")
+    if ctrl is None:
+        return (0.0, 0.0, 0.0)
+    start = master.system.components["controller"].start
+    out = []
+    for var in ("x_d", "y_d", "psi_d"):
+        if var in start:
+            out.append(float(start[var]))
+        elif var in ctrl.variables and ctrl.variables[var].start is not None:
+            out.append(float(ctrl.variables[var].start))
+        else:
+            out.append(0.0)
+    return tuple(out)
+
+
+def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm=None, start=None,
+               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True):
+    """Co-simulate a system and write its results; returns a :class:`RunResult`.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        Catalogue name (``bcfaa_svd``) or path to a system TOML file.
+    out : str or Path, optional
+        Output folder (default ``results/<name>``).
+    stop_time, step_size : float, optional
+        Override the system's experiment [s].
+    algorithm : {"jacobi", "gauss-seidel"}, optional
+    start : dict, optional
+        Extra start values ``{"component.variable": value}``.
+    raise_errors : bool
+        Re-raise a CosimError after writing what the run produced (default); otherwise return it
+        in ``RunResult.error``.
+    """
+    system = system_mod.load(name_or_path)
+    system = system_mod.with_overrides(system, stop_time, step_size, algorithm, start)
+    fmus = ensure_fmus(fmu_dir, quiet=True) if any(
+        not c.fmu.endswith(".fmu") for c in system.components.values()) else {}
+    out_dir = Path(out) if out else ROOT / "results" / system.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    master = Master(system, {k: str(v) for k, v in fmus.items()})
+    sink = CSVSink(out_dir / "results.csv", master.columns)
+    metadata = {
+        "system": system.name, "system_file": str(system.path), "description": system.description,
+        "notes": system.notes, "experiment": system.experiment,
+        "components": {n: {"fmu": s.path, "sha256": sha256(s.path), "start": system.components[n].start}
+                       for n, s in master.slaves.items()},
+        "connections": [{"from": c.source, "to": c.destination, "delay": c.delay} for c in system.connections],
+        "versions": _versions(),
+    }
+    error = None
+    t_wall = time.perf_counter()
+    try:
+        master.run(sink, progress=progress)
+    except CosimError as exc:
+        error = exc
+    finally:
+        sink.close()
+    wall = time.perf_counter() - t_wall
+    results = sink.array()
+    metadata.update({"status": "ok" if error is None else type(error).__name__, "error": str(error or ""),
+                     "rows": sink.count, "wall_time_s": wall,
+                     "real_time_factor": (results["time"][-1] - results["time"][0]) / wall
+                     if sink.count > 1 and wall > 0 else None})
+    eta_d = eta_d_of(master)
+    metrics = metrics_mod.compute(results, eta_d) if sink.count > 1 else {}
+    (out_dir / "metadata.json").write_text(json.dumps(metadata, indent=1, default=str))
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    if plot and sink.count > 1:
+        from .plots import plot_runs
+        plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})")
+    result = RunResult(system, out_dir, results, metrics, metadata, error)
+    if error is not None and raise_errors:
+        error.result = result
+        raise error
+    return result
