@@ -1,0 +1,158 @@
+"""Shared fixtures of the test suite.
+
+* ``paper``: the paper's numbers (eq. 42-45, Table 1, section 4) re-typed here from the paper, so
+  that tests compare the code against the printed figures and not against the code's own constants.
+* ``fmus``: the four FMUs, built (only when missing or stale) once per session by
+  ``orchestration.build.ensure_fmus`` into ``build/fmus`` (override with ``DPCOSIM_FMU_DIR``).
+* ``slave``: a factory that instantiates an FMU with ``fmpy.fmi2.FMU2Slave`` for step-by-step
+  driving (setupExperiment, start values, initialisation) and frees every instance at teardown.
+
+fmpy loads pythonfmu FMUs in-process: the slaves run inside this interpreter, on their private
+copies of the model package (``dp_<name>_lib.dpcosim``), while the tests import ``dpcosim`` itself.
+"""
+
+import math
+import os
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+# ---- the paper's figures, typed from the paper (not imported from dpcosim) ----------------------
+PAPER = SimpleNamespace(
+    # eq. 44
+    M=np.array([
+        [9.1948e7, 0.0, 0.0],
+        [0.0, 9.1948e7, 9.6979e8],
+        [0.0, 9.6979e8, 1.0724e11],
+    ]),
+    # eq. 45 (D23 = M23 as printed)
+    D=np.array([
+        [1.5073e6, 0.0, 0.0],
+        [0.0, 8.1687e6, 9.6979e8],
+        [0.0, 9.6979e8, 1.2568e11],
+    ]),
+    # section 4
+    eta0=np.array([-10.0, -5.0, -10.0 * math.pi / 180.0]),
+    T=np.array([15.0, 10.0, 12.0]),
+    # eq. 8, eq. 14
+    K1=np.array([0.1, 0.2, 0.3]),
+    K2=1e8 * np.array([1.0, 1.0, 100.0]),
+    # eq. 42 (no delay) and eq. 43 (delay)
+    KP=np.array([6.5e5, 7.5e5, 6.5e8]),
+    KI=np.array([1e1, 1e1, 10.1]),
+    KD=np.array([3.5e6, 10.5e6, 7e9]),
+    KP_delay=np.array([4.6e5, 14.2e5, 8.1e8]),
+    KI_delay=np.array([10.0, 0.5, 0.4]),
+    KD_delay=np.array([3.0e6, 7.4e6, 3.5e9]),
+)
+
+
+@pytest.fixture(scope="session")
+def paper():
+    return PAPER
+
+
+def R_typed(psi):
+    """Eq. 2, typed again for the tests."""
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# ---- FMUs ----------------------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def fmus():
+    """Paths of the four built FMUs {name: Path}."""
+    from orchestration.build import ensure_fmus
+
+    out = Path(os.environ.get("DPCOSIM_FMU_DIR", ROOT / "build" / "fmus"))
+    paths = ensure_fmus(out=out, quiet=True)
+    for name, path in paths.items():
+        assert path.is_file(), f"{name}: {path} was not built"
+    return paths
+
+
+@pytest.fixture(scope="session")
+def fmu_dirs(fmus, tmp_path_factory):
+    """Each FMU extracted once into a temporary folder {name: (model_description, unzip_dir)}."""
+    from fmpy import extract, read_model_description
+
+    out = {}
+    for name, path in fmus.items():
+        unzipdir = extract(str(path), unzipdir=str(tmp_path_factory.mktemp(f"fmu_{name}")))
+        out[name] = (read_model_description(str(path)), unzipdir)
+    return out
+
+
+class Slave:
+    """An initialised FMU2Slave with variables addressed by name."""
+
+    def __init__(self, fmu, md):
+        self.fmu = fmu
+        self.md = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.time = 0.0
+
+    def set(self, **values):
+        names = list(values)
+        self.fmu.setReal([self.vr[n] for n in names], [float(values[n]) for n in names])
+
+    def get(self, *names):
+        return np.array(self.fmu.getReal([self.vr[n] for n in names]))
+
+    def step(self, t, h):
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+@pytest.fixture
+def slave(fmu_dirs):
+    """Factory: ``slave(name, start_values={...})`` -> initialised :class:`Slave` (t0 = 0)."""
+    from fmpy.fmi2 import FMU2Slave
+
+    made = []
+
+    def make(name, start_values=None, instance_name=None):
+        md, unzipdir = fmu_dirs[name]
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                        modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=instance_name or f"test_{name}_{len(made)}")
+        fmu.instantiate()
+        made.append(fmu)
+        s = Slave(fmu, md)
+        types = {v.name: v.type for v in md.modelVariables}
+        try:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            for key, value in (start_values or {}).items():
+                kind = types[key]
+                if kind == "String":
+                    fmu.setString([s.vr[key]], [value])
+                elif kind == "Integer":
+                    fmu.setInteger([s.vr[key]], [int(value)])
+                elif kind == "Boolean":
+                    fmu.setBoolean([s.vr[key]], [bool(value)])
+                else:
+                    fmu.setReal([s.vr[key]], [float(value)])
+            fmu.exitInitializationMode()
+        except Exception:
+            # pythonfmu 0.7.0 reports a Python exception as fmi2Fatal; FMI 2.0 then forbids any further
+            # call to the instance, fmi2FreeInstance included (pythonfmu would release its Python
+            # objects a second time and crash the interpreter at the next garbage collection).
+            made.remove(fmu)
+            raise
+        return s
+
+    yield make
+    for fmu in made:
+        try:
+            fmu.terminate()
+        except Exception:
+            pass
+        fmu.freeInstance()

@@ -1,0 +1,276 @@
+"""dpcosim.environment: Isherwood wind (eq. 33-35), wave drift (eq. 36-37), current (eq. 40), SF (eq. 46).
+
+Oracles: the coefficient rows of ../shared/data/isherwood1972_wind_coefficients.csv and Table 1
+combined by hand (arithmetic written out below), the polynomials of eq. 37 evaluated by hand,
+and physical sanity (which way a load pushes, parity in the relative angle, V^2 scaling).
+
+Ship data, Table 1: B = 39.2, L = 185, A_L = 320, A_T = 1480, A_SS = 3129, S = 450, C = 95, masts = 1:
+    2 A_L / L^2 = 640 / 34225        = 0.0186997809
+    2 A_T / B^2 = 2960 / 1536.64     = 1.9262807164
+    L / B       = 185 / 39.2         = 4.7193877551
+    S / L       = 450 / 185          = 2.4324324324
+    C / L       = 95 / 185           = 0.5135135135
+    A_SS / A_L  = 3129 / 320         = 9.778125
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from dpcosim import environment as env
+from dpcosim.environment import EnvironmentParams
+
+aL, aT, LB, SL, CL, SS = 640 / 34225, 2960 / 1536.64, 185 / 39.2, 450 / 185, 95 / 185, 3129 / 320
+
+# Sums of the regression of eq. 34 at the tabulated rows (CSV figures x the ratios above).
+# gamma = 0 deg: A = (2.152, -5.0, 0.243, -0.164, 0, 0, 0); B, C rows are all zero.
+A_0 = 2.152 - 5.0 * aL + 0.243 * aT - 0.164 * LB              # = 1.7526077179
+# gamma = 90 deg: A0 = 0.355, A4 = -0.247, A6 = 0.018; B0 = 0.889, B2 = 0.138, B5 = -0.66;
+#                 C0 = 0.2627, C5 = -0.508
+A_90 = 0.355 - 0.247 * SL + 0.018 * 1                         # = -0.2278108108
+B_90 = 0.889 + 0.138 * aT - 0.66 * CL                         # = 0.8159078199
+C_90 = 0.2627 - 0.508 * CL                                    # = 0.0018351351
+# gamma = 120 deg (the only rows with B6, the A_SS / A_L term):
+A_120 = 0.564 + 2.54 * aL - 0.748 * SL - 0.024 * 1            # = -1.2319620161
+B_120 = 0.996 + 0.184 * aT - 0.212 * SL - 0.66 * CL + 0.34 * SS   # = 3.8204035572
+C_120 = 0.0801 - 0.0311 * aT + 0.074 * SL - 0.396 * CL        # = -0.0031586816
+# gamma = 180 deg: A = (-2.529, 3.76, -0.174, 0.128, 0, 1.55, 0); B, C rows are all zero.
+A_180 = -2.529 + 3.76 * aL - 0.174 * aT + 0.128 * LB + 1.55 * CL   # = -1.3938340900
+
+
+def test_hand_sums_are_what_the_comments_say():
+    # guards against a typo in the expressions above
+    np.testing.assert_allclose(
+        [A_0, A_90, B_90, C_90, A_120, B_120, C_120, A_180],
+        [1.7526077179, -0.2278108108, 0.8159078199, 0.0018351351, -1.2319620161, 3.8204035572,
+         -0.0031586816, -1.3938340900], atol=1e-9)
+
+
+def test_data_file_carries_the_published_figures():
+    # The project's own data file must hold the same numbers as the shared CSV.
+    import csv
+    from pathlib import Path
+
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "isherwood1972_wind_coefficients.csv"
+    if not shared.exists():
+        pytest.skip("shared CSV not available")
+
+    def read(path):
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+        return {float(r["gamma_deg"]): {k: float(v) for k, v in r.items()} for r in rows}
+
+    assert read(shared) == read(env.DATA)
+
+
+# Isherwood convention of the model: gamma from the bow, positive = wind from starboard.
+# CX = -(A sum); beam wind from starboard pushes to port, so CY(+gamma) = -(B sum), CN(+gamma) = -(C sum).
+@pytest.mark.parametrize("gamma_deg, expected", [
+    (0.0, (-A_0, 0.0, 0.0)),
+    (90.0, (-A_90, -B_90, -C_90)),
+    (-90.0, (-A_90, B_90, C_90)),
+    (120.0, (-A_120, -B_120, -C_120)),
+    (180.0, (-A_180, 0.0, 0.0)),
+])
+def test_isherwood_coefficients_at_tabulated_angles(gamma_deg, expected):
+    cx, cy, cn = env.isherwood_coefficients(math.radians(gamma_deg), EnvironmentParams())
+    np.testing.assert_allclose([cx, cy, cn], expected, rtol=1e-12, atol=1e-15)
+
+
+def test_isherwood_interpolates_linearly_between_rows():
+    p = EnvironmentParams()
+    lo = np.array(env.isherwood_coefficients(math.radians(90.0), p))
+    hi = np.array(env.isherwood_coefficients(math.radians(100.0), p))
+    mid = np.array(env.isherwood_coefficients(math.radians(93.0), p))
+    np.testing.assert_allclose(mid, 0.7 * lo + 0.3 * hi, rtol=1e-12)
+
+
+def wind(direction_deg, psi=0.0, nu=(0.0, 0.0, 0.0), speed=10.0, **kw):
+    p = EnvironmentParams(wind_speed=speed, wind_direction_deg=direction_deg, **kw)
+    return env.wind_load(np.array([0.0, 0.0, psi]), np.array(nu, dtype=float), p)
+
+
+def test_wind_forces_by_hand():
+    # q = 0.5 rho_air V^2 = 0.5 * 1.226 * 10^2 = 61.3 Pa
+    # Head wind (from north, heading north): X = q CX A_T = 61.3 * (-1.7526077) * 1480 = -159003.58 N
+    np.testing.assert_allclose(wind(0.0), [61.3 * -A_0 * 1480, 0.0, 0.0], rtol=1e-9, atol=1e-6)
+    assert 61.3 * -A_0 * 1480 == pytest.approx(-159003.58, abs=0.01)
+    # Beam wind from starboard (from east, heading north): X = 61.3 * 0.2278108 * 1480 = 20667.91 N,
+    # Y = 61.3 * (-0.8159078) * 320 = -16004.85 N, N = 61.3 * (-0.0018351) * 320 * 185 = -6659.63 N m
+    np.testing.assert_allclose(wind(90.0), [20667.908, -16004.8478, -6659.632], rtol=1e-6)
+    # Following wind: X = 61.3 * 1.3938341 * 1480 = 126454.20 N
+    np.testing.assert_allclose(wind(180.0), [126454.204, 0.0, 0.0], rtol=1e-7, atol=1e-6)
+
+
+def test_head_wind_pushes_astern():
+    X, Y, N = wind(0.0)
+    assert X < 0 and Y == pytest.approx(0.0, abs=1e-6) and N == pytest.approx(0.0, abs=1e-6)
+    # the same with the ship heading east and the wind from east
+    X, Y, N = wind(90.0, psi=math.pi / 2)
+    assert X < 0 and abs(Y) < 1e-6 * abs(X)
+
+
+def test_beam_wind_pushes_to_the_lee_side():
+    # heading north: wind from east = from starboard -> pushed to port (Y < 0)
+    assert wind(90.0)[1] < 0
+    # wind from west = from port -> pushed to starboard (Y > 0)
+    assert wind(270.0)[1] > 0
+    # heading east, wind from north = from port -> Y > 0 (south); from south = from starboard -> Y < 0
+    assert wind(0.0, psi=math.pi / 2)[1] > 0
+    assert wind(180.0, psi=math.pi / 2)[1] < 0
+    # any heading and wind direction: a wind from starboard (sin(gamma) > 0) pushes to port (Y < 0)
+    # and a wind from port to starboard, for relative angles away from head and following winds
+    for beta in range(0, 360, 15):
+        for psi in (0.0, 1.0, -2.0):
+            gamma = math.radians(beta) - psi
+            if abs(math.sin(gamma)) > math.sin(math.radians(20.0)):
+                Y = wind(float(beta), psi=psi)[1]
+                assert Y * math.sin(gamma) < 0, (beta, psi, Y)
+
+
+def test_yaw_moment_sign_follows_centroid_position():
+    # Beam wind from starboard on a ship whose lateral area centroid is well forward (C = 60 m) turns
+    # the bow to port (N < 0); with the centroid well aft (C = 130 m) the stern goes to port (N > 0).
+    # C90 sum: 0.2627 - 0.508 * 60/185 = +0.0979 ; 0.2627 - 0.508 * 130/185 = -0.0943
+    assert wind(90.0, C=60.0)[2] < 0
+    assert wind(90.0, C=130.0)[2] > 0
+
+
+@pytest.mark.parametrize("gamma", [5.0, 30.0, 45.0, 77.0, 90.0, 120.0, 135.0, 170.0])
+def test_wind_parity_in_relative_angle(gamma):
+    # X even, Y and N odd in the relative wind angle (heading north: wind from +gamma vs -gamma)
+    a = wind(gamma)
+    b = wind(-gamma)
+    assert a[0] == pytest.approx(b[0], rel=1e-9)
+    assert a[1] == pytest.approx(-b[1], rel=1e-9)
+    assert a[2] == pytest.approx(-b[2], rel=1e-9, abs=1e-9)
+    assert abs(a[1]) > 0
+
+
+@pytest.mark.parametrize("gamma", [0.0, 40.0, 90.0, 150.0])
+def test_wind_scales_with_V_squared(gamma):
+    np.testing.assert_allclose(wind(gamma, speed=20.0), 4.0 * wind(gamma, speed=10.0), rtol=1e-12,
+                               atol=1e-9)
+
+
+def test_wind_relative_to_moving_ship():
+    # moving ahead at 5 m/s into still air is a 5 m/s head wind
+    np.testing.assert_allclose(wind(0.0, nu=(5.0, 0.0, 0.0), speed=0.0), wind(0.0, speed=5.0),
+                               rtol=1e-12, atol=1e-9)
+    # moving ahead at 10 m/s with a 10 m/s following wind: no relative wind at all
+    np.testing.assert_allclose(wind(180.0, nu=(10.0, 0.0, 0.0), speed=10.0), 0.0, atol=1e-9)
+    # sway to starboard into still air = wind from starboard -> pushed to port
+    assert wind(0.0, nu=(0.0, 3.0, 0.0), speed=0.0)[1] < 0
+    # no wind, no motion: nothing
+    np.testing.assert_array_equal(wind(0.0, speed=0.0), 0.0)
+
+
+# ---- waves, eq. 36-37 ---------------------------------------------------------------------------
+def test_wave_drift_polynomials_by_hand():
+    # lambda/L = 0.5: CX = 0.05 - 0.1 + 0.1875 - 0.06375 = 0.07375
+    #                 CY = 0.46 + 3.415 - 3.9125 + 1.055 = 1.0175
+    #                 CN = -0.11 + 0.34 - 0.1975 + 0.02625 = 0.05875
+    np.testing.assert_allclose(env.wave_drift_coefficients(92.5, 185.0), [0.07375, 1.0175, 0.05875],
+                               rtol=1e-12)
+    # lambda/L = 1: CX = 0.05 - 0.2 + 0.75 - 0.51 = 0.09 ; CY = 0.46 + 6.83 - 15.65 + 8.44 = 0.08 ;
+    #               CN = -0.11 + 0.68 - 0.79 + 0.21 = -0.01
+    np.testing.assert_allclose(env.wave_drift_coefficients(185.0, 185.0), [0.09, 0.08, -0.01],
+                               rtol=1e-12)
+
+
+def waves(direction_deg, psi=0.0, **kw):
+    p = EnvironmentParams(wave_direction_deg=direction_deg, **kw)
+    return env.wave_load(np.array([0.0, 0.0, psi]), p)
+
+
+def test_wave_drift_forces_by_hand():
+    # q = 0.5 rho L a^2 = 0.5 * 1024 * 185 * 1^2 = 94720 N/m ; lambda/L = 0.5
+    # head seas: X = -94720 * 0.07375 = -6985.6 N
+    np.testing.assert_allclose(waves(0.0, wave_length=92.5), [-6985.6, 0.0, 0.0], rtol=1e-12, atol=1e-9)
+    # beam seas from starboard: Y = -94720 * 1.0175 = -96377.6 N ; N = -94720 * 0.05875 = -5564.8 N m
+    np.testing.assert_allclose(waves(90.0, wave_length=92.5), [0.0, -96377.6, -5564.8], rtol=1e-12,
+                               atol=1e-9)
+    # amplitude enters squared: a = 2 m -> 4 x
+    np.testing.assert_allclose(waves(0.0, wave_length=92.5, wave_amplitude=2.0), [-4 * 6985.6, 0, 0],
+                               rtol=1e-12, atol=1e-9)
+
+
+def test_wave_drift_acts_along_propagation_direction():
+    # default lambda = 100 m: CX, CY > 0, so the earth-frame drift force has a positive component
+    # along the direction the waves travel to, for every wave direction and heading.
+    for beta in range(0, 360, 10):
+        for psi in (0.0, 0.5, -2.5):
+            X, Y, _ = waves(float(beta), psi=psi)
+            c, s = math.cos(psi), math.sin(psi)
+            F = np.array([c * X - s * Y, s * X + c * Y])
+            to = -np.array([math.cos(math.radians(beta)), math.sin(math.radians(beta))])
+            assert F @ to > 0
+    # following seas push ahead, head seas astern
+    assert waves(180.0)[0] > 0 and waves(0.0)[0] < 0
+
+
+# ---- current, eq. 40 ----------------------------------------------------------------------------
+def test_current_default_speed_is_paper():
+    assert EnvironmentParams().current_speed == 0.5
+
+
+def current(direction_deg, psi=0.0, **kw):
+    p = EnvironmentParams(current_direction_deg=direction_deg, **kw)
+    return env.current_load(np.array([0.0, 0.0, psi]), p)
+
+
+def test_current_loads_by_hand():
+    # q = 0.5 rho Vc^2 = 0.5 * 1024 * 0.25 = 128 Pa ; A_T = B * draft = 39.2 * 11 = 431.2 m^2,
+    # A_S = L * draft = 185 * 11 = 2035 m^2
+    # head current:  X = -128 * 431.2 * 0.6 = -33116.16 N
+    np.testing.assert_allclose(current(0.0), [-33116.16, 0.0, 0.0], rtol=1e-12, atol=1e-9)
+    # beam current from starboard: Y = -128 * 2035 * 0.8 = -208384 N
+    np.testing.assert_allclose(current(90.0), [0.0, -208384.0, 0.0], rtol=1e-12, atol=1e-9)
+    # 45 deg: N = -128 * 431.2 * 185 * 0.05 * sin 90 deg = -510540.8 N m
+    assert current(45.0)[2] == pytest.approx(-510540.8, rel=1e-12)
+    # default direction 60 deg, heading north: X = -33116.16 cos 60 = -16558.08,
+    # Y = -208384 sin 60 = -180465.84, N = -510540.8 sin 120 = -442141.30
+    p = EnvironmentParams()
+    np.testing.assert_allclose(env.current_load(np.zeros(3), p), [-16558.08, -180465.8377, -442141.3025],
+                               rtol=1e-9)
+    # Vc enters squared
+    np.testing.assert_allclose(current(0.0, current_speed=1.0), [-4 * 33116.16, 0, 0], rtol=1e-12,
+                               atol=1e-9)
+
+
+def test_svd_is_sum_of_wind_wave_current():
+    p = EnvironmentParams()
+    eta, nu = np.array([1.0, 2.0, 0.3]), np.array([0.2, -0.1, 0.01])
+    total = env.wind_load(eta, nu, p) + env.wave_load(eta, p) + env.current_load(eta, p)
+    np.testing.assert_allclose(env.svd_load(eta, nu, p), total, rtol=1e-15)
+    np.testing.assert_allclose(env.load("svd", 12.3, eta, nu, p), total, rtol=1e-15)
+
+
+# ---- SF, none, errors ---------------------------------------------------------------------------
+@pytest.mark.parametrize("t", [0.0, 0.1, 1.0, 2.7, 33.3, 600.0, 1234.5678])
+def test_sf_is_eq_46_exactly(t):
+    expected = [1e6 * math.sin(1.5 * t), 1e6 * math.cos(1.5 * t), 1e6 * math.sin(1.5 * t)]
+    np.testing.assert_array_equal(env.sf_load(t), expected)
+    # state does not matter
+    np.testing.assert_array_equal(env.load("sf", t, np.array([5.0, 6.0, 1.0]), np.ones(3),
+                                           EnvironmentParams()), expected)
+
+
+def test_none_is_zero():
+    np.testing.assert_array_equal(env.load("none", 3.0, np.array([5.0, 6.0, 1.0]), np.ones(3),
+                                           EnvironmentParams()), np.zeros(3))
+
+
+@pytest.mark.parametrize("name", ["SVD", "wind", "", "sinus"])
+def test_unknown_disturbance_raises(name):
+    with pytest.raises(ValueError):
+        env.load(name, 0.0, np.zeros(3), np.zeros(3), EnvironmentParams())
+
+
+def test_relative_angle_convention():
+    # wind from east, heading north: from starboard, +90 deg ; heading east: from ahead
+    assert env.relative_angle(90.0, 0.0) == pytest.approx(math.pi / 2)
+    assert env.relative_angle(90.0, math.pi / 2) == pytest.approx(0.0, abs=1e-15)
+    assert env.relative_angle(0.0, math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert env.relative_angle(180.0, 0.0) == pytest.approx(math.pi)
