@@ -53,6 +53,7 @@ class Slave:
         self._unzipdir = None
         self._fmu = None
         self._instantiated = False
+        self._fatal = False
 
     # ---- model description queries -----------------------------------------------------------
     def variable(self, var, where):
@@ -85,6 +86,11 @@ class Slave:
         try:
             return getattr(self._fmu, function)(*args, **kwargs)
         except FMICallException as exc:
+            if exc.status >= 4:
+                # fmi2Fatal (FMI 2.0, 2.1.3): no further call to this instance, not even
+                # fmi2Terminate or fmi2FreeInstance. With pythonfmu 0.7.0 such calls corrupt the
+                # shared interpreter (a later segfault in another FMU or in the garbage collector).
+                self._fatal = True
             detail = f"; FMU log: {' | '.join(self.log)}" if self.log else ""
             raise FMUError(f"FMU {self.name} ({self.path}): {exc}{detail}") from None
 
@@ -138,8 +144,11 @@ class Slave:
         self._call("doStep", currentCommunicationPoint=t, communicationStepSize=h)
 
     def close(self):
-        """Terminate and free on every path; never raises (called from finally blocks)."""
-        if self._fmu is not None and self._instantiated:
+        """Terminate and free on every path; never raises (called from finally blocks).
+
+        An instance that returned fmi2Fatal is left alone (FMI 2.0 forbids any further call to it).
+        """
+        if self._fmu is not None and self._instantiated and not self._fatal:
             try:
                 self._fmu.terminate()
             except Exception:
@@ -148,7 +157,7 @@ class Slave:
                 self._fmu.freeInstance()
             except Exception:
                 pass
-            self._instantiated = False
+        self._instantiated = False
         if self._unzipdir:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
