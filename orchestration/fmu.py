@@ -19,6 +19,32 @@ from .errors import FMUError, SystemFileError
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
+# FMPy's native logger proxy (it formats the printf-style varargs) serves one Python logger per
+# process, so every instance shares one callback struct and messages are routed by instance name.
+_LOGS = {}
+_CALLBACKS = None
+
+
+def _route_log(component, instance, status, category, message):
+    log = _LOGS.get(instance.decode("utf-8", "replace") if instance else "")
+    if log is not None:
+        label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+        text = " ".join(message.decode("utf-8", "replace").split())   # one line per message
+        log.append(f"[{label}] {text}")
+
+
+def _callbacks():
+    global _CALLBACKS
+    if _CALLBACKS is None:
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_route_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        from fmpy.logging import addLoggerProxy
+        addLoggerProxy(byref(cb))
+        _CALLBACKS = cb
+    return _CALLBACKS
+
 
 def sha256(path):
     h = hashlib.sha256()
@@ -78,10 +104,6 @@ class Slave:
         return [self.variables[n].valueReference for n in names]
 
     # ---- FMI calls ---------------------------------------------------------------------------
-    def _logger(self, component, instance, status, category, message):
-        self.log.append(f"[{STATUS[status] if status < len(STATUS) else status}] "
-                        f"{message.decode('utf-8', 'replace')}")
-
     def _call(self, function, *args, **kwargs):
         try:
             return getattr(self._fmu, function)(*args, **kwargs)
@@ -96,17 +118,12 @@ class Slave:
 
     def instantiate(self, logging_on=False):
         self._unzipdir = extract(self.path)
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        from fmpy.logging import addLoggerProxy
-        addLoggerProxy(byref(self._callbacks))
+        _LOGS[self.name] = self.log
         self._fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
                               modelIdentifier=self.md.coSimulation.modelIdentifier,
                               instanceName=self.name)
         try:
-            self._fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+            self._fmu.instantiate(callbacks=_callbacks(), loggingOn=logging_on)
         except Exception as exc:
             raise FMUError(f"FMU {self.name} ({self.path}): instantiate failed: {exc}") from None
         self._instantiated = True
@@ -116,7 +133,7 @@ class Slave:
         for var, value in start.items():
             v = self.variable(var, where)
             if v.causality not in ("parameter", "input") and v.initial not in ("exact", "approx"):
-                raise SystemFileError(f"{where}: {self.name}.{var} is a {v.causality} and takes no start value")
+                raise SystemFileError(f"{where}: {self.name}.{var} has causality '{v.causality}' and takes no start value")
             try:
                 if v.type == "Real":
                     self._call("setReal", [v.valueReference], [float(value)])

@@ -95,13 +95,13 @@ class Master:
         for c in self.system.connections:
             src, svar = c.source.split(".", 1)
             dst, dvar = c.destination.split(".", 1)
-            tag = f"{where}: connection {c.source} -> {c.destination}"
+            tag = f"{where}: connections.{c.name} ({c.source} -> {c.destination})"
             sv = self.slaves[src].variable(svar, tag)
             dv = self.slaves[dst].variable(dvar, tag)
             if sv.causality != "output":
-                raise SystemFileError(f"{tag}: {c.source} is a {sv.causality}, not an output")
+                raise SystemFileError(f"{tag}: {c.source} has causality '{sv.causality}', not an output")
             if dv.causality != "input":
-                raise SystemFileError(f"{tag}: {c.destination} is a {dv.causality}, not an input")
+                raise SystemFileError(f"{tag}: {c.destination} has causality '{dv.causality}', not an input")
             if sv.type != "Real" or dv.type != "Real":
                 raise SystemFileError(f"{tag}: only Real connections are supported "
                                       f"({c.source} is {sv.type}, {c.destination} is {dv.type})")
@@ -241,7 +241,7 @@ class Master:
                                       f"the system's divergence limit {limit:g}")
 
     # ---- the run ---------------------------------------------------------------------------------
-    def run(self, sink, progress=None, logging_on=False):
+    def run(self, sink, progress=None, logging_on=True):
         """Run the experiment, handing each communication-point row to ``sink(row)``.
 
         Terminates and frees every FMU on every path. Rows up to a failure have been handed to
