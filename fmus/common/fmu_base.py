@@ -9,15 +9,32 @@ It owns, once for every FMU (scipy.integrate-style: subclasses implement only th
   that is not the FMU's own are refused with an error status and a log message;
 * direct feedthrough: outputs are recomputed lazily from the inputs set at the communication point;
 * FMU state: getFMUstate / setFMUstate / serialisation save *all* internal state (integrators,
-  theta, histories), not only the registered variables.
+  theta, histories), not only the registered variables; restoring rebuilds what ``initialize()``
+  derives from the parameters, so a state deserialised into another instance runs on exactly;
+* pythonfmu 0.7.0 traps (SPEC section 8, docs/fmu-conformance.md):
+  - an exception out of a callback is the only way to fail a setter, exitInitializationMode or a
+    getter (the host sees fmi2Fatal), but pythonfmu then Py_DECREFs the slave instance, its class
+    and its log queue once too often: the objects are freed while still in use and the process
+    segfaults later (at garbage collection). Every FMI entry point is therefore guarded
+    (``_entry_point``): an exception leaving it gives those three references back first, and
+    doStep never raises (it refuses with False, fmi2Discard);
+  - every message an exception carries to the host is '%'-escaped (pythonfmu hands it to the
+    host's printf as the format);
+  - messages logged while the instance is being constructed are held back until the first FMI
+    call, because fmi2FreeInstance segfaults when messages are still queued;
+  - fixed parameters refuse to be set after initialisation (pythonfmu would accept them silently).
 
 Subclasses implement ``initialize()`` (after start values), ``compute_outputs()`` (from inputs and
 state, at the communication point) and ``advance(t, h)`` (internal state over [t, t + h)).
+``initialize()`` must be idempotent once initialised: it is called again after setFMUstate and must
+then keep the (restored) internal state, rebuilding only what derives from the parameters.
 
 This file is copied into each FMU under a package name of its own (see orchestration/build.py).
 """
 
 import base64
+import ctypes
+import functools
 import json
 import math
 from pathlib import Path
@@ -36,6 +53,67 @@ from .dpcosim.variables import SIGNALS, UNITS
 def _escape(msg):
     # pythonfmu passes log messages to the host as printf formats: a bare '%' is undefined behaviour.
     return str(msg).replace("%", "%%")
+
+
+class FMUError(Exception):
+    """An error raised to the host. pythonfmu 0.7.0 turns it into fmi2Fatal and logs its repr as a
+    printf format, so the repr is '%'-escaped (a '%s' in, say, a String parameter would crash)."""
+
+    def __repr__(self):
+        return _escape(f"{type(self).__name__}({str(self)!r})")
+
+
+# ---- surviving an exception through pythonfmu 0.7.0 -----------------------------------------------
+try:
+    _Py_IncRef = ctypes.pythonapi.Py_IncRef
+    _Py_IncRef.argtypes = [ctypes.py_object]
+    _Py_IncRef.restype = None
+except (AttributeError, OSError):  # not CPython: nothing to compensate
+    _Py_IncRef = None
+
+#: methods pythonfmu 0.7.0 calls on the slave instance; an exception out of any of them makes its
+#: handle_py_exception release pInstance_, pClass_ and pMessages_ (without forgetting them)
+ENTRY_POINTS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
+                "terminate", "get_real", "get_integer", "get_boolean", "get_string", "set_real",
+                "set_integer", "set_boolean", "set_string", "_get_fmu_state", "_set_fmu_state")
+
+
+def _entry_point(func):
+    """Guard an FMI entry point: only the outermost call of a chain (a subclass's override calling
+    super()) deals with an exception leaving to pythonfmu."""
+    name = func.__name__
+
+    @functools.wraps(func)
+    def guarded(self, *args):
+        depth = self.__dict__.get("_fmi_depth", 0)
+        self.__dict__["_fmi_depth"] = depth + 1
+        try:
+            return func(self, *args)
+        except Exception as exc:
+            if depth:
+                raise
+            if name == "do_step":  # a doStep can refuse without raising
+                self.log(f"{self.instance_name}: doStep failed: {exc}", Fmi2Status.error)
+                return False
+            if not isinstance(exc, FMUError):
+                self.log(f"{self.instance_name}: {name} failed: {type(exc).__name__}: {exc}",
+                         Fmi2Status.error)
+            if _Py_IncRef is not None:  # give back what pythonfmu is about to release once too often
+                for obj in (self, type(self), self.log_queue):
+                    _Py_IncRef(obj)
+            raise FMUError(str(exc)) from None
+        finally:
+            self.__dict__["_fmi_depth"] = depth
+
+    guarded._fmi_entry_point = True
+    return guarded
+
+
+def _guard_entry_points(cls):
+    for name in ENTRY_POINTS:
+        func = cls.__dict__.get(name)
+        if func is not None and not getattr(func, "_fmi_entry_point", False):
+            setattr(cls, name, _entry_point(func))
 
 
 def _encode(value):
@@ -64,6 +142,10 @@ class DPSlave(Fmi2Slave):
     #: names of attributes that are internal state, saved by getFMUstate (besides registered vars)
     internal_state = ()
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        _guard_entry_points(cls)  # a slave's own overrides are entry points too
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         info = self._build_info()
@@ -75,6 +157,7 @@ class DPSlave(Fmi2Slave):
         self._initialized = False
         self._outputs_valid = False
         self._output_values = {}
+        self._held_logs = []  # logged during construction: released by the first FMI call
 
     def _build_info(self):
         try:
@@ -147,46 +230,99 @@ class DPSlave(Fmi2Slave):
         raise NotImplementedError
 
     # ---- FMI life cycle ----------------------------------------------------------------------
+    def _fail(self, what):
+        """Log ``what`` with error status and raise it to the host (fmi2Fatal in pythonfmu 0.7.0)."""
+        self._release_held_logs()
+        self.log(f"{self.instance_name}: {what}", Fmi2Status.error)
+        raise FMUError(what)
+
+    def _release_held_logs(self):
+        if self._held_logs is not None:
+            self.log_queue.extend(self._held_logs)
+            self._held_logs = None
+
     def setup_experiment(self, start_time, stop_time, tolerance):
+        self._release_held_logs()
         self._time = float(start_time)
 
+    def enter_initialization_mode(self):
+        self._release_held_logs()
+
     def exit_initialization_mode(self):
+        self._release_held_logs()
         try:
             self.initialize()
         except Exception as exc:  # a bad start value: tell the host which, then fail the call
-            self.log(f"{self.instance_name}: initialisation failed: {exc}", Fmi2Status.error)
-            raise
+            self._fail(f"initialisation failed: {exc}")
         self._initialized = True
         self._outputs_valid = False
 
     def _output(self, name):
         if not self._outputs_valid:
-            if not self._initialized:
-                # Before initialisation, outputs are those of the start values (InitialUnknowns).
-                self.initialize()
-            self._output_values = self.compute_outputs()
+            try:
+                if not self._initialized:
+                    # Before initialisation, outputs are those of the start values (InitialUnknowns).
+                    self.initialize()
+                self._output_values = self.compute_outputs()
+            except Exception as exc:
+                self._fail(f"cannot compute {name}: {exc}")
             self._outputs_valid = True
         return self._output_values[name]
 
+    def _check_settable(self, vrs):
+        self._release_held_logs()
+        if self._initialized:
+            for vr in vrs:
+                var = self.vars[vr]
+                if var.causality == Fmi2Causality.parameter and var.variability == Fmi2Variability.fixed:
+                    self._fail(f"refused to set fixed parameter {var.name} after initialisation")
+
     def set_real(self, vrs, values):
+        self._check_settable(vrs)
         for vr, value in zip(vrs, values):
             if not math.isfinite(value):
-                name = self.vars[vr].name
-                self.log(f"{self.instance_name}: refused non-finite value {value!r} for {name}",
-                         Fmi2Status.error)
-                raise ValueError(f"non-finite value {value!r} for {name}")
+                self._fail(f"refused non-finite value {value!r} for {self.vars[vr].name}")
         super().set_real(vrs, values)
         self._outputs_valid = False
 
+    def set_boolean(self, vrs, values):
+        self._check_settable(vrs)
+        super().set_boolean(vrs, values)
+        self._outputs_valid = False
+
+    def get_real(self, vrs):
+        return super().get_real(vrs)
+
+    def get_integer(self, vrs):
+        return super().get_integer(vrs)
+
+    def get_boolean(self, vrs):
+        return super().get_boolean(vrs)
+
+    def get_string(self, vrs):
+        return super().get_string(vrs)
+
+    def terminate(self):
+        self._release_held_logs()
+
     def set_string(self, vrs, values):
+        self._check_settable(vrs)
         super().set_string(vrs, values)
         self._outputs_valid = False
 
     def set_integer(self, vrs, values):
+        self._check_settable(vrs)
         super().set_integer(vrs, values)
         self._outputs_valid = False
 
     def do_step(self, current_time, step_size):
+        self._release_held_logs()
+        if not self._initialized:
+            self.log(f"{self.instance_name}: refused doStep before initialisation", Fmi2Status.error)
+            return False
+        if not math.isfinite(current_time):
+            self.log(f"{self.instance_name}: refused doStep at t = {current_time!r}", Fmi2Status.error)
+            return False
         if not (step_size > 0 and math.isfinite(step_size)):
             self.log(f"{self.instance_name}: refused step size {step_size!r} (must be > 0)",
                      Fmi2Status.error)
@@ -207,6 +343,8 @@ class DPSlave(Fmi2Slave):
 
     def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
         super().log(_escape(msg), status, category)
+        if getattr(self, "_held_logs", None) is not None:  # still constructing: hold it back
+            self._held_logs.append(self.log_queue.pop())
 
     # ---- FMU state ---------------------------------------------------------------------------
     def _get_fmu_state(self):
@@ -220,12 +358,21 @@ class DPSlave(Fmi2Slave):
 
     def _set_fmu_state(self, state):
         by_name = {v.name: v for v in self.vars.values()}
-        for name, value in state.items():
-            value = _decode(value)
-            if name in by_name:
-                by_name[name].setter(value)
-            else:
-                setattr(self, name, value.copy() if isinstance(value, np.ndarray) else value)
+        if not isinstance(state, dict) or "__invalid__" in state:
+            self._fail(f"refused FMU state: {state.get('__invalid__') if isinstance(state, dict) else state!r}")
+        try:
+            for name, value in state.items():
+                value = _decode(value)
+                if name in by_name:
+                    by_name[name].setter(value)
+                else:
+                    setattr(self, name, value.copy() if isinstance(value, np.ndarray) else value)
+            if self._initialized:
+                # Rebuild what initialize() derives from the restored parameters (self._params):
+                # the state may come from another instance with other start values.
+                self.initialize()
+        except Exception as exc:
+            self._fail(f"cannot restore the FMU state: {exc}")
         self._outputs_valid = False
 
     @staticmethod
@@ -234,7 +381,15 @@ class DPSlave(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(state):
-        return json.loads(state.decode("utf-8"))
+        # Called on the class, where an exception cannot be survived (see _entry_point): bytes that
+        # are not a state of ours become a state that _set_fmu_state refuses.
+        try:
+            decoded = json.loads(state.decode("utf-8"))
+            if isinstance(decoded, dict):
+                return decoded
+        except Exception:
+            pass
+        return {"__invalid__": "the bytes are not a serialised state of this FMU"}
 
     # ---- modelDescription ---------------------------------------------------------------------
     def to_xml(self, model_options=dict()):
@@ -279,3 +434,6 @@ class DPSlave(Fmi2Slave):
             for n in out_names:
                 SubElement(inits, "Unknown", index=str(index[n]))
         return root
+
+
+_guard_entry_points(DPSlave)
