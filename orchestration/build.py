@@ -31,6 +31,7 @@ FMUS = {
     "environment": "environment/dp_environment.py",
     "controller_bcfaa": "controller_bcfaa/dp_controller_bcfaa.py",
     "controller_pid": "controller_pid/dp_controller_pid.py",
+    "delay_line": "delay_line/dp_delay_line.py",
 }
 OPTIONS = dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                canHandleVariableCommunicationStepSize=True)
