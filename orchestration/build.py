@@ -35,6 +35,13 @@ FMUS = {
 }
 OPTIONS = dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                canHandleVariableCommunicationStepSize=True)
+# Per-FMU exceptions to OPTIONS: the delay line counts its delays in steps of one fixed size.
+FMU_OPTIONS = {"delay_line": dict(canHandleVariableCommunicationStepSize=False)}
+
+
+def build_options(name):
+    """The CoSimulation capability flags an FMU is built with."""
+    return {**OPTIONS, **FMU_OPTIONS.get(name, {})}
 
 
 def _sources(name):
@@ -45,10 +52,11 @@ def _sources(name):
 
 
 def source_hash(name):
-    """SHA-256 over the sources an FMU is built from, and the pythonfmu version."""
+    """SHA-256 over the sources an FMU is built from, its build options and the pythonfmu version."""
     import pythonfmu
 
     h = hashlib.sha256(pythonfmu.__version__.encode())
+    h.update(json.dumps(build_options(name), sort_keys=True).encode())
     for f in _sources(name):
         h.update(str(f.relative_to(ROOT)).encode())
         h.update(f.read_bytes())
@@ -91,7 +99,7 @@ def _build_one(name, out):
         (stage / "build_info.json").write_text(json.dumps(info, indent=1))
         dest = Path(out) / f"{name}.fmu"
         FmuBuilder.build_FMU(staged_script, dest=dest, project_files=[lib, stage / "build_info.json"],
-                             **OPTIONS)
+                             **build_options(name))
     return dest
 
 
