@@ -70,7 +70,7 @@ def eta_d_of(master):
 
 
 def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm=None, start=None,
-               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True):
+               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True, fmus=None):
     """Co-simulate a system and write its results; returns a :class:`RunResult`.
 
     Parameters
@@ -87,11 +87,15 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     raise_errors : bool
         Re-raise a CosimError after writing what the run produced (default); otherwise return it
         in ``RunResult.error``.
+    fmus : dict, optional
+        FMU name -> .fmu path to use as they are (nothing is built); by default the FMUs in
+        ``fmu_dir`` are built when missing or stale.
     """
     system = system_mod.load(name_or_path)
     system = system_mod.with_overrides(system, stop_time, step_size, algorithm, start)
-    fmus = ensure_fmus(fmu_dir, quiet=True) if any(
-        not c.fmu.endswith(".fmu") for c in system.components.values()) else {}
+    if fmus is None:
+        fmus = ensure_fmus(fmu_dir, quiet=True) if any(
+            not c.fmu.endswith(".fmu") for c in system.components.values()) else {}
     out_dir = Path(out) if out else ROOT / "results" / system.name
     out_dir.mkdir(parents=True, exist_ok=True)
 

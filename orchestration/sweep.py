@@ -241,16 +241,6 @@ class FMUPack:
         return folder
 
 
-class _NoBuild:
-    """Stands in for ``run.ensure_fmus`` inside a worker: use the FMUs as shipped, never build."""
-
-    def __init__(self, folder, names):
-        self.folder, self.names = Path(folder), names
-
-    def __call__(self, out=None, force=False, quiet=False):
-        return {n: self.folder / f"{n}.fmu" for n in self.names}
-
-
 def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=False, fixed=None):
     """Run one co-simulation of the sweep and return its sweep.csv row (never raises for a run error).
 
@@ -266,13 +256,11 @@ def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=Fa
     t0 = time.perf_counter()
     result = None
     with _ONE_AT_A_TIME:
-        saved = run_mod.ensure_fmus
         try:
             kwargs = {}
             if fmus is not None:
                 folder = fmus.materialize()
-                run_mod.ensure_fmus = _NoBuild(folder, list(fmus.files))
-                kwargs["fmu_dir"] = folder
+                kwargs["fmus"] = {n: folder / f"{n}.fmu" for n in fmus.files}
             result = run_mod.run_system(system, out=Path(out_dir) / "runs" / run_id,
                                         stop_time=experiment.get("stop_time"),
                                         step_size=experiment.get("step_size"),
@@ -282,8 +270,6 @@ def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=Fa
             error = result.error
         except Exception as exc:   # a run's failure is its row's status, never the sweep's
             error = exc
-        finally:
-            run_mod.ensure_fmus = saved
     row["wall_time_s"] = time.perf_counter() - t0
     row["status"] = "ok" if error is None else type(error).__name__
     row["error"] = " ".join(str(error or "").split())

@@ -121,7 +121,7 @@ def test_sweep_matches_run_system(wind_sweep, tmp_path, monkeypatch):
     assert sorted(shipped) == ["controller_bcfaa", "environment", "vessel"]
     md0 = json.loads((res.out_dir / "runs" / res.rows[0]["run_id"] / "metadata.json").read_text())
     folder = Path(md0["components"]["vessel"]["fmu"]).parent
-    monkeypatch.setattr(run_mod, "ensure_fmus", sweep._NoBuild(folder, list(shipped)))
+    fmus = {n: folder / f"{n}.fmu" for n in shipped}
     assert [r["status"] for r in res.rows] == ["ok"] * 4
     assert len(res.executed) == 4
     on_disk = {r["run_id"]: r for r in csv_rows(res.out_dir)}
@@ -130,7 +130,7 @@ def test_sweep_matches_run_system(wind_sweep, tmp_path, monkeypatch):
     for row in res.rows:
         params = {k: row[k] for k in res.params}
         direct = run_mod.run_system(SYSTEM, out=tmp_path / row["run_id"], stop_time=STOP, start=params,
-                                    plot=False, fmu_dir=folder)
+                                    plot=False, fmus=fmus)
         flat = sweep.flatten(direct.metrics)
         assert flat, "no metrics"
         for key, value in flat.items():
