@@ -2,11 +2,17 @@
 
 Outputs the commanded body-frame thrust from the inputs at the communication point (direct
 feedthrough); the fuzzy weights theta (eq. 30) advance in doStep. theta(0) = 0.
+
+Delay compensation (``predictor`` = 1, default 0 = the paper's design): dpcosim.predictor predicts
+the state at t + T_j from the measurement, the nominal model and this controller's own command
+history; channel j's command is the law at the state predicted to T_j, and column j of theta
+advances with that same predicted state (eq. 30 at the state the command acts on). The predictor's
+history and observer are FMU state. ``pred_step`` must equal the communication step.
 """
 
 import numpy as np
 
-from dp_controller_bcfaa_lib.dpcosim import bcfaa
+from dp_controller_bcfaa_lib.dpcosim import bcfaa, predictor
 from dp_controller_bcfaa_lib.dpcosim.fuzzy import FuzzyBasis
 from dp_controller_bcfaa_lib.dpcosim.variables import ENV_LOAD, STATE, THRUST
 from dp_controller_bcfaa_lib.fmu_base import DPSlave
@@ -20,7 +26,7 @@ class DPControllerBCFAA(DPSlave):
     description = ("Backstepping control with fuzzy approximation (BCFAA) of Xia, Xue & Jiao (2017) "
                    "eq. 7-30; body-frame thrust command")
     feedthrough = STATE + ENV_LOAD
-    internal_state = ("_theta",)
+    internal_state = ("_theta",) + predictor.ATTRS
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -37,7 +43,10 @@ class DPControllerBCFAA(DPSlave):
                            f"Adaptation gain Gamma of eq. 30 for tau_{dof} (0 freezes theta)")
         self.integer_parameter("n_sets", DEFAULTS.basis.n_sets,
                                "Gaussian fuzzy sets per input (rules = n_sets^6)")
+        predictor.fmu_parameters(self)
         self._theta = None
+        for a in predictor.ATTRS:
+            setattr(self, a, None)
 
     def initialize(self):
         self._params = bcfaa.BCFAAParams(
@@ -48,16 +57,32 @@ class DPControllerBCFAA(DPSlave):
             basis=FuzzyBasis(n_sets=self.n_sets))
         if self._theta is None or self._theta.shape[0] != self._params.basis.size:
             self._theta = bcfaa.initial_theta(self._params)
+        self._pred = predictor.fmu_predictor(self, self._params.M, self._params.D)
 
     def _measurement(self):
         return np.array([self.x, self.y, self.psi]), np.array([self.u, self.v, self.r])
 
+    def _compensated(self, eta, nu, ff):
+        law = lambda e, v: bcfaa.control(e, v, self._theta, ff, self._params)
+        return self._pred.command(predictor.state_from_attrs(self), eta, nu, law, load=ff)
+
     def compute_outputs(self):
         eta, nu = self._measurement()
         ff = np.array([getattr(self, n) for n in ENV_LOAD])
-        tau = bcfaa.control(eta, nu, self._theta, ff, self._params)
+        if self._pred is not None:
+            tau = self._compensated(eta, nu, ff)[0]
+        else:
+            tau = bcfaa.control(eta, nu, self._theta, ff, self._params)
         return dict(zip(THRUST, tau.tolist()))
 
     def advance(self, t, h):
         eta, nu = self._measurement()
-        self._theta = self._theta + h * bcfaa.theta_dot(eta, nu, self._params)
+        if self._pred is not None:
+            predictor.fmu_check_step(self, h)
+            ff = np.array([getattr(self, n) for n in ENV_LOAD])
+            tau, eta_p, nu_p = self._compensated(eta, nu, ff)
+            self._theta = predictor.bcfaa_theta_step(self._theta, eta_p, nu_p, self._params, h)
+            state = self._pred.update(predictor.state_from_attrs(self), eta, nu, tau, load=ff)
+            predictor.state_to_attrs(self, state)
+        else:
+            self._theta = self._theta + h * bcfaa.theta_dot(eta, nu, self._params)

@@ -1,0 +1,221 @@
+"""Pure-model closed loop: vessel + environment + controller + exact input delay + optional predictor.
+
+The same timing as the co-simulation (SPEC section 6): on the grid t_k = k h the controller computes
+its command u[k] from the measurement x(t_k) (direct feedthrough), the vessel receives on channel i
+over [t_k, t_k + h) the command u_i[k - n_i] (0 before t = T_i), the environment load is evaluated
+at t_k and held over the step, and then the controller advances its internal state. Used by the
+tests, the delay analysis (simulation check of the roots), the ablation and the report.
+
+    >>> from dpcosim import closed_loop as cl
+    >>> run = cl.simulate(cl.BCFAAController(), "none", [15, 10, 12], compensate=True, stop_time=600)
+    >>> run["e"][-1]           # final error [m, m, rad]
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from . import bcfaa, pid
+from .environment import EnvironmentParams, load as env_load
+from .gnc import ssa
+from .predictor import Predictor, bcfaa_theta_step, delay_steps, pid_integral_step
+from .vessel import D_PAPER, ETA0_PAPER, VesselParams, step
+
+#: A demonstration mismatch Delta of the true vessel against the nominal model (the paper defines
+#: none): +10 % mass, -20 % linear damping (typical identification uncertainty of hydrodynamic
+#: coefficients), quadratic damping equal to the linear one at 1 m/s (1 rad/s), and a constant
+#: unmodelled load of the order of the SVD mean load (2e5 N) in surge and sway and 1e7 N m in yaw.
+MISMATCH_DEMO = dict(mass_scale=1.1, damping_scale=0.8, d_quad=np.diag(D_PAPER).copy(),
+                     bias=np.array([2e5, 2e5, 1e7]))
+
+
+@dataclass(frozen=True)
+class BCFAAController:
+    """BCFAA law (dpcosim.bcfaa) as a closed-loop controller; internal state theta (N, 3).
+
+    The fuzzy basis xi of the last few states is memoised (the compensated loop needs xi at each
+    predicted state twice: for the command and for eq. 30), which changes no number.
+    """
+
+    params: bcfaa.BCFAAParams = field(default_factory=bcfaa.BCFAAParams)
+    name: str = "bcfaa"
+
+    def __post_init__(self):
+        object.__setattr__(self, "_xi_cache", {})
+
+    def xi(self, eta, nu):
+        x = np.concatenate((eta, nu))
+        key = x.tobytes()
+        cache = self._xi_cache
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = self.params.basis.xi(x)
+        return cache[key]
+
+    def initial_state(self):
+        return bcfaa.initial_theta(self.params)
+
+    def law(self, theta, eta, nu, ff):
+        return bcfaa.control(eta, nu, theta, ff, self.params, xi=self.xi(eta, nu))
+
+    def advance(self, theta, eta, nu, h):
+        """Uncompensated: eq. 30 at the measurement (as the FMU)."""
+        return theta + h * bcfaa.theta_dot(eta, nu, self.params, xi=self.xi(eta, nu))
+
+    def advance_predicted(self, theta, eta_p, nu_p, h):
+        xi = np.stack([self.xi(eta_p[j], nu_p[j]) for j in range(3)])
+        return bcfaa_theta_step(theta, eta_p, nu_p, self.params, h, xi=xi)
+
+
+@dataclass(frozen=True)
+class PIDController:
+    """PID law (dpcosim.pid) as a closed-loop controller; internal state the error integral (3,)."""
+
+    params: pid.PIDParams = field(default_factory=pid.PIDParams)
+    name: str = "pid"
+
+    @classmethod
+    def paper(cls, gains="delay"):
+        """Gains of eq. 43 (``"delay"``) or eq. 42 (``"nodelay"``)."""
+        g = pid.GAINS_DELAY if gains == "delay" else pid.GAINS_NODELAY
+        return cls(pid.PIDParams(KP=g["KP"].copy(), KI=g["KI"].copy(), KD=g["KD"].copy()),
+                   name=f"pid_{gains}")
+
+    def initial_state(self):
+        return np.zeros(3)
+
+    def law(self, integral, eta, nu, ff):
+        return pid.control(eta, nu, integral, ff, self.params)
+
+    def advance(self, integral, eta, nu, h):
+        return pid.integral_step(integral, eta, self.params, h)
+
+    def advance_predicted(self, integral, eta_p, nu_p, h):
+        return pid_integral_step(integral, eta_p, self.params, h)
+
+
+def _disturbance_fn(disturbance, env_params):
+    if callable(disturbance):
+        return disturbance
+    env_params = env_params or EnvironmentParams()
+    return lambda t, eta, nu: env_load(disturbance, t, eta, nu, env_params)
+
+
+def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensate=False,
+             vessel_params=None, stop_time=600.0, h=0.1, eta0=None, nu0=None, feedforward=False,
+             env_params=None, predictor_options=None, diverge_limit=1e4, controller_state0=None,
+             predictor_state0=None, history0=None):
+    """Run the pure closed loop on t_k = k h, k = 0..K, K = round(stop_time / h).
+
+    Parameters
+    ----------
+    controller : BCFAAController or PIDController
+    disturbance : {"none", "sf", "svd"} or callable
+        Environment load (body frame), or ``f(t, eta, nu) -> (3,)`` [N, N, N m].
+    delays : (3,) array_like
+        Input delays T [s], integer multiples of ``h``.
+    compensate : bool
+        Use the predictor (dpcosim.predictor) with the same delays.
+    vessel_params : VesselParams, optional
+        True vessel (mismatch parameters); default the nominal model.
+    stop_time, h : float
+        Stop time and communication step [s].
+    eta0, nu0 : (3,) array_like, optional
+        Initial pose / velocity (default section 4: [-10 m, -5 m, -10 deg], 0).
+    feedforward : bool
+        Wire the environment load into the controller's ``tau_env_ff`` input (eq. 14/16's -R^T b).
+    env_params : EnvironmentParams, optional
+    predictor_options : dict, optional
+        Keyword arguments of :class:`dpcosim.predictor.Predictor` (observer_time_constant, ...).
+    diverge_limit : float
+        Stop (and flag ``diverged``) when |x| or |y| exceeds this [m]; later samples are NaN.
+    controller_state0, predictor_state0 : optional
+        Initial controller state (theta or the PID integral) and PredictorState (default: fresh).
+    history0 : (L, 3) array_like, optional
+        Commands "issued" before t = 0 on the delay line, row l-1 = u[-l] (default zeros: the
+        connection's initial value). Must agree with ``predictor_state0`` when both are given.
+
+    Returns
+    -------
+    dict of ndarrays
+        ``t`` (K+1,), ``x`` (K+1, 6) state, ``e`` (K+1, 3) error (heading wrapped), ``tau_cmd``
+        (K+1, 3) commands issued at t_k, ``tau_delivered`` (K+1, 3) thrust on the hull over
+        [t_k, t_k + h), ``tau_env`` (K+1, 3), ``w_hat`` (K+1, 3) observer estimate (compensated),
+        ``diverged`` (bool), ``controller_state`` (final).
+    """
+    vp = vessel_params or VesselParams()
+    n = delay_steps(delays, h)
+    K = int(round(stop_time / h))
+    dist = _disturbance_fn(disturbance, env_params)
+    eta0 = ETA0_PAPER if eta0 is None else np.asarray(eta0, dtype=float)
+    nu0 = np.zeros(3) if nu0 is None else np.asarray(nu0, dtype=float)
+    pred = Predictor(delays, h, **(predictor_options or {})) if compensate else None
+    pstate = (predictor_state0 or pred.initial_state()) if compensate else None
+    cstate = controller.initial_state() if controller_state0 is None else controller_state0
+    eta_d = controller.params.eta_d
+
+    t = np.arange(K + 1) * h
+    X = np.full((K + 1, 6), np.nan)
+    cmd = np.full((K + 1, 3), np.nan)
+    dlv = np.full((K + 1, 3), np.nan)
+    env = np.full((K + 1, 3), np.nan)
+    what = np.full((K + 1, 3), np.nan)
+    L = max(1, int(n.max()))
+    buf = np.zeros((L + 1, 3))     # buf[l] = u[k - l], l = 0..L (row 0: the current command)
+    if history0 is not None:
+        buf[:L] = np.asarray(history0, dtype=float)[:L]   # rolled by one before first use
+    x = np.concatenate((eta0, nu0))
+    diverged = False
+    for k in range(K + 1):
+        X[k] = x
+        eta, nu = x[:3], x[3:]
+        tk = t[k]
+        env_k = np.asarray(dist(tk, eta, nu), dtype=float)
+        ff = env_k if feedforward else np.zeros(3)
+        if compensate:
+            u, eta_p, nu_p = pred.command(pstate, eta, nu,
+                                          lambda e, v: controller.law(cstate, e, v, ff), load=env_k)
+            what[k] = pred.observe(pstate, nu)
+        else:
+            u = controller.law(cstate, eta, nu, ff)
+        if not np.all(np.isfinite(u)):
+            diverged = True
+            break
+        buf = np.roll(buf, 1, axis=0)
+        buf[0] = u
+        delivered = buf[n, np.arange(3)]
+        cmd[k], dlv[k], env[k] = u, delivered, env_k
+        if k == K:
+            break
+        x = step(x, np.concatenate((delivered, env_k)), h, vp)
+        if compensate:
+            cstate = controller.advance_predicted(cstate, eta_p, nu_p, h)
+            pstate = pred.update(pstate, eta, nu, u, load=env_k)
+        else:
+            cstate = controller.advance(cstate, eta, nu, h)
+        if not np.all(np.isfinite(x)) or max(abs(x[0]), abs(x[1])) > diverge_limit:
+            diverged = True
+            break
+    e = X[:, :3] - eta_d
+    e[:, 2] = ssa(e[:, 2])
+    return {"t": t, "x": X, "e": e, "tau_cmd": cmd, "tau_delivered": dlv, "tau_env": env,
+            "w_hat": what, "diverged": diverged, "controller_state": cstate}
+
+
+def iae(run, t_end=None):
+    """Integral of |e| per DOF [m s, m s, rad s] (trapezoid on the grid, up to ``t_end``)."""
+    t, e = run["t"], run["e"]
+    if t_end is not None:
+        keep = t <= t_end + 1e-9
+        t, e = t[keep], e[keep]
+    a = np.abs(e)
+    return np.sum(0.5 * (a[1:] + a[:-1]) * np.diff(t)[:, None], axis=0)
+
+
+def ideal_bound(run_nodelay, delays, e0=None):
+    """Ideal delayed IAE per DOF: IAE_nodelay + |e0_i| T_i (the no-delay response shifted by T_i:
+    before the first command arrives nothing can act; no causal controller does better)."""
+    e0 = run_nodelay["e"][0] if e0 is None else np.asarray(e0, dtype=float)
+    return iae(run_nodelay) + np.abs(e0) * np.asarray(delays, dtype=float)

@@ -1,0 +1,568 @@
+"""Predictor feedback (Artstein / Smith style) for the DP vessel with per-channel input delays.
+
+The vessel receives, on thrust channel i (surge, sway, yaw), the command issued ``n_i`` communication
+steps earlier (eq. 3 with T_i = n_i h, SPEC section 6): over [t_k, t_k + h) it is driven by
+``u_i[k - n_i]``, and by 0 before t = T_i. A controller that knows its own past commands and a model
+of the vessel can compute the state the vessel will have when the command it issues now arrives,
+
+    P_j(t_k) = x(t_k + T_j)    (predicted from x(t_k), the command history and the model),
+
+and evaluate its law at P_j for channel j. On the nominal model with known inputs this removes the
+delay from the loop: the compensated loop is the delay-free one shifted by T (Artstein 1982,
+Krstic 2009, "Delay compensation for nonlinear, adaptive and PDE systems", ch. 2).
+
+Model used for the prediction (nominal, eq. 1 with eq. 44-45):
+
+    nu_dot  = M^-1 (-D nu + u_delivered + w)       (body frame, linear, exactly ZOH-discretised)
+    psi_dot = r                                    (linear, part of the same exact discretisation)
+    x_dot, y_dot = R(psi) [u, v]                   (nonlinear in psi: integrated by quadrature)
+
+The 4-state z = [psi, u, v, r] is linear time invariant with piecewise-constant input, so its
+samples z_m = z(t_k + m h) are exact: z_m = Phi^m z_0 + sum_{l<m} Phi^(m-1-l) Gamma (U_l + w). The
+stacks of Phi^m and of the block-Toeplitz convolution kernel are precomputed, so one prediction is
+one matrix-vector product over the horizon (the kernel flattened; no Python loop over the horizon). Inside each step, z at the three
+Gauss-Legendre nodes is also exact (Phi(c h), Gamma(c h)); x and y follow from 3-point
+Gauss-Legendre quadrature of R(psi) nu per step. The integrand is analytic within a step (the input is
+constant there), so the rule's error is O(h^7 |f^(6)|) per step: with the fastest mode of
+-M^-1 D at 1.17 1/s that is below 1e-12 m over a 15 s horizon (tests: agreement with vessel.step to
+1e-9 m).
+
+Unknown future inputs. Predicting channel j to t_k + T_j needs the inputs delivered on channel i over
+[t_k, t_k + T_j). Those with m < n_i (m = step index in the horizon) are past commands (history).
+When T_i < T_j, the inputs at m >= n_i are the commands channel i issues at t_k, t_k + h, ...: the
+first is the command issued now, the rest are future. The distinct delays are therefore processed in
+ascending order: the shortest horizon needs no future input at all (exact), each longer horizon uses
+the commands just computed for the shorter-delay channels and holds them over the rest of its
+horizon ("hold the current command"). For T = [15, 10, 12] s this affects yaw (2 s of sway commands)
+and, only through the kinematics, surge (5 s of sway, 3 s of yaw); the resulting prediction error is
+quantified by :func:`prediction_errors` along a closed-loop run (see orchestration/margins.py).
+
+Unmeasured loads. A constant load w that the model does not know (the PID has no feedforward; the
+vessel's ``bias``) makes the steady thrust -w look like an acceleration to a nominal predictor: the
+prediction drifts and the integral action then leaves a steady position offset. The predictor
+therefore carries a constant input-disturbance observer built on the one-step prediction residual of
+nu (which is exactly Gamma_nu (w - w_hat) on the nominal model):
+
+    w_hat[k] = w_hat[k-1] + a * Gamma_nu^-1 (nu[k] - nu_pred[k]),   a = 1 - exp(-h / T_w),
+
+where ``nu_pred[k]`` is the one-step prediction made at t_{k-1} with w_hat[k-1], and T_w is the
+observer time constant [s] (parameter ``observer_time_constant``; 0 means dead-beat, inf switches the
+observer off). On the nominal model the estimation error decays as (1 - a)^k independently of the
+loop. With a mismatched vessel the residual also carries (M - M_true) nu_dot + (D - D_true) nu: the
+observer then acts as a disturbance observer for the lumped mismatch, which vanishes at rest, so the
+steady state is still exact.
+
+Optionally a measured body-frame environment load (held over the horizon) enters the prediction as a
+known input (``use_measured_load``); it is off by default because holding an oscillating load (SF,
+eq. 46, 1e6 N at 1.5 rad/s) over 15 s is far worse than ignoring it, and the observer already takes
+the slowly varying part.
+
+State. Everything the predictor remembers is a :class:`PredictorState` of numpy arrays and plain
+numbers (ring buffer of past commands, its head, observer estimate, one-step prediction), which the
+FMU saves and restores attribute by attribute (``PredictorState.FIELDS``). Every function is pure:
+no input is mutated, updates return new states.
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+
+import numpy as np
+
+from .vessel import D_PAPER, M_PAPER
+
+#: 3-point Gauss-Legendre nodes on [0, 1] and weights (sum 1)
+GAUSS_NODES = np.array([0.5 - math.sqrt(15.0) / 10.0, 0.5, 0.5 + math.sqrt(15.0) / 10.0])
+GAUSS_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 18.0
+
+
+# ---- matrix exponential and zero-order hold ---------------------------------------------------
+def expm(A):
+    """Matrix exponential by scaling and squaring of a degree-18 Taylor polynomial (numpy only).
+
+    ``A`` is scaled by 2^-s so that its 1-norm is at most 1/4; the Taylor remainder is then below
+    (1/4)^19 / 19! ~ 3e-29 relative, far below double rounding, and s squarings undo the scaling.
+    Adequate for the small, well-scaled matrices of this module (tests compare with scipy).
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+
+    Returns
+    -------
+    (n, n) ndarray
+        exp(A).
+    """
+    A = np.array(A, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"expm needs a square matrix, got shape {A.shape}")
+    norm = float(np.max(np.sum(np.abs(A), axis=0))) if A.size else 0.0
+    if not math.isfinite(norm):
+        raise ValueError("expm: matrix has non-finite entries")
+    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    X = A / (2.0 ** s)
+    E = np.eye(A.shape[0])
+    term = np.eye(A.shape[0])
+    for k in range(1, 19):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def zoh(A, B, tau):
+    """Exact zero-order-hold discretisation over ``tau`` [s]: (Phi, Gamma) with
+    Phi = exp(A tau), Gamma = int_0^tau exp(A s) ds B, from the exponential of the augmented matrix
+    [[A, B], [0, 0]] tau (Van Loan 1978)."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = A
+    aug[:n, n:] = B
+    E = expm(aug * tau)
+    return E[:n, :n], E[:n, n:]
+
+
+def delay_steps(delays, h):
+    """Per-channel delays [s] as integer numbers of steps of ``h`` [s].
+
+    Raises
+    ------
+    ValueError
+        If a delay is negative or not an integer multiple of ``h`` (within 1e-9 relative): the
+        predictor is exact on the communication grid only, and refuses rather than rounds.
+    """
+    delays = np.asarray(delays, dtype=float)
+    if delays.shape != (3,):
+        raise ValueError(f"need three delays (surge, sway, yaw), got {delays!r}")
+    if not (h > 0 and math.isfinite(h)):
+        raise ValueError(f"step h must be positive and finite, got {h!r}")
+    if np.any(delays < 0) or not np.all(np.isfinite(delays)):
+        raise ValueError(f"delays must be finite and >= 0, got {delays!r}")
+    n = np.rint(delays / h)
+    if np.any(np.abs(n * h - delays) > 1e-9 * np.maximum(1.0, delays)):
+        raise ValueError(f"delays {delays.tolist()} s are not integer multiples of the step h = {h} s; "
+                         "the predictor needs T_i = n_i h exactly")
+    return n.astype(int)
+
+
+# ---- state ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PredictorState:
+    """Everything the predictor remembers between communication points.
+
+    Attributes
+    ----------
+    history : (L, 3) ndarray
+        Ring buffer of the commands issued at past communication points [N, N, N m],
+        L = max(1, max n_i). Slot ``head`` holds u[k-1], slot ``head - l + 1`` (mod L) holds u[k-l].
+        Zeros initially: the delayed connection's initial value.
+    head : int
+        Ring-buffer index of the most recent command.
+    w_hat : (3,) ndarray
+        Observer estimate of the constant unmeasured body-frame load [N, N, N m].
+    nu_pred : (3,) ndarray
+        One-step prediction of nu at the next communication point, made with ``w_hat`` [m/s, m/s, rad/s].
+    primed : bool
+        False until the first :meth:`Predictor.update` (no residual is available before).
+    """
+
+    history: np.ndarray
+    head: int = 0
+    w_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    nu_pred: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    primed: bool = False
+
+    #: attribute names, for FMU get/setFMUstate
+    FIELDS = ("history", "head", "w_hat", "nu_pred", "primed")
+
+
+# ---- predictor -------------------------------------------------------------------------------------
+class Predictor:
+    """Per-channel state predictor over the input delays, exact ZOH on the nominal model.
+
+    Parameters
+    ----------
+    delays : (3,) array_like
+        Input delays T = [T_x, T_y, T_n] [s]; integer multiples of ``h``.
+    h : float
+        Communication step [s] (the controller's sampling period).
+    M, D : (3, 3) array_like
+        Nominal mass and damping matrices (eq. 44-45).
+    observer_time_constant : float or None
+        Time constant T_w of the input-disturbance observer [s]; 0 dead-beat, ``inf`` or None off.
+    use_measured_load : bool
+        Add the measured body-frame environment load (held) to the predicted input.
+    """
+
+    def __init__(self, delays=(15.0, 10.0, 12.0), h=0.1, M=M_PAPER, D=D_PAPER,
+                 observer_time_constant=10.0, use_measured_load=False):
+        self.h = float(h)
+        self.n = delay_steps(delays, h)
+        self.delays = self.n * self.h
+        self.N = int(self.n.max())
+        self.L = max(1, self.N)
+        T_w = math.inf if observer_time_constant is None else float(observer_time_constant)
+        if not (T_w >= 0) or math.isnan(T_w):
+            raise ValueError(f"observer_time_constant must be >= 0 (inf or None: off), got {T_w!r}")
+        self.observer_time_constant = T_w
+        self.alpha = 1.0 if T_w == 0 else (0.0 if math.isinf(T_w) else -math.expm1(-self.h / T_w))
+        self.use_measured_load = bool(use_measured_load)
+        M = np.asarray(M, dtype=float)
+        D = np.asarray(D, dtype=float)
+        Minv = np.linalg.inv(M)
+        # z = [psi, u, v, r]
+        A = np.zeros((4, 4))
+        A[0, 3] = 1.0
+        A[1:, 1:] = -Minv @ D
+        B = np.zeros((4, 3))
+        B[1:, :] = Minv
+        self.Phi, self.Gamma = zoh(A, B, self.h)
+        self.Gamma_nu_inv = np.linalg.inv(self.Gamma[1:, :])
+        node = [zoh(A, B, c * self.h) for c in GAUSS_NODES]
+        self.Phi_c = np.stack([p for p, _ in node])          # (3, 4, 4)
+        self.Gamma_c = np.stack([g for _, g in node])        # (3, 4, 3)
+        N = self.N
+        # Phi^m, m = 0..N and G[j] = Phi^j Gamma, j = 0..N-1
+        pw = [np.eye(4)]
+        for _ in range(N):
+            pw.append(self.Phi @ pw[-1])
+        self.Phi_pow = np.stack(pw)                          # (N+1, 4, 4)
+        G = np.einsum("jab,bc->jac", self.Phi_pow[:N], self.Gamma) if N else np.zeros((0, 4, 3))
+        # block-Toeplitz kernel: z_m = sum_l K[m, l] U_l, K[m, l] = G[m-1-l] for l < m
+        K = np.zeros((N + 1, N, 4, 3))
+        for m in range(1, N + 1):
+            K[m, :m] = G[m - 1::-1]
+        self.kernel = K
+        self.kernel_w = K.sum(axis=1)                        # (N+1, 4, 3): response to constant w
+        # the same kernel as one ((N+1) 4) x (N 3) matrix: the horizon is one BLAS product
+        self._kernel_mat = np.ascontiguousarray(K.transpose(0, 2, 1, 3).reshape((N + 1) * 4, N * 3))
+        self._Phi_c_T = np.ascontiguousarray(self.Phi_c.transpose(0, 2, 1))
+        self._Gamma_c_T = np.ascontiguousarray(self.Gamma_c.transpose(0, 2, 1))
+        # history lag of the input delivered on channel i at horizon step m (lag > 0: known)
+        m = np.arange(N)[:, None]
+        self.lag = self.n[None, :] - m                       # (N, 3)
+        self.levels = np.unique(self.n)                      # distinct horizons, ascending
+
+    # ---- state handling ----------------------------------------------------------------------
+    def initial_state(self):
+        """Empty history (the delayed connection's initial value 0), observer at 0."""
+        return PredictorState(history=np.zeros((self.L, 3)))
+
+    def _past(self, state, lag):
+        """u[k - lag] per channel, for lag >= 1 (array of lags, same shape as the result rows)."""
+        idx = np.mod(state.head - np.asarray(lag) + 1, self.L)
+        return state.history[idx, np.arange(3)]
+
+    def delivered_now(self, state, u_now):
+        """Input delivered on each channel over [t_k, t_k + h): u_i[k - n_i] (u_now for n_i = 0)."""
+        past = self._past(state, np.maximum(self.n, 1))
+        return np.where(self.n == 0, np.asarray(u_now, dtype=float), past)
+
+    def observe(self, state, nu):
+        """Disturbance estimate at t_k from the measured ``nu`` [m/s, m/s, rad/s] (pure)."""
+        if not state.primed or self.alpha == 0.0:
+            return state.w_hat.copy()
+        residual = np.asarray(nu, dtype=float) - state.nu_pred
+        return state.w_hat + self.alpha * (self.Gamma_nu_inv @ residual)
+
+    def _known_load(self, state, nu, load):
+        w = self.observe(state, nu)
+        if self.use_measured_load and load is not None:
+            w = w + np.asarray(load, dtype=float)
+        return w
+
+    # ---- prediction ----------------------------------------------------------------------------
+    def inputs(self, state, current):
+        """Delivered inputs over the horizon, (N, 3): history where known, else ``current`` held.
+
+        Row m, column i is u_i[k + m - n_i]: from the history when m < n_i, else the command
+        ``current[i]`` issued at t_k, held (exact for m = n_i, the approximation beyond).
+        """
+        U = self._past(state, np.maximum(self.lag, 1))
+        future = self.lag <= 0
+        return np.where(future, np.broadcast_to(np.asarray(current, dtype=float), U.shape), U)
+
+    def trajectory(self, eta, nu, U, w):
+        """Predicted samples over the horizon from (eta, nu) at t_k with delivered inputs ``U``.
+
+        Parameters
+        ----------
+        eta, nu : (3,) array_like
+            Measured pose [m, m, rad] and body velocity [m/s, m/s, rad/s] at t_k.
+        U : (m, 3) ndarray
+            Delivered thrust over [t_k + l h, t_k + (l+1) h), l = 0..m-1, m <= N [N, N, N m].
+        w : (3,) ndarray
+            Constant extra load over the horizon (observer estimate, measured load) [N, N, N m].
+
+        Returns
+        -------
+        eta_p, nu_p : (m+1, 3) ndarrays
+            Predicted pose and velocity at t_k + l h, l = 0..m (row 0 is the measurement).
+        """
+        eta = np.asarray(eta, dtype=float)
+        nu = np.asarray(nu, dtype=float)
+        z0 = np.concatenate(([eta[2]], nu))
+        U = np.asarray(U, dtype=float)
+        w = np.asarray(w, dtype=float)
+        # z_m = Phi^m z0 + sum_{l<m} Phi^(m-1-l) Gamma (U_l + w): = einsum("mlij,lj->mi", kernel, U)
+        # + ..., evaluated as one matrix-vector product with the flattened kernel
+        m = U.shape[0]
+        if m > self.N:
+            raise ValueError(f"horizon {m} steps exceeds the predictor's {self.N}")
+        # the kernel is block Toeplitz: its leading (m+1) x m block is the kernel of horizon m
+        Z = (self.Phi_pow[: m + 1] @ z0
+             + (self._kernel_mat[: (m + 1) * 4, : m * 3] @ U.ravel()).reshape(m + 1, 4)
+             + self.kernel_w[: m + 1] @ w)
+        if m:
+            # exact z at the Gauss nodes of every step, then quadrature of R(psi) [u, v]
+            V = U + w
+            Zc = Z[:-1] @ self._Phi_c_T + V @ self._Gamma_c_T           # (3 nodes, N, 4)
+            psi, u, v = Zc[..., 0].T, Zc[..., 1].T, Zc[..., 2].T        # (N, 3 nodes)
+            c, s = np.cos(psi), np.sin(psi)
+            dx = self.h * ((c * u - s * v) @ GAUSS_WEIGHTS)
+            dy = self.h * ((s * u + c * v) @ GAUSS_WEIGHTS)
+            xy = np.concatenate((eta[None, :2], eta[:2] + np.cumsum(np.stack((dx, dy), axis=1), axis=0)))
+        else:
+            xy = eta[None, :2]
+        eta_p = np.column_stack((xy, Z[:, 0]))
+        return eta_p, Z[:, 1:]
+
+    def predict(self, state, eta, nu, current=None, load=None):
+        """Predicted (eta, nu) at t_k + T_j for each channel j (pure).
+
+        ``current`` (3,) are the commands issued at t_k, held over the rest of every horizon where
+        the inputs are not yet known (default: the last issued command, u[k-1]).
+
+        Returns
+        -------
+        eta_p, nu_p : (3, 3) ndarrays
+            Row j is the state predicted to channel j's delay.
+        """
+        if current is None:
+            current = self._past(state, np.ones(3, dtype=int))
+        U = self.inputs(state, current)
+        eta_p, nu_p = self.trajectory(eta, nu, U, self._known_load(state, nu, load))
+        return eta_p[self.n, :], nu_p[self.n, :]
+
+    def command(self, state, eta, nu, law, load=None):
+        """Compensated command: channel j from ``law`` evaluated at the state predicted to T_j.
+
+        The distinct delays are processed in ascending order (see the module docstring): the
+        shortest needs no unknown input; each longer one uses the commands just computed for the
+        shorter-delay channels, held over the rest of its horizon. ``law`` is evaluated once per
+        distinct delay.
+
+        Parameters
+        ----------
+        state : PredictorState
+        eta, nu : (3,) array_like
+            Measurement at t_k.
+        law : callable
+            ``law(eta_p, nu_p) -> (3,) ndarray``, the controller's command for a given state.
+        load : (3,) array_like, optional
+            Measured body-frame environment load (used only with ``use_measured_load``).
+
+        Returns
+        -------
+        tau : (3,) ndarray
+            Command for the three channels [N, N, N m].
+        eta_p, nu_p : (3, 3) ndarrays
+            Row j: the predicted state channel j's command was computed from.
+        """
+        eta = np.asarray(eta, dtype=float)
+        nu = np.asarray(nu, dtype=float)
+        w = self._known_load(state, nu, load)
+        tau = np.zeros(3)
+        eta_p = np.empty((3, 3))
+        nu_p = np.empty((3, 3))
+        e, v, n_prev = eta, nu, 0
+        for n_level in self.levels:
+            chans = self.n == n_level
+            if n_level > n_prev:
+                # inputs over [n_prev, n_level): history, or the commands of the shorter-delay
+                # channels computed at the lower levels, held (a channel with n_i >= n_level never
+                # needs its current command here: lag = n_i - m > 0 for m < n_level);
+                # the time-invariant model lets the prediction continue from step n_prev
+                U = self.inputs(state, tau)[n_prev:n_level]
+                ep, vp = self.trajectory(e, v, U, w)
+                e, v, n_prev = ep[-1], vp[-1], n_level
+            out = np.asarray(law(e.copy(), v.copy()), dtype=float)
+            tau[chans] = out[chans]
+            eta_p[chans] = e
+            nu_p[chans] = v
+        return tau, eta_p, nu_p
+
+    def update(self, state, eta, nu, u_now, load=None):
+        """Commit the communication point t_k: observer update, one-step prediction, push ``u_now``.
+
+        Parameters
+        ----------
+        state : PredictorState
+        eta, nu : (3,) array_like
+            Measurement at t_k (the same one the command was computed from).
+        u_now : (3,) array_like
+            Command issued at t_k [N, N, N m].
+        load : (3,) array_like, optional
+            Measured environment load at t_k (used only with ``use_measured_load``).
+
+        Returns
+        -------
+        PredictorState
+            The state for t_{k+1}.
+        """
+        nu = np.asarray(nu, dtype=float)
+        u_now = np.asarray(u_now, dtype=float)
+        w_hat = self.observe(state, nu)
+        w = w_hat + (np.asarray(load, dtype=float) if (self.use_measured_load and load is not None) else 0.0)
+        delivered = self.delivered_now(state, u_now)
+        nu_pred = self.Phi[1:, 1:] @ nu + self.Gamma[1:, :] @ (delivered + w)
+        head = (state.head + 1) % self.L
+        history = state.history.copy()
+        history[head] = u_now
+        return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True)
+
+
+def prediction_errors(predictor, t, eta, nu, tau_cmd, stride=10):
+    """Error of the compensated predictions along a recorded closed-loop run (nominal vessel).
+
+    Replays the predictor over a run on the nominal model with a known zero load, re-predicting at
+    every ``stride``-th point with the approximation of :meth:`Predictor.command` (commands issued
+    now held over the rest of the horizon) and comparing with the recorded state at t_k + T_j. What
+    remains is the effect of the unknown-future-command approximation alone.
+
+    Returns
+    -------
+    (3,) ndarray
+        Max |predicted - actual| over the run for channel j's own coordinate
+        (x for surge, y for sway, psi for yaw) [m, m, rad].
+    """
+    state = predictor.initial_state()
+    err = np.zeros(3)
+    K = len(t)
+    for k in range(K):
+        if k % stride == 0:
+            U = predictor.inputs(state, tau_cmd[k])[: predictor.N]
+            ep, _ = predictor.trajectory(eta[k], nu[k], U, np.zeros(3))
+            for j in range(3):
+                kk = k + predictor.n[j]
+                if kk < K:
+                    err[j] = max(err[j], abs(ep[predictor.n[j], j] - eta[kk, j]))
+        state = predictor.update(state, eta[k], nu[k], tau_cmd[k])
+    return err
+
+
+# ---- controller internal states advanced with the predicted states ---------------------------------
+# With compensation, channel j's command is the law evaluated at the state predicted to T_j. The
+# controller's own internal states advance channel by channel with that same predicted state, so
+# that on the nominal model the compensated controller is exactly the delay-free controller acting
+# on the future state (its integral / adaptation sees the error its command acts on). Without
+# compensation all rows equal the measurement and these reduce to pid.integral_step and
+# theta + h bcfaa.theta_dot, operation for operation.
+
+def pid_integral_step(integral, eta_p, params, h):
+    """PID integral over [t_k, t_k + h): component j adds h e_j at the state predicted to T_j.
+
+    Parameters
+    ----------
+    integral : (3,) ndarray
+        int e dt [m s, m s, rad s].
+    eta_p : (3, 3) ndarray
+        Row j: pose predicted to channel j's delay [m, m, rad].
+    params : pid.PIDParams
+    h : float
+        Step [s].
+    """
+    from .pid import error
+
+    e = np.array([error(eta_p[j], params)[j] for j in range(3)])
+    return np.asarray(integral, dtype=float) + h * e
+
+
+def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None):
+    """Adaptive law eq. 30 over [t_k, t_k + h), column j at the state predicted to T_j.
+
+    theta[:, j] <- theta[:, j] + h (-gamma_j xi(P_j) z2_j(P_j)), P_j = (eta_p[j], nu_p[j]).
+
+    Parameters
+    ----------
+    theta : (N, 3) ndarray
+        Fuzzy weights (not mutated).
+    eta_p, nu_p : (3, 3) ndarrays
+        Row j: state predicted to channel j's delay.
+    params : bcfaa.BCFAAParams
+    h : float
+        Step [s].
+    xi : (3, N) ndarray, optional
+        Basis at the three predicted states, when the caller has it.
+    """
+    from .bcfaa import errors
+
+    theta = np.array(theta, dtype=float)
+    for j in range(3):
+        x = np.concatenate((eta_p[j], nu_p[j]))
+        xi_j = params.basis.xi(x) if xi is None else xi[j]
+        z2 = errors(eta_p[j], nu_p[j], params)[2]
+        theta[:, j] = theta[:, j] + h * (-(xi_j * (params.gamma[j] * z2[j])))
+    return theta
+
+
+# ---- FMU plumbing: the predictor state as plain attributes of a slave ------------------------------
+#: attribute names under which an FMU slave keeps the PredictorState (list them in internal_state)
+ATTRS = tuple("_pred_" + f for f in PredictorState.FIELDS)
+
+
+def state_from_attrs(obj):
+    """PredictorState from the attributes ``ATTRS`` of ``obj`` (an FMU slave)."""
+    return PredictorState(*(getattr(obj, a) for a in ATTRS))
+
+
+def state_to_attrs(obj, state):
+    """Store ``state`` in the attributes ``ATTRS`` of ``obj`` (numpy arrays, int, bool: exactly
+    what the FMU base serialises bit-exactly for getFMUstate)."""
+    for a, f in zip(ATTRS, PredictorState.FIELDS):
+        value = getattr(state, f)
+        setattr(obj, a, value.copy() if isinstance(value, np.ndarray) else value)
+
+
+def state_matches(predictor, obj):
+    """True when ``obj`` holds a predictor state of the shape ``predictor`` needs (after a
+    setFMUstate from an instance with other parameters it may not)."""
+    hist = getattr(obj, ATTRS[0], None)
+    return isinstance(hist, np.ndarray) and hist.shape == (predictor.L, 3)
+
+
+def fmu_parameters(slave):
+    """The delay-compensation parameters (identical in both controller FMUs)."""
+    slave.integer_parameter("predictor", 0, "Delay compensation by state prediction over the input "
+                            "delays: 1 on, 0 off (the paper's design)")
+    for dof, T in zip(("x", "y", "n"), (15.0, 10.0, 12.0)):
+        slave.parameter(f"T_{dof}", T, "s", f"Predictor: input delay of the tau_{dof} channel (a multiple "
+                        "of pred_step)")
+    slave.parameter("pred_step", 0.1, "s", "Predictor: communication step it is discretised at (doStep "
+                    "refuses another)")
+    slave.integer_parameter("observer", 1, "Predictor: unmeasured-load observer 1 on, 0 off")
+    slave.parameter("T_w", 10.0, "s", "Predictor: time constant of the unmeasured-load observer")
+    slave.integer_parameter("pred_use_load", 0, "Predictor: 1 adds the measured tau_env input, held, to "
+                            "the predicted load")
+
+
+def fmu_predictor(slave, M, D):
+    """The slave's Predictor from its parameters (None when off), nominal model ``M``, ``D``;
+    resets the predictor state attributes unless they already fit (after setFMUstate they do)."""
+    if not slave.predictor:
+        return None
+    pred = Predictor(delays=[slave.T_x, slave.T_y, slave.T_n], h=slave.pred_step, M=M, D=D,
+                     observer_time_constant=slave.T_w if slave.observer else None,
+                     use_measured_load=bool(slave.pred_use_load))
+    if not state_matches(pred, slave):
+        state_to_attrs(slave, pred.initial_state())
+    return pred
+
+
+def fmu_check_step(slave, h):
+    """Refuse a communication step other than the one the predictor is discretised at."""
+    if abs(h - slave.pred_step) > 1e-9 * slave.pred_step:
+        raise ValueError(f"the predictor is discretised at pred_step = {slave.pred_step} s, "
+                         f"got a communication step of {h} s")
