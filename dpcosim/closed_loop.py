@@ -162,6 +162,7 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     dlv = np.full((K + 1, 3), np.nan)
     env = np.full((K + 1, 3), np.nan)
     what = np.full((K + 1, 3), np.nan)
+    epred = np.full((K + 1, 3, 3), np.nan)
     L = max(1, int(n.max()))
     buf = np.zeros((L + 1, 3))     # buf[l] = u[k - l], l = 0..L (row 0: the current command)
     if history0 is not None:
@@ -178,6 +179,7 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
             u, eta_p, nu_p = pred.command(pstate, eta, nu,
                                           lambda e, v: controller.law(cstate, e, v, ff), load=env_k)
             what[k] = pred.observe(pstate, nu)
+            epred[k] = eta_p
         else:
             u = controller.law(cstate, eta, nu, ff)
         if not np.all(np.isfinite(u)):
@@ -201,7 +203,25 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     e = X[:, :3] - eta_d
     e[:, 2] = ssa(e[:, 2])
     return {"t": t, "x": X, "e": e, "tau_cmd": cmd, "tau_delivered": dlv, "tau_env": env,
-            "w_hat": what, "diverged": diverged, "controller_state": cstate}
+            "w_hat": what, "eta_pred": epred, "delay_steps": n, "diverged": diverged,
+            "controller_state": cstate}
+
+
+def prediction_error(run, t_from=0.0):
+    """Error of the compensated run's own predictions: for channel j, the coordinate j of the pose
+    predicted at t_k to t_k + T_j (x for surge, y for sway, psi for yaw) minus the pose the run
+    reached at t_k + T_j. Returns (max |error| per channel (3,), error history (K+1, 3) NaN-padded).
+    On the nominal vessel without unmeasured load only the future-command approximation remains."""
+    n = run["delay_steps"]
+    X = run["x"]
+    K = len(run["t"])
+    err = np.full((K, 3), np.nan)
+    for j in range(3):
+        if n[j] < K:
+            err[: K - n[j], j] = run["eta_pred"][: K - n[j], j, j] - X[n[j]:, j]
+    err[:, 2] = ssa(err[:, 2])
+    keep = run["t"] >= t_from
+    return np.nanmax(np.abs(err[keep]), axis=0), err
 
 
 def iae(run, t_end=None):
@@ -219,3 +239,40 @@ def ideal_bound(run_nodelay, delays, e0=None):
     before the first command arrives nothing can act; no causal controller does better)."""
     e0 = run_nodelay["e"][0] if e0 is None else np.asarray(e0, dtype=float)
     return iae(run_nodelay) + np.abs(e0) * np.asarray(delays, dtype=float)
+
+
+def ablation(delays=(15.0, 10.0, 12.0), disturbance="svd", gamma=None, mismatch=None, stop_time=600.0,
+             h=0.1, max_substep=0.01, feedforward=True, compensate=True):
+    """Adaptive BCFAA against theta frozen at 0 (gamma = 0), on the nominal and a mismatched vessel.
+
+    Parameters
+    ----------
+    delays, disturbance, stop_time, h, feedforward, compensate
+        As in :func:`simulate` (default: the headline case, T = [15, 10, 12] s compensated, SVD with
+        the measured load fed forward as in eq. 16).
+    gamma : (3,) array_like, optional
+        Adaptation gains of the adaptive runs (default bcfaa.BCFAAParams().gamma).
+    mismatch : dict, optional
+        VesselParams mismatch of the "mismatch" runs (default :data:`MISMATCH_DEMO`).
+    max_substep : float
+        Vessel RK4 substep [s].
+
+    Returns
+    -------
+    list of dict
+        One row per (vessel, adaptation): ``vessel`` ("nominal" / "mismatch"), ``adaptive`` (bool),
+        ``gamma``, ``iae`` (3,) [m s, m s, rad s], ``final`` (3,) error at stop_time, ``diverged``.
+    """
+    gamma = bcfaa.BCFAAParams().gamma if gamma is None else np.asarray(gamma, dtype=float)
+    mismatch = MISMATCH_DEMO if mismatch is None else mismatch
+    rows = []
+    for vessel_name, mm in (("nominal", {}), ("mismatch", mismatch)):
+        vp = VesselParams(max_substep=max_substep, **mm)
+        for adaptive in (False, True):
+            g = gamma if adaptive else np.zeros(3)
+            run = simulate(BCFAAController(bcfaa.BCFAAParams(gamma=g)), disturbance, delays,
+                           compensate=compensate, vessel_params=vp, stop_time=stop_time, h=h,
+                           feedforward=feedforward)
+            rows.append({"vessel": vessel_name, "adaptive": adaptive, "gamma": g, "iae": iae(run),
+                         "final": run["e"][-1], "diverged": run["diverged"]})
+    return rows

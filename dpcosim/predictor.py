@@ -34,8 +34,17 @@ first is the command issued now, the rest are future. The distinct delays are th
 ascending order: the shortest horizon needs no future input at all (exact), each longer horizon uses
 the commands just computed for the shorter-delay channels and holds them over the rest of its
 horizon ("hold the current command"). For T = [15, 10, 12] s this affects yaw (2 s of sway commands)
-and, only through the kinematics, surge (5 s of sway, 3 s of yaw); the resulting prediction error is
-quantified by :func:`prediction_errors` along a closed-loop run (see orchestration/margins.py).
+and, only through the kinematics, surge (5 s of sway, 3 s of yaw). The resulting prediction error is
+measured along closed-loop runs (closed_loop.prediction_error, orchestration/margins.py
+--prediction): small for the PID, but metres in x during the first seconds for BCFAA, whose sway
+command at t = 0 is ~1e8 N and falls fast.
+
+Option ``future="law"`` replaces the hold by the loop's own future: in the compensated loop the
+command channel i issues at t_k + (m - n_i) h is its law at the state predicted to t_k + m h, so over
+m > n_i the prediction is continued step by step with channel i's law evaluated on the predicted
+state itself (the controller's internal state held at its current value). Exact on the nominal model
+up to that held internal state, but a Python loop over the last n_j - n_i steps with one law
+evaluation per step (slower: ~50 extra evaluations per communication point for T = [15, 10, 12] s).
 
 Unmeasured loads. A constant load w that the model does not know (the PID has no feedforward; the
 vessel's ``bias``) makes the steady thrust -w look like an acceleration to a nominal predictor: the
@@ -194,10 +203,16 @@ class Predictor:
         Time constant T_w of the input-disturbance observer [s]; 0 dead-beat, ``inf`` or None off.
     use_measured_load : bool
         Add the measured body-frame environment load (held) to the predicted input.
+    future : {"hold", "law"}
+        Unknown future commands of the shorter-delay channels: the command issued now, held
+        (vectorised), or the channel's law on the predicted state (module docstring).
     """
 
     def __init__(self, delays=(15.0, 10.0, 12.0), h=0.1, M=M_PAPER, D=D_PAPER,
-                 observer_time_constant=10.0, use_measured_load=False):
+                 observer_time_constant=10.0, use_measured_load=False, future="hold"):
+        if future not in ("hold", "law"):
+            raise ValueError(f"future must be 'hold' or 'law', got {future!r}")
+        self.future = future
         self.h = float(h)
         self.n = delay_steps(delays, h)
         self.delays = self.n * self.h
@@ -386,13 +401,31 @@ class Predictor:
                 # needs its current command here: lag = n_i - m > 0 for m < n_level);
                 # the time-invariant model lets the prediction continue from step n_prev
                 U = self.inputs(state, tau)[n_prev:n_level]
-                ep, vp = self.trajectory(e, v, U, w)
-                e, v, n_prev = ep[-1], vp[-1], n_level
+                if self.future == "law" and np.any(self.n < n_level - 1):
+                    e, v = self._closed_loop_segment(e, v, U, w, n_prev, law)
+                else:
+                    ep, vp = self.trajectory(e, v, U, w)
+                    e, v = ep[-1], vp[-1]
+                n_prev = n_level
             out = np.asarray(law(e.copy(), v.copy()), dtype=float)
             tau[chans] = out[chans]
             eta_p[chans] = e
             nu_p[chans] = v
         return tau, eta_p, nu_p
+
+    def _closed_loop_segment(self, eta, nu, U, w, m0, law):
+        """Steps m0.. of the horizon with channel i's input u_i[k + m - n_i], m > n_i, replaced by
+        its law at the predicted state of step m (``future="law"``). Returns the final state."""
+        e, v = np.asarray(eta, dtype=float), np.asarray(nu, dtype=float)
+        for r in range(U.shape[0]):
+            m = m0 + r
+            u = U[r].copy()
+            later = self.n < m                       # channels whose input at m is a future command
+            if np.any(later):
+                u[later] = np.asarray(law(e.copy(), v.copy()), dtype=float)[later]
+            ep, vp = self.trajectory(e, v, u[None, :], w)
+            e, v = ep[-1], vp[-1]
+        return e, v
 
     def update(self, state, eta, nu, u_now, load=None):
         """Commit the communication point t_k: observer update, one-step prediction, push ``u_now``.
@@ -422,35 +455,6 @@ class Predictor:
         history = state.history.copy()
         history[head] = u_now
         return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True)
-
-
-def prediction_errors(predictor, t, eta, nu, tau_cmd, stride=10):
-    """Error of the compensated predictions along a recorded closed-loop run (nominal vessel).
-
-    Replays the predictor over a run on the nominal model with a known zero load, re-predicting at
-    every ``stride``-th point with the approximation of :meth:`Predictor.command` (commands issued
-    now held over the rest of the horizon) and comparing with the recorded state at t_k + T_j. What
-    remains is the effect of the unknown-future-command approximation alone.
-
-    Returns
-    -------
-    (3,) ndarray
-        Max |predicted - actual| over the run for channel j's own coordinate
-        (x for surge, y for sway, psi for yaw) [m, m, rad].
-    """
-    state = predictor.initial_state()
-    err = np.zeros(3)
-    K = len(t)
-    for k in range(K):
-        if k % stride == 0:
-            U = predictor.inputs(state, tau_cmd[k])[: predictor.N]
-            ep, _ = predictor.trajectory(eta[k], nu[k], U, np.zeros(3))
-            for j in range(3):
-                kk = k + predictor.n[j]
-                if kk < K:
-                    err[j] = max(err[j], abs(ep[predictor.n[j], j] - eta[kk, j]))
-        state = predictor.update(state, eta[k], nu[k], tau_cmd[k])
-    return err
 
 
 # ---- controller internal states advanced with the predicted states ---------------------------------
@@ -546,6 +550,8 @@ def fmu_parameters(slave):
     slave.parameter("T_w", 10.0, "s", "Predictor: time constant of the unmeasured-load observer")
     slave.integer_parameter("pred_use_load", 0, "Predictor: 1 adds the measured tau_env input, held, to "
                             "the predicted load")
+    slave.integer_parameter("pred_future", 0, "Predictor: unknown future commands of shorter-delay "
+                            "channels 0 held, 1 from the law on the predicted state")
 
 
 def fmu_predictor(slave, M, D):
@@ -555,7 +561,8 @@ def fmu_predictor(slave, M, D):
         return None
     pred = Predictor(delays=[slave.T_x, slave.T_y, slave.T_n], h=slave.pred_step, M=M, D=D,
                      observer_time_constant=slave.T_w if slave.observer else None,
-                     use_measured_load=bool(slave.pred_use_load))
+                     use_measured_load=bool(slave.pred_use_load),
+                     future="law" if slave.pred_future else "hold")
     if not state_matches(pred, slave):
         state_to_attrs(slave, pred.initial_state())
     return pred

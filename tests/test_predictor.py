@@ -244,12 +244,24 @@ def test_compensated_bcfaa_iae_within_ideal_bound():
 def test_shortest_horizon_prediction_is_exact_along_the_closed_loop():
     """Sway (10 s) needs no future input: its prediction along the compensated run must equal the
     state the run reaches 10 s later (to the 1-substep RK4 error of the run)."""
-    run = run_of("pid_eq43", "calm")
-    pr = P.Predictor(T_PAPER, 0.1, observer_time_constant=None)
-    x = run["x"]
-    err = P.prediction_errors(pr, run["t"], x[:, :3], x[:, 3:], run["tau_cmd"], stride=50)
-    print("max prediction error along the run (x, y, psi):", err)
-    assert err[1] < 1e-5
+    for ctrl in ("pid_eq43", "bcfaa"):
+        err, _ = cl.prediction_error(run_of(ctrl, "calm"))
+        print(f"{ctrl}: max prediction error along the run (x at +15 s, y at +10 s, psi at +12 s):", err)
+        assert err[1] < 1e-5
+
+
+def test_future_commands_from_the_law_make_the_prediction_exact():
+    """future="law": the shorter-delay channels' future commands are their law on the predicted
+    state, which is what the compensated loop will issue: on the nominal model with the PID (whose
+    integral, held over the horizon, moves by KI e h per step only) the predictions become exact."""
+    run = cl.simulate(cl.PIDController.paper("delay"), "none", T_PAPER, compensate=True, stop_time=60.0,
+                      vessel_params=vessel.VesselParams(max_substep=0.05),
+                      predictor_options=dict(future="law"))
+    err, _ = cl.prediction_error(run)
+    hold, _ = cl.prediction_error(run_of("pid_eq43", "calm"))
+    print("future='law' prediction error:", err, " hold:", hold)
+    assert err[0] < 1e-5 and err[1] < 1e-9 and err[2] < 1e-7
+    assert hold[0] > 100 * err[0]
 
 
 # ---- the controller FMUs with the predictor on -----------------------------------------------------
