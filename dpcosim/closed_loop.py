@@ -251,7 +251,15 @@ def ablation(delays=(15.0, 10.0, 12.0), disturbance="svd", gamma=None, mismatch=
         As in :func:`simulate` (default: the headline case, T = [15, 10, 12] s compensated, SVD with
         the measured load fed forward as in eq. 16).
     gamma : (3,) array_like, optional
-        Adaptation gains of the adaptive runs (default bcfaa.BCFAAParams().gamma).
+        Adaptation gains of the adaptive runs (default bcfaa.BCFAAParams().gamma = [1e9, 1e9, 1e11]).
+        What that default means: near a state x, eq. 30 makes the fuzzy term xi^T theta an integral
+        of z2 with gain gamma_i |xi(x)|^2 (|xi(0)|^2 = 4.39e-3 for 5 sets on 6 inputs), so the
+        default is gamma_i = K2_i / (|xi(0)|^2 T_I) with the same integral time T_I = 22.8 s on every
+        channel -- slow against the z2 loop (M_ii / K2_i ~ 1 s), comparable to the z1 loop
+        (1 / K1 = 10, 5, 3.3 s). A sweep of a common factor (x0.1 ... x10) on the pure model, with
+        MISMATCH_DEMO, SVD or SF, with and without the delay, finds no uniformly better factor:
+        the x and y IAE are lowest at x1 - x3, the yaw IAE at x0.3 - x0.5; x3 and above degrade
+        sway and yaw markedly (x10: yaw IAE x3). The default is kept.
     mismatch : dict, optional
         VesselParams mismatch of the "mismatch" runs (default :data:`MISMATCH_DEMO`).
     max_substep : float
