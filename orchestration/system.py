@@ -15,8 +15,9 @@ scalar or element-wise lists, each element with its own delay in seconds) and it
     to = ["vessel.tau_x", "vessel.tau_y", "vessel.tau_n"]
     delay = [15.0, 10.0, 12.0]         # s, per element; optional (absent = direct)
 
-``extends = "base/bcfaa.toml"`` (relative to the file) reads a base system first and merges this
-file over it table by table, so a variant states only what differs (e.g. one connection's delay).
+``extends = "base/bcfaa.toml"`` (relative to the file; or a list, merged in order) reads base
+systems first and merges this file over them table by table, so a variant states only what
+differs (e.g. one connection's delay).
 Files in ``systems/`` (not its subfolders) form the catalogue.
 
 Everything is checked here, once, with the FMUs' model descriptions: errors name the file, the
@@ -124,15 +125,18 @@ def _read(path, chain=()):
         raise SystemFileError(f"{path}: not valid TOML: {exc}") from None
     except OSError as exc:
         raise SystemFileError(f"{path}: cannot read: {exc.strerror}") from None
-    base = data.pop("extends", None)
-    if base is None:
-        return data
-    if not isinstance(base, str):
-        raise SystemFileError(f"{path}: field 'extends' must be a path string, got {base!r}")
-    base_path = (path.parent / base).resolve()
-    if not base_path.exists():
-        raise SystemFileError(f"{path}: extends {base!r}: no such file {base_path}")
-    return _merge(_read(base_path, chain + (path,)), data)
+    bases = data.pop("extends", [])
+    if isinstance(bases, str):
+        bases = [bases]
+    if not isinstance(bases, list) or not all(isinstance(b, str) for b in bases):
+        raise SystemFileError(f"{path}: field 'extends' must be a path or a list of paths, got {bases!r}")
+    merged = {}
+    for base in bases:                       # later bases override earlier ones, this file all
+        base_path = (path.parent / base).resolve()
+        if not base_path.exists():
+            raise SystemFileError(f"{path}: extends {base!r}: no such file {base_path}")
+        merged = _merge(merged, _read(base_path, chain + (path,)))
+    return _merge(merged, data)
 
 
 def load(name_or_path):

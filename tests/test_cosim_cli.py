@@ -168,8 +168,8 @@ print("alive")
 
 
 def test_divergence_exits_3_and_keeps_the_results(tmp_path):
-    """bcfaa_svd (the paper's design, uncompensated, under T = [15, 10, 12] s) runs away."""
-    proc = cosim("--system", "bcfaa_svd", "--no-plot", "--out", tmp_path)
+    """bcfaa_svd_uncompensated (the paper's design under T = [15, 10, 12] s) runs away."""
+    proc = cosim("--system", "bcfaa_svd_uncompensated", "--no-plot", "--out", tmp_path)
     line = assert_one_line_error(proc, 3, "diverged", str(tmp_path))
     t_fail = float(re.search(r"diverged at t = ([0-9.eE+-]+) s", line).group(1))
     assert 15.0 < t_fail < 600.0
@@ -273,8 +273,12 @@ def test_gauss_seidel_is_accepted(tmp_path):
 
 
 def test_step_size_override(tmp_path):
+    # the compensated controller's predictor is discretised at its own pred_step: set it alike
+    refused = cosim("--system", "pid_svd", "--stop-time", "20", "--step-size", "0.05", "--no-plot",
+                    "--out", tmp_path / "refused")
+    assert_one_line_error(refused, 1, "pred_step")
     proc = cosim("--system", "pid_svd", "--stop-time", "20", "--step-size", "0.05", "--no-plot",
-                 "--out", tmp_path)
+                 "--out", tmp_path, "--set", "controller.pred_step=0.05")
     assert proc.returncode == 0, proc.stderr
     res = read_csv(tmp_path / "results.csv")
     assert len(res) == 401

@@ -131,14 +131,20 @@ def test_delayed_thrust_is_the_command_shifted_exactly(run, system, algorithm):
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-@pytest.mark.parametrize("system", ["pid_svd", "bcfaa_svd", "pid_svd_nodelay", "bcfaa_svd_nodelay"])
+@pytest.mark.parametrize("system", ["pid_svd_uncompensated", "bcfaa_svd_uncompensated", "pid_svd",
+                                    "pid_svd_nodelay", "bcfaa_svd_nodelay"])
 def test_vessel_integrates_the_recorded_input_over_the_step(run, system, algorithm):
     """x_{k+1} = vessel.step(x_k, [delivered tau_k, environment load_k], h): the value the vessel
-    receives over [t_k, t_k + h) is the one recorded in row k (both orderings: the vessel steps first)."""
+    receives over [t_k, t_k + h) is the one recorded in row k (both orderings: the vessel steps first).
+    The vessel parameters are the system file's (the delayed systems run a mismatched vessel)."""
     res = run(system, algorithm, 32.0)
     x = cols(res, "vessel", ("x", "y", "psi", "u", "v", "r"))
     u = np.column_stack([cols(res, "vessel", THRUST), cols(res, "environment", ENV)])
-    params = vessel.VesselParams()
+    st = system_mod.load(system).components["vessel"].start
+    params = vessel.VesselParams(
+        mass_scale=st.get("mass_scale", 1.0), damping_scale=st.get("damping_scale", 1.0),
+        d_quad=np.array([st.get(f"d_quad_{c}", 0.0) for c in "xyn"]),
+        bias=np.array([st.get(f"bias_{c}", 0.0) for c in "xyn"]))
     pred = np.array([vessel.step(x[k], u[k], H, params) for k in range(len(res) - 1)])
     np.testing.assert_allclose(x[1:], pred, rtol=1e-12, atol=1e-12)
 
@@ -147,7 +153,7 @@ def test_vessel_integrates_the_recorded_input_over_the_step(run, system, algorit
 def test_delayed_pid_output_is_the_law_at_the_current_measurement(run, algorithm):
     """The delay is on the thrust, not the measurement: the command of row k uses the state of row k
     (with the eq. 43 gains of the delayed systems)."""
-    res = run("pid_svd", algorithm, 32.0)
+    res = run("pid_svd_uncompensated", algorithm, 32.0)
     params = pid.PIDParams(KP=pid.GAINS_DELAY["KP"], KI=pid.GAINS_DELAY["KI"], KD=pid.GAINS_DELAY["KD"])
     ref = pid_reference(res, params, H, algorithm == "gauss-seidel")
     assert_close_per_channel(cols(res, "controller", THRUST), ref)

@@ -1,0 +1,303 @@
+"""Generate docs/reproduction.md: ``python orchestration/report.py [--out docs] [--stop-time S]``.
+
+Runs every catalogue system through the co-simulation (FMUs, our FMPy master), the BCFAA
+adaptation ablation (also as co-simulations), the delay-margin analysis of dpcosim.delay_analysis,
+and writes the paper's claims next to what we measure, a metrics table of every run, comparison
+figures (docs/figures/) and the margins. Nothing in the report is typed by hand: rerun this
+command after any change. It takes a few minutes.
+"""
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from dpcosim.vessel import DELAY_PAPER, ETA0_PAPER  # noqa: E402
+from orchestration import margins as margins_mod  # noqa: E402
+from orchestration import system as system_mod  # noqa: E402
+from orchestration.plots import plot_runs  # noqa: E402
+from orchestration.run import ROOT, run_system  # noqa: E402
+
+DOFS = ("x", "y", "psi")
+E0 = np.abs(ETA0_PAPER)                       # |e0| = |eta0 - eta_d|, eta_d = 0 [m, m, rad]
+NOMINAL_VESSEL = {"vessel.mass_scale": 1.0, "vessel.damping_scale": 1.0, "vessel.d_quad_x": 0.0,
+                  "vessel.d_quad_y": 0.0, "vessel.d_quad_n": 0.0, "vessel.bias_x": 0.0,
+                  "vessel.bias_y": 0.0, "vessel.bias_n": 0.0}
+FROZEN = {"controller.gamma_x": 0.0, "controller.gamma_y": 0.0, "controller.gamma_n": 0.0}
+SETTLED = {"x": 0.5, "y": 0.5, "psi": math.radians(1.0)}   # final |e| < 0.5 m, < 1 deg
+
+
+class Runner:
+    """Runs systems once each (by label), keeping results for tables and figures."""
+
+    def __init__(self, out, stop_time=None):
+        self.out, self.stop_time, self.runs = Path(out), stop_time, {}
+
+    def __call__(self, label, system, start=None):
+        if label not in self.runs:
+            t = time.perf_counter()
+            r = run_system(system, out=self.out / label, stop_time=self.stop_time, start=start or {},
+                           plot=False, raise_errors=False)
+            status = "ok" if r.ok else f"{type(r.error).__name__}: {r.error}"
+            print(f"  {label:<34} {time.perf_counter() - t:6.1f} s  {status}", file=sys.stderr)
+            self.runs[label] = r
+        return self.runs[label]
+
+
+def iae(r):
+    return np.array([r.metrics[d]["IAE"] for d in DOFS]) if r.metrics else np.full(3, math.nan)
+
+
+def final(r):
+    return np.array([r.metrics[d]["final"] for d in DOFS]) if r.metrics else np.full(3, math.nan)
+
+
+def settled(r):
+    return r.ok and all(r.metrics[d]["final"] < SETTLED[d] for d in DOFS)
+
+
+def fmt_status(r):
+    if r.ok:
+        return "ok"
+    return f"diverged at {r.results['time'][-1]:.1f} s" if type(r.error).__name__ == "DivergenceError" \
+        else type(r.error).__name__
+
+
+def metrics_table(runner):
+    lines = ["| run | status | IAE x [m s] | IAE y [m s] | IAE psi [deg s] | max x [m] | max y [m] "
+             "| max psi [deg] | final x [m] | final y [m] | final psi [deg] | settle x, y, psi [s] "
+             "| wear X [N] | wear Y [N] | wear N [N m] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, r in runner.runs.items():
+        if not r.metrics:
+            lines.append(f"| {label} | {fmt_status(r)} |" + " |" * 13)
+            continue
+        m = r.metrics
+        deg = math.degrees
+        st = ", ".join("-" if math.isnan(m[d]["settling_time"]) else f"{m[d]['settling_time']:.0f}" for d in DOFS)
+        lines.append(
+            f"| {label} | {fmt_status(r)} | {m['x']['IAE']:.1f} | {m['y']['IAE']:.1f} | {deg(m['psi']['IAE']):.1f} "
+            f"| {m['x']['max_excursion']:.3g} | {m['y']['max_excursion']:.3g} | {deg(m['psi']['max_excursion']):.3g} "
+            f"| {m['x']['final']:.2g} | {m['y']['final']:.2g} | {deg(m['psi']['final']):.2g} | {st} "
+            f"| {m['tau_x']['wear']:.3g} | {m['tau_y']['wear']:.3g} | {m['tau_n']['wear']:.3g} |")
+    return "\n".join(lines)
+
+
+def bound_rows(runner, pairs):
+    """IAE of delayed runs against the ideal bound IAE_nodelay + |e0| T, per DOF."""
+    lines = ["| delayed run | ideal reference (no delay, same vessel) | IAE / (IAE_nodelay + abs(e0) T): x | y | psi "
+             "| within 1.15? |", "|---|---|---|---|---|---|"]
+    verdicts = []
+    for delayed, ref in pairs:
+        rd, rr = runner.runs[delayed], runner.runs[ref]
+        ratio = iae(rd) / (iae(rr) + E0 * DELAY_PAPER)
+        ok = bool(rd.ok and np.all(ratio <= 1.15))
+        verdicts.append((delayed, ratio, ok))
+        lines.append(f"| {delayed} | {ref} | {ratio[0]:.3f} | {ratio[1]:.3f} | {ratio[2]:.3f} | "
+                     f"{'yes' if ok else 'no'} |")
+    return "\n".join(lines), verdicts
+
+
+def figures(runner, out_docs):
+    groups = {
+        "nodelay_svd": (["bcfaa_svd_nodelay", "pid_svd_nodelay"], "no delay, SVD (cf. Figs. 2-4)"),
+        "nodelay_sf": (["bcfaa_sf_nodelay", "pid_sf_nodelay"], "no delay, SF (cf. Figs. 8-10)"),
+        "delay_svd": (["bcfaa_svd", "pid_svd"], "T = [15,10,12] s compensated, SVD (cf. Figs. 5-7)"),
+        "delay_sf": (["bcfaa_sf", "pid_sf"], "T = [15,10,12] s compensated, SF (cf. Figs. 11-13)"),
+        "uncompensated_svd": (["bcfaa_svd_uncompensated", "pid_svd_uncompensated"],
+                              "the paper's designs under the true delay, SVD"),
+        "ideal_svd": (["bcfaa_svd", "bcfaa_svd_nodelay_mismatch"], "BCFAA delayed vs its no-delay ideal, SVD"),
+    }
+    written = {}
+    for key, (labels, title) in groups.items():
+        runs = [(lab, runner.runs[lab].results, (0.0, 0.0, 0.0)) for lab in labels
+                if lab in runner.runs and len(runner.runs[lab].results) > 1]
+        files = plot_runs(runs, out_docs / "figures" / key, title=f"({title})")
+        written[key] = (title, [f.relative_to(out_docs) for f in files])
+    return written
+
+
+def claims(runner, verdicts):
+    r = runner.runs
+    rows = ["| paper's claim | what we measure | holds? |", "|---|---|---|"]
+
+    def better(a, b, dofs=("x", "y")):
+        return all(iae(r[a])[DOFS.index(d)] < iae(r[b])[DOFS.index(d)] for d in dofs)
+
+    for dist, fig in (("svd", "Figs. 2-4"), ("sf", "Figs. 8-10")):
+        a, b = f"bcfaa_{dist}_nodelay", f"pid_{dist}_nodelay"
+        ia, ib = iae(r[a]), iae(r[b])
+        rows.append(f"| Without delay, {dist.upper()} ({fig}): BCFAA positions more accurately and faster than PID "
+                    f"| IAE x, y: BCFAA {ia[0]:.1f}, {ia[1]:.1f} m s; PID {ib[0]:.1f}, {ib[1]:.1f} m s "
+                    f"| {'yes' if better(a, b) else 'no'} |")
+    unc = [n for n in r if n.endswith("_uncompensated")]
+    div = [n for n in unc if not r[n].ok]
+    rows.append(f"| With the delay T = [15, 10, 12] s, both designs keep the ship in position (Figs. 5-7, 11-13) "
+                f"| With a true input delay, {len(div)} of {len(unc)} uncompensated runs diverge "
+                f"({', '.join(f'{n}: {fmt_status(r[n])}' for n in unc)}); the delay margins below explain why "
+                f"| no |")
+    comp = ["bcfaa_svd", "bcfaa_sf", "pid_svd", "pid_sf"]
+    rows.append("| (ours) With predictor compensation, the delayed systems settle: final abs(e) < 0.5 m, < 1 deg "
+                "| " + "; ".join(f"{n}: {', '.join(f'{v:.2g}' for v in final(r[n])[:2])} m, "
+                                  f"{math.degrees(final(r[n])[2]):.2g} deg" for n in comp)
+                + f" | {'yes' if all(settled(r[n]) for n in comp) else 'no'} |")
+    for dist, fig in (("svd", "Figs. 5-7"), ("sf", "Figs. 11-13")):
+        a, b = f"bcfaa_{dist}", f"pid_{dist}"
+        ia, ib = iae(r[a]), iae(r[b])
+        rows.append(f"| With delay, {dist.upper()} ({fig}): PID has larger errors than BCFAA (here: both compensated) "
+                    f"| IAE x, y: BCFAA {ia[0]:.1f}, {ia[1]:.1f} m s; PID {ib[0]:.1f}, {ib[1]:.1f} m s "
+                    f"| {'yes' if better(a, b) else 'no'} |")
+    wa = [r["bcfaa_svd"].metrics[c]["wear"] for c in ("tau_x", "tau_y", "tau_n")]
+    wb = [r["pid_svd"].metrics[c]["wear"] for c in ("tau_x", "tau_y", "tau_n")]
+    rows.append("| PID forces oscillate and wear the actuators; BCFAA is smoother (Figs. 4, 7) "
+                f"| wear = total variation of the delivered thrust, SVD delayed: BCFAA {wa[0]:.3g} N, {wa[1]:.3g} N, "
+                f"{wa[2]:.3g} N m; PID {wb[0]:.3g} N, {wb[1]:.3g} N, {wb[2]:.3g} N m "
+                f"| {'yes' if all(x < y for x, y in zip(wa, wb)) else 'no'} |")
+    for delayed, ratio, ok in verdicts:
+        rows.append(f"| (ours) Compensated BCFAA within 1.15 x of the ideal IAE_nodelay + abs(e0) T ({delayed}) "
+                    f"| ratios x, y, psi: {ratio[0]:.3f}, {ratio[1]:.3f}, {ratio[2]:.3f} | {'yes' if ok else 'no'} |")
+    return "\n".join(rows)
+
+
+def ablation(runner):
+    cases = [("delay, compensated", "nominal", "bcfaa_svd", NOMINAL_VESSEL),
+             ("delay, compensated", "mismatch", "bcfaa_svd", {}),
+             ("no delay", "nominal", "bcfaa_svd_nodelay", {}),
+             ("no delay", "mismatch", "bcfaa_svd_nodelay_mismatch", {})]
+    lines = ["| case | vessel | theta | IAE x [m s] | IAE y [m s] | IAE psi [deg s] | final x [m] | final y [m] "
+             "| final psi [deg] |", "|---|---|---|---|---|---|---|---|---|"]
+    for case, vessel, system, start in cases:
+        for theta, extra in (("frozen at 0", FROZEN), ("adaptive", {})):
+            label = f"{system}{'_nominal' if start else ''}{'_frozen' if extra else ''}"
+            res = runner(label, system, {**start, **extra})
+            i, f = iae(res), final(res)
+            lines.append(f"| {case} | {vessel} | {theta} | {i[0]:.2f} | {i[1]:.2f} | {math.degrees(i[2]):.2f} "
+                         f"| {f[0]:.2g} | {f[1]:.2g} | {math.degrees(f[2]):.2g} |")
+    return "\n".join(lines)
+
+
+TRANSFORMATION = """\
+The paper writes the delayed plant (eq. 3) `M nu_dot(t) + D nu(t) = tau(t - T) + ...` and, in eq. 4-6,
+replaces it by `M nu_dot(t - T) + D nu(t - T) = tau(t) + ...`, arguing with eq. 5 that
+`d nu(t - T)/dt = nu_dot(t)`. This is the same equation evaluated at a shifted time: substituting
+`s = t - T` turns one into the other. It changes the clock, not the system. The controller of eq. 7-16
+is then written in terms of `eta(t - T)` and `nu(t - T)`, as if the control computed now acted on the
+state of T seconds ago -- but physically the command computed at t reaches the hull at t + T, whatever
+we call the time axis. Read literally (feeding back the delayed state) it adds a second delay; read as
+"design for the undelayed plant", it is the no-delay design, which with a true 15 / 10 / 12 s delay
+is unstable: its delay margins are about 1 s (table below). The Lyapunov argument of eq. 10-31 never
+involves T, so it cannot establish stability under the delay.
+
+What does remove the delay from the loop is prediction: compute the command from the state the vessel
+will have when the command arrives. The controller FMUs do this with `predictor = 1`
+(dpcosim/predictor.py): from the measurement at t, the nominal model (eq. 44-45, discretised exactly
+with zero-order hold) and the controller's own command history over the last T_i seconds, they predict
+the state at t + T_i per channel and evaluate the law there (Smith / Artstein predictor feedback). A
+constant-disturbance observer keeps the prediction unbiased under unmeasured loads. The best any causal
+controller can do is the no-delay response shifted by T: hence the ideal bound IAE_nodelay + |e0| T.
+"""
+
+
+def write_report(out_docs, runner, margins_md, verdict_md, verdicts, figs, ablation_md, wall):
+    r = runner.runs
+    sysinfo = []
+    for label, res in r.items():
+        s = res.system
+        sysinfo.append(f"| {label} | {s.description} | {s.notes.get('delta', '')} |")
+    fig_md = []
+    for key, (title, files) in figs.items():
+        fig_md.append(f"### {title}\n")
+        fig_md.append(" ".join(f"![{key} {f.stem}]({f.as_posix()})" for f in files) + "\n")
+    text = f"""# Reproduction report: Xia, Xue & Jiao (2017), with a true input delay
+
+Generated by `python orchestration/report.py` ({len(r)} co-simulations of the FMUs through the FMPy
+master, {runner.stop_time or 'each system''s'} s simulated each, {wall:.0f} s wall time). Do not edit by hand.
+
+## The paper's claims next to what we measure
+
+{claims(runner, verdicts)}
+
+## What the paper's delay transformation does and does not do
+
+{TRANSFORMATION}
+## Delay margins of the paper's designs
+
+Computed by `python orchestration/margins.py --confirm` (dpcosim/delay_analysis.py). SPEC section 5
+gave "about 1.3 s" for the backstepping law in surge and sway and "about 7 s" for the PID of eq. 43
+in surge; our figures are in the table.
+
+{margins_md}
+
+## Compensated BCFAA against the ideal bound
+
+The no-delay response shifted by the delay is the best a causal controller can do; its IAE is
+IAE_nodelay + |e0_i| T_i with |e0| = (10 m, 5 m, 10 deg) and T = (15, 10, 12) s. The headline
+systems run a vessel that differs from the controllers' nominal model (systems/base/mismatch.toml);
+their ideal references are the no-delay runs of the same vessel. The nominal-vessel rows show the
+predictor with a perfect model.
+
+{verdict_md}
+
+Where the ratio exceeds 1.15, the predictor's nominal model is wrong for the mismatched vessel (the
+prediction over 10-15 s accumulates the model error) and the observer, which estimates a constant
+load, cannot follow a velocity-dependent one. We report this as it is.
+
+## Adaptation ablation (BCFAA, SVD): theta adaptive against theta frozen at 0
+
+Co-simulations with `controller.gamma_* = 0` (frozen) and the default Gamma = (1e9, 1e9, 1e11)
+(dpcosim/bcfaa.py: an integral time of about 23 s on every channel).
+
+{ablation_md}
+
+## Every run
+
+{metrics_table(runner)}
+
+| run | system | vessel (Delta) |
+|---|---|---|
+{chr(10).join(sysinfo)}
+
+## Figures
+
+{chr(10).join(fig_md)}
+"""
+    (out_docs / "reproduction.md").write_text(text)
+    return out_docs / "reproduction.md"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(ROOT / "docs"), help="folder of reproduction.md and figures/")
+    p.add_argument("--results", default=str(ROOT / "results" / "report"), help="folder of the runs")
+    p.add_argument("--stop-time", type=float, help="override every system's stop time [s] (smoke runs)")
+    args = p.parse_args(argv)
+    t0 = time.perf_counter()
+    out_docs = Path(args.out)
+    out_docs.mkdir(parents=True, exist_ok=True)
+    runner = Runner(args.results, args.stop_time)
+    print("co-simulations:", file=sys.stderr)
+    for name in system_mod.catalogue_names():
+        runner(name, name)
+    runner("bcfaa_svd_nominal", "bcfaa_svd", NOMINAL_VESSEL)
+    runner("bcfaa_sf_nominal", "bcfaa_sf", NOMINAL_VESSEL)
+    pairs = [("bcfaa_svd", "bcfaa_svd_nodelay_mismatch"), ("bcfaa_sf", "bcfaa_sf_nodelay_mismatch"),
+             ("bcfaa_svd_nominal", "bcfaa_svd_nodelay"), ("bcfaa_sf_nominal", "bcfaa_sf_nodelay")]
+    verdict_md, verdicts = bound_rows(runner, pairs)
+    ablation_md = ablation(runner)
+    print("delay margins ...", file=sys.stderr)
+    margins_md = margins_mod.margins_markdown(margins_mod.compute(confirm=True))
+    figs = figures(runner, out_docs)
+    path = write_report(out_docs, runner, margins_md, verdict_md, verdicts, figs, ablation_md,
+                        time.perf_counter() - t0)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
