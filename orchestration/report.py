@@ -64,7 +64,9 @@ def settled(r):
 
 def fmt_status(r):
     if r.ok:
-        return "ok"
+        m = r.metrics
+        return (f"ok (max abs(e): {m['x']['max_excursion']:.3g} m, {m['y']['max_excursion']:.3g} m, "
+                f"{math.degrees(m['psi']['max_excursion']):.3g} deg)")
     return f"diverged at {r.results['time'][-1]:.1f} s" if type(r.error).__name__ == "DivergenceError" \
         else type(r.error).__name__
 
@@ -82,7 +84,7 @@ def metrics_table(runner):
         deg = math.degrees
         st = ", ".join("-" if math.isnan(m[d]["settling_time"]) else f"{m[d]['settling_time']:.0f}" for d in DOFS)
         lines.append(
-            f"| {label} | {fmt_status(r)} | {m['x']['IAE']:.1f} | {m['y']['IAE']:.1f} | {deg(m['psi']['IAE']):.1f} "
+            f"| {label} | {'ok' if r.ok else fmt_status(r)} | {m['x']['IAE']:.1f} | {m['y']['IAE']:.1f} | {deg(m['psi']['IAE']):.1f} "
             f"| {m['x']['max_excursion']:.3g} | {m['y']['max_excursion']:.3g} | {deg(m['psi']['max_excursion']):.3g} "
             f"| {m['x']['final']:.2g} | {m['y']['final']:.2g} | {deg(m['psi']['final']):.2g} | {st} "
             f"| {m['tau_x']['wear']:.3g} | {m['tau_y']['wear']:.3g} | {m['tau_n']['wear']:.3g} |")
@@ -139,7 +141,8 @@ def claims(runner, verdicts):
     unc = [n for n in r if n.endswith("_uncompensated")]
     div = [n for n in unc if not r[n].ok]
     rows.append(f"| With the delay T = [15, 10, 12] s, both designs keep the ship in position (Figs. 5-7, 11-13) "
-                f"| With a true input delay, {len(div)} of {len(unc)} uncompensated runs diverge "
+                f"| With a true input delay (paper's nominal vessel), {len(div)} of {len(unc)} uncompensated runs "
+                f"diverge within the run "
                 f"({', '.join(f'{n}: {fmt_status(r[n])}' for n in unc)}); the delay margins below explain why "
                 f"| no |")
     comp = ["bcfaa_svd", "bcfaa_sf", "pid_svd", "pid_sf"]
