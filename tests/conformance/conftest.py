@@ -14,7 +14,6 @@ every test, so that the suite leaves the other tests' imports alone.
 """
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,15 +41,9 @@ def _restore_sys_path():
 
 
 @pytest.fixture(scope="session")
-def built():
-    """{name: Path of the .fmu}, up to date with the sources."""
-    from orchestration.build import ensure_fmus
-
-    out = Path(os.environ.get("DPCOSIM_FMU_DIR", ROOT / "build" / "fmus"))
-    paths = ensure_fmus(out=out, quiet=True)
-    for name, path in paths.items():
-        assert path.is_file(), f"{name}: {path} was not built"
-    return paths
+def built(fmus):
+    """{name: Path of the .fmu}, up to date with the sources (the ``fmus`` fixture of tests/conftest.py)."""
+    return fmus
 
 
 @pytest.fixture(scope="session")
