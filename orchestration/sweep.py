@@ -39,6 +39,7 @@ import hashlib
 import io
 import itertools
 import json
+import logging
 import math
 import os
 import socket
@@ -413,7 +414,9 @@ def _client(workers=None, scheduler=None):
     if scheduler:
         return Client(scheduler), None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    # silence_logs: worker warnings at shutdown (heartbeats to a closing scheduler) are noise; errors show
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
@@ -529,9 +532,19 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
         writer.close()
         writer.rewrite([finished[r] for r in ids if r in finished])
         if own:
-            own[0].close()
-            if own[1] is not None:
-                own[1].close()
+            # Workers may still send a heartbeat while the cluster closes; its "Stream is closed"
+            # traceback says nothing about the sweep, so the shutdown is kept quiet.
+            quiet = [logging.getLogger(n) for n in ("distributed", "tornado")]
+            levels = [q.level for q in quiet]
+            for q in quiet:
+                q.setLevel(logging.CRITICAL)
+            try:
+                own[0].close()
+                if own[1] is not None:
+                    own[1].close()
+            finally:
+                for q, level in zip(quiet, levels):
+                    q.setLevel(level)
     planned = dict(zip(ids, runs))
     rows = [_parsed(finished[r]) for r in ids if r in finished]
     for r in rows:
