@@ -18,6 +18,7 @@ over the input delay when delay compensation is on.
 """
 
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -54,10 +55,49 @@ class BCFAAParams:
     D: np.ndarray = field(default_factory=lambda: D_PAPER.copy())
     basis: FuzzyBasis = field(default_factory=FuzzyBasis)
 
+    def __post_init__(self):
+        # the small algebra of the law on Python floats (numpy's per-call cost dominates on 3-vectors)
+        f = lambda a: tuple(np.asarray(a, dtype=float).tolist())
+        object.__setattr__(self, "_scalars", (f(self.K1), f(self.K2), f(self.eta_d),
+                                              tuple(f(r) for r in np.asarray(self.M, dtype=float)),
+                                              tuple(f(r) for r in np.asarray(self.D, dtype=float))))
+
 
 def initial_theta(params):
-    """theta(0) = 0 (section 4), shape (N, 3)."""
-    return np.zeros((params.basis.size, 3))
+    """theta(0) = 0 (section 4), shape (N, 3), column-major: each channel's weights are contiguous
+    (the law reads one column per predicted state, eq. 30 updates one column at a time)."""
+    return np.zeros((params.basis.size, 3), order="F")
+
+
+def _ssa(a):
+    """gnc.ssa on a Python float (same arithmetic as its numpy form)."""
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return w + 2.0 * math.pi if w <= -math.pi else w
+
+
+def _terms(eta, nu, params):
+    """The non-fuzzy part of eq. 16/27 on floats: (known - R^T z1 - K2 z2 as a 3-tuple, z2)."""
+    (k11, k12, k13), (K21, K22, K23), (d1, d2, d3), M, D = params._scalars
+    x, y, psi = (float(v) for v in eta)
+    u, v, r = (float(w) for w in nu)
+    z1x, z1y, z1n = x - d1, y - d2, _ssa(psi - d3)
+    c, s = math.cos(psi), math.sin(psi)
+    a0, a1, a2 = -k11 * z1x, -k12 * z1y, -k13 * z1n           # -K1 z1
+    al0, al1, al2 = c * a0 + s * a1, -s * a0 + c * a1, a2       # alpha1 = R^T (-K1 z1), eq. 8
+    z2 = (u - al0, v - al1, r - al2)                            # eq. 7
+    e0, e1 = c * u - s * v, s * u + c * v                        # z1_dot = R nu
+    b0, b1, b2 = -k11 * e0, -k12 * e1, -k13 * r                  # -K1 z1_dot
+    # alpha1_dot = Rdot^T (-K1 z1) + R^T (-K1 z1_dot), Rdot = r dR/dpsi
+    ad0 = (r * -s) * a0 + (r * c) * a1 + (c * b0 + s * b1)
+    ad1 = (r * -c) * a0 + (r * -s) * a1 + (-s * b0 + c * b1)
+    ad2 = b2
+    out = []
+    for i in range(3):
+        Mi, Di = M[i], D[i]
+        known = (Mi[0] * ad0 + Mi[1] * ad1 + Mi[2] * ad2) + (Di[0] * u + Di[1] * v + Di[2] * r)
+        rtz1 = (c * z1x + s * z1y, -s * z1x + c * z1y, z1n)[i]
+        out.append((known, rtz1, (K21, K22, K23)[i] * z2[i]))
+    return out, z2
 
 
 def errors(eta, nu, params):
@@ -86,18 +126,48 @@ def control(eta, nu, theta, tau_env_ff, params, xi=None):
 
     ``xi`` may be passed when the caller has already evaluated the basis at (eta, nu).
     """
-    z1, _, z2 = errors(eta, nu, params)
+    terms, _ = _terms(eta, nu, params)
     if xi is None:
         xi = params.basis.xi(np.concatenate((eta, nu)))
-    known = params.M @ alpha1_dot(eta, nu, params) + params.D @ np.asarray(nu, dtype=float)
-    fuzzy = theta.T @ xi                                                      # eq. 21/25
-    R = rotation(eta[2])
-    return known + fuzzy - R.T @ z1 - params.K2 * z2 - np.asarray(tau_env_ff, dtype=float)
+    fuzzy = (theta.T @ xi).tolist()                                           # eq. 21/25
+    ff = np.asarray(tau_env_ff, dtype=float).tolist()
+    return np.array([known + fz - rtz1 - k2z2 - f
+                     for (known, rtz1, k2z2), fz, f in zip(terms, fuzzy, ff)])
+
+
+def control_channel(eta, nu, theta, tau_env_ff, params, j, xi):
+    """Channel ``j`` of :func:`control` alone (one column of theta): the same float arithmetic,
+    with the fuzzy term as the dot product of column j (what the compensated law needs per
+    predicted state). Returns a float."""
+    terms, _ = _terms(eta, nu, params)
+    known, rtz1, k2z2 = terms[j]
+    return known + float(np.dot(theta[:, j], xi)) - rtz1 - k2z2 - float(tau_env_ff[j])
+
+
+def z2_of(eta, nu, params):
+    """z2 of eq. 7 as a 3-tuple of floats (the arithmetic of :func:`control`)."""
+    return _terms(eta, nu, params)[1]
 
 
 def theta_dot(eta, nu, params, xi=None):
     """Adaptive law of eq. 30: theta_dot = -Gamma xi(x) z2^T, shape (N, 3)."""
-    _, _, z2 = errors(eta, nu, params)
+    z2 = np.array(z2_of(eta, nu, params))
     if xi is None:
         xi = params.basis.xi(np.concatenate((eta, nu)))
-    return -np.outer(xi, params.gamma * z2)
+    # -(xi_i gamma_j z2_j), column-major like initial_theta so theta + h theta_dot stays so
+    return -np.outer(params.gamma * z2, xi).T
+
+
+def theta_step_inplace(theta, xi, params, z2, h, tmp=None):
+    """theta <- theta + h theta_dot (eq. 30) in place, bit for bit ``theta + h * theta_dot(...)``
+    (``theta + h (-(xi g z2)) == theta - h (xi g z2)`` exactly), column by column without the
+    (N, 3) temporaries. ``z2`` is the 3-tuple of :func:`z2_of`; ``tmp`` an optional (N,) buffer."""
+    tmp = np.empty(theta.shape[0]) if tmp is None else tmp
+    g = params.gamma
+    for j in range(3):
+        c = float(g[j] * z2[j])
+        np.multiply(xi, c, out=tmp)
+        np.multiply(tmp, h, out=tmp)
+        col = theta[:, j]
+        np.subtract(col, tmp, out=col)
+    return theta

@@ -19,7 +19,7 @@ import numpy as np
 from . import bcfaa, pid
 from .environment import EnvironmentParams, load as env_load
 from .gnc import ssa
-from .predictor import Predictor, bcfaa_theta_step, delay_steps, pid_integral_step
+from .predictor import Predictor, bcfaa_compensated, bcfaa_theta_step, delay_steps, pid_integral_step
 from .vessel import D_PAPER, ETA0_PAPER, VesselParams, step
 
 #: A demonstration mismatch Delta of the true vessel against the nominal model (the paper defines
@@ -57,16 +57,27 @@ class BCFAAController:
     def initial_state(self):
         return bcfaa.initial_theta(self.params)
 
+    def own_state(self, theta):
+        """A private column-major copy of a given theta (the loop then updates it in place)."""
+        return np.array(theta, dtype=float, order="F")
+
     def law(self, theta, eta, nu, ff):
         return bcfaa.control(eta, nu, theta, ff, self.params, xi=self.xi(eta, nu))
 
     def advance(self, theta, eta, nu, h):
-        """Uncompensated: eq. 30 at the measurement (as the FMU)."""
-        return theta + h * bcfaa.theta_dot(eta, nu, self.params, xi=self.xi(eta, nu))
+        """Uncompensated: eq. 30 at the measurement (as the FMU), in place."""
+        return bcfaa.theta_step_inplace(theta, self.xi(eta, nu), self.params,
+                                        bcfaa.z2_of(eta, nu, self.params), h)
 
-    def advance_predicted(self, theta, eta_p, nu_p, h):
-        xi = np.stack([self.xi(eta_p[j], nu_p[j]) for j in range(3)])
-        return bcfaa_theta_step(theta, eta_p, nu_p, self.params, h, xi=xi)
+    def compensated(self, pred, pstate, theta, eta, nu, ff, load):
+        """Compensated command (the same computation as the controller FMU); returns
+        ``(tau, eta_p, nu_p, xi)``."""
+        return bcfaa_compensated(pred, pstate, eta, nu, theta, ff, self.params, load=load)
+
+    def advance_predicted(self, theta, eta_p, nu_p, h, xi=None):
+        if xi is None:
+            xi = [self.xi(eta_p[j], nu_p[j]) for j in range(3)]
+        return bcfaa_theta_step(theta, eta_p, nu_p, self.params, h, xi=xi, out=theta)
 
 
 @dataclass(frozen=True)
@@ -92,7 +103,14 @@ class PIDController:
     def advance(self, integral, eta, nu, h):
         return pid.integral_step(integral, eta, self.params, h)
 
-    def advance_predicted(self, integral, eta_p, nu_p, h):
+    def own_state(self, integral):
+        return np.array(integral, dtype=float)
+
+    def compensated(self, pred, pstate, integral, eta, nu, ff, load):
+        law = lambda e, v: self.law(integral, e, v, ff)
+        return pred.command(pstate, eta, nu, law, load=load) + (None,)
+
+    def advance_predicted(self, integral, eta_p, nu_p, h, xi=None):
         return pid_integral_step(integral, eta_p, self.params, h)
 
 
@@ -153,7 +171,7 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     nu0 = np.zeros(3) if nu0 is None else np.asarray(nu0, dtype=float)
     pred = Predictor(delays, h, **(predictor_options or {})) if compensate else None
     pstate = (predictor_state0 or pred.initial_state()) if compensate else None
-    cstate = controller.initial_state() if controller_state0 is None else controller_state0
+    cstate = controller.initial_state() if controller_state0 is None else controller.own_state(controller_state0)
     eta_d = controller.params.eta_d
 
     t = np.arange(K + 1) * h
@@ -176,8 +194,7 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
         env_k = np.asarray(dist(tk, eta, nu), dtype=float)
         ff = env_k if feedforward else np.zeros(3)
         if compensate:
-            u, eta_p, nu_p = pred.command(pstate, eta, nu,
-                                          lambda e, v: controller.law(cstate, e, v, ff), load=env_k)
+            u, eta_p, nu_p, xi_p = controller.compensated(pred, pstate, cstate, eta, nu, ff, env_k)
             what[k] = pred.observe(pstate, nu)
             epred[k] = eta_p
         else:
@@ -193,7 +210,7 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
             break
         x = step(x, np.concatenate((delivered, env_k)), h, vp)
         if compensate:
-            cstate = controller.advance_predicted(cstate, eta_p, nu_p, h)
+            cstate = controller.advance_predicted(cstate, eta_p, nu_p, h, xi=xi_p)
             pstate = pred.update(pstate, eta, nu, u, load=env_k)
         else:
             cstate = controller.advance(cstate, eta, nu, h)

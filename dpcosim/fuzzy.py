@@ -11,7 +11,10 @@ inputs and the rule base is the full grid, the normalised basis of eq. 24 is sep
 
     xi(x) = kron_j ( mu_j(x_j) / sum_k mu_jk(x_j) ),
 
-computed as a Kronecker product (never by looping over rules); it sums to 1 exactly.
+computed as a Kronecker product (never by looping over rules); it sums to 1 to rounding. The
+products are taken from the last input backwards, xi = m_0 (x) (m_1 (x) (... (x) m_5)), so that
+every numpy product runs over a long contiguous block (5 outer rows of a growing vector) instead of
+thousands of 5-element rows.
 """
 
 from dataclasses import dataclass
@@ -54,7 +57,7 @@ class FuzzyBasis:
 
     def scaled(self, x):
         """Inputs mapped to the universe [-3, 3] and saturated there."""
-        return np.clip(np.asarray(x, dtype=float) * self._scale, -UNIVERSE, UNIVERSE)
+        return np.minimum(np.maximum(np.asarray(x, dtype=float) * self._scale, -UNIVERSE), UNIVERSE)
 
     def memberships(self, x):
         """Normalised memberships, shape (6, n_sets); each row sums to 1."""
@@ -65,7 +68,7 @@ class FuzzyBasis:
     def xi(self, x):
         """Fuzzy basis vector xi(x) of eq. 22/24, shape (N,), as a Kronecker product."""
         m = self.memberships(x)
-        out = m[0]
-        for row in m[1:]:
-            out = np.multiply.outer(out, row).ravel()
+        out = m[-1]
+        for row in m[-2::-1]:
+            out = np.multiply.outer(row, out).ravel()
         return out

@@ -259,6 +259,14 @@ class Predictor:
         m = np.arange(N)[:, None]
         self.lag = self.n[None, :] - m                       # (N, 3)
         self.levels = np.unique(self.n)                      # distinct horizons, ascending
+        # command()'s fast path: [Phi^m | K_w | K] as one matrix acting on [z0, w, U] (its
+        # leading (m+1) 4 x (7 + 3 m) block is horizon m), the Gauss-node maps acting on the rows
+        # z_l and V_l = U_l + w, giving (psi, u, v) at node c in column 3 c + (0, 1, 2)
+        self._big = np.ascontiguousarray(np.concatenate(
+            (self.Phi_pow.reshape(-1, 4), self.kernel_w.reshape(-1, 3), self._kernel_mat), axis=1))
+        self._PhiC = np.ascontiguousarray(self.Phi_c[:, :3, :].transpose(2, 0, 1).reshape(4, 9))
+        self._GammaC = np.ascontiguousarray(self.Gamma_c[:, :3, :].transpose(2, 0, 1).reshape(3, 9))
+        self._cols3 = np.arange(3)
 
     # ---- state handling ----------------------------------------------------------------------
     def initial_state(self):
@@ -344,6 +352,30 @@ class Predictor:
         eta_p = np.column_stack((xy, Z[:, 0]))
         return eta_p, Z[:, 1:]
 
+    def _end_state(self, eta, nu, U, w):
+        """The last sample of :meth:`trajectory` (what :meth:`command` needs), computed with one
+        matrix-vector product for z and the Gauss-node values without the intermediate poses;
+        the same model and quadrature, summed in another order (equal to rounding)."""
+        m = U.shape[0]
+        vec = np.concatenate(((eta[2],), nu, w, U.ravel()))
+        Z = (self._big[: (m + 1) * 4, : 7 + 3 * m] @ vec).reshape(m + 1, 4)
+        Zc = Z[:-1] @ self._PhiC + (U + w) @ self._GammaC          # (m, 9): (psi, u, v) per node
+        psi, u, v = Zc[:, 0::3], Zc[:, 1::3], Zc[:, 2::3]
+        c, s = np.cos(psi), np.sin(psi)
+        dx = float(np.sum(c * u - s * v, axis=0) @ GAUSS_WEIGHTS)
+        dy = float(np.sum(s * u + c * v, axis=0) @ GAUSS_WEIGHTS)
+        zf = Z[-1]
+        return np.array([eta[0] + self.h * dx, eta[1] + self.h * dy, zf[0]]), zf[1:].copy()
+
+    def _inputs_range(self, state, current, m0, m1):
+        """Rows m0..m1-1 of :meth:`inputs` (the same values)."""
+        lag = self.lag[m0:m1]
+        U = state.history[np.mod(state.head - np.maximum(lag, 1) + 1, self.L), self._cols3]
+        future = lag <= 0
+        if future.any():
+            U = np.where(future, np.asarray(current, dtype=float), U)
+        return U
+
     def predict(self, state, eta, nu, current=None, load=None):
         """Predicted (eta, nu) at t_k + T_j for each channel j (pure).
 
@@ -375,7 +407,9 @@ class Predictor:
         eta, nu : (3,) array_like
             Measurement at t_k.
         law : callable
-            ``law(eta_p, nu_p) -> (3,) ndarray``, the controller's command for a given state.
+            ``law(eta_p, nu_p) -> (3,) ndarray``, the controller's command for a given state. A law
+            with a true attribute ``per_channel`` is called ``law(eta_p, nu_p, channels)`` and
+            need fill only those channels of its result (the others are not read).
         load : (3,) array_like, optional
             Measured body-frame environment load (used only with ``use_measured_load``).
 
@@ -400,14 +434,16 @@ class Predictor:
                 # channels computed at the lower levels, held (a channel with n_i >= n_level never
                 # needs its current command here: lag = n_i - m > 0 for m < n_level);
                 # the time-invariant model lets the prediction continue from step n_prev
-                U = self.inputs(state, tau)[n_prev:n_level]
+                U = self._inputs_range(state, tau, n_prev, n_level)
                 if self.future == "law" and np.any(self.n < n_level - 1):
                     e, v = self._closed_loop_segment(e, v, U, w, n_prev, law)
                 else:
-                    ep, vp = self.trajectory(e, v, U, w)
-                    e, v = ep[-1], vp[-1]
+                    e, v = self._end_state(e, v, U, w)
                 n_prev = n_level
-            out = np.asarray(law(e.copy(), v.copy()), dtype=float)
+            if getattr(law, "per_channel", False):
+                out = law(e.copy(), v.copy(), np.flatnonzero(chans))
+            else:
+                out = np.asarray(law(e.copy(), v.copy()), dtype=float)
             tau[chans] = out[chans]
             eta_p[chans] = e
             nu_p[chans] = v
@@ -484,7 +520,7 @@ def pid_integral_step(integral, eta_p, params, h):
     return np.asarray(integral, dtype=float) + h * e
 
 
-def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None):
+def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None, out=None):
     """Adaptive law eq. 30 over [t_k, t_k + h), column j at the state predicted to T_j.
 
     theta[:, j] <- theta[:, j] + h (-gamma_j xi(P_j) z2_j(P_j)), P_j = (eta_p[j], nu_p[j]).
@@ -492,24 +528,75 @@ def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None):
     Parameters
     ----------
     theta : (N, 3) ndarray
-        Fuzzy weights (not mutated).
+        Fuzzy weights (not mutated unless ``out is theta``).
     eta_p, nu_p : (3, 3) ndarrays
         Row j: state predicted to channel j's delay.
     params : bcfaa.BCFAAParams
     h : float
         Step [s].
-    xi : (3, N) ndarray, optional
+    xi : (3, N) ndarray or sequence of (N,) ndarrays, optional
         Basis at the three predicted states, when the caller has it.
+    out : (N, 3) ndarray, optional
+        Where to write the result (may be ``theta`` itself: the update in place, without the
+        copy); default a new column-major array. The numbers are the same either way:
+        ``theta + h (-(a)) == theta - h a`` exactly.
     """
-    from .bcfaa import errors
+    from .bcfaa import z2_of
 
-    theta = np.array(theta, dtype=float)
+    if out is None:
+        out = np.array(theta, dtype=float, order="F")
+    elif out is not theta:
+        out[...] = theta
+    tmp = np.empty(out.shape[0])
     for j in range(3):
-        x = np.concatenate((eta_p[j], nu_p[j]))
-        xi_j = params.basis.xi(x) if xi is None else xi[j]
-        z2 = errors(eta_p[j], nu_p[j], params)[2]
-        theta[:, j] = theta[:, j] + h * (-(xi_j * (params.gamma[j] * z2[j])))
-    return theta
+        xi_j = params.basis.xi(np.concatenate((eta_p[j], nu_p[j]))) if xi is None else xi[j]
+        z2 = z2_of(eta_p[j], nu_p[j], params)
+        np.multiply(xi_j, float(params.gamma[j] * z2[j]), out=tmp)
+        np.multiply(tmp, h, out=tmp)
+        col = out[:, j]
+        np.subtract(col, tmp, out=col)
+    return out
+
+
+class BCFAALaw:
+    """The BCFAA law of a compensated controller at one communication point, per channel
+    (``per_channel``: :meth:`Predictor.command` asks only for the channels of each delay), with the
+    fuzzy basis of every state it is evaluated at kept for eq. 30 (``xi_at``).
+
+    Used alike by the controller FMU and dpcosim.closed_loop, so both compute the same numbers.
+    """
+
+    per_channel = True
+
+    def __init__(self, theta, ff, params):
+        self.theta, self.ff, self.params = theta, ff, params
+        self._xi = {}
+
+    def xi_at(self, eta, nu):
+        x = np.concatenate((eta, nu))
+        key = x.tobytes()
+        xi = self._xi.get(key)
+        if xi is None:
+            xi = self._xi[key] = self.params.basis.xi(x)
+        return xi
+
+    def __call__(self, eta, nu, channels=(0, 1, 2)):
+        from .bcfaa import control_channel
+
+        xi = self.xi_at(eta, nu)
+        out = np.zeros(3)
+        for j in channels:
+            out[j] = control_channel(eta, nu, self.theta, self.ff, self.params, int(j), xi)
+        return out
+
+
+def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
+    """Compensated BCFAA command at t_k: ``(tau, eta_p, nu_p, xi)`` with ``xi`` the basis at the
+    three predicted states (for :func:`bcfaa_theta_step`). ``ff`` is the law's feedforward,
+    ``load`` the measured load for the predictor (default ``ff``)."""
+    law = BCFAALaw(theta, ff, params)
+    tau, eta_p, nu_p = pred.command(state, eta, nu, law, load=ff if load is None else load)
+    return tau, eta_p, nu_p, [law.xi_at(eta_p[j], nu_p[j]) for j in range(3)]
 
 
 # ---- FMU plumbing: the predictor state as plain attributes of a slave ------------------------------

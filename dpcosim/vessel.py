@@ -75,6 +75,11 @@ class VesselParams:
         # Cache the factorised true mass matrix: the RHS is evaluated 4 times per substep.
         object.__setattr__(self, "_Minv", np.linalg.inv(self.mass_scale * np.asarray(self.M)))
         object.__setattr__(self, "_D", self.damping_scale * np.asarray(self.D))
+        # the same numbers as Python floats, for the scalar RK4 of step()
+        object.__setattr__(self, "_Minv_rows", tuple(tuple(r) for r in self._Minv.tolist()))
+        object.__setattr__(self, "_D_rows", tuple(tuple(r) for r in self._D.tolist()))
+        object.__setattr__(self, "_d_quad_list", tuple(np.broadcast_to(np.asarray(self.d_quad, dtype=float), (3,)).tolist()))
+        object.__setattr__(self, "_bias_list", tuple(np.broadcast_to(np.asarray(self.bias, dtype=float), (3,)).tolist()))
 
     @property
     def is_nominal(self):
@@ -113,7 +118,73 @@ def step(x, u, h, params):
     Classical RK4 on ``ceil(h / max_substep)`` equal substeps. With max_substep = 0.01 s and the
     fastest mode of -M^-1 D at 1.17 1/s, the local error per substep is ~(0.012)^5 / 120 of the
     state scale, so the trajectory does not depend on the communication step beyond ~1e-10.
+
+    The arithmetic is :func:`rhs` and the RK4 stages written out on Python floats, in numpy's
+    order of operations: numpy's per-call overhead on 3- and 6-vectors was 90 % of the cost. It
+    agrees with the array form :func:`step_rk4_arrays` to rounding (numpy's 3x3 products may use
+    fused multiply-adds; ~1e-16 relative).
     """
+    if not h > 0:
+        raise ValueError(f"step size must be positive, got {h!r}")
+    n = max(1, math.ceil(h / params.max_substep - 1e-9))
+    dt = h / n
+    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = params._Minv_rows
+    (d11, d12, d13), (d21, d22, d23), (d31, d32, d33) = params._D_rows
+    q1, q2, q3 = params._d_quad_list
+    b1, b2, b3 = params._bias_list
+    X, Y, P, U, V, R = (float(v) for v in x)
+    t1, t2, t3, e1, e2, e3 = (float(v) for v in u)
+    g1, g2, g3 = t1 + e1, t2 + e2, t3 + e3
+    hd = 0.5 * dt
+    sd = dt / 6.0
+    cos, sin, fabs = math.cos, math.sin, abs
+    for _ in range(n):
+        c, s = cos(P), sin(P)
+        f1 = g1 - (d11 * U + d12 * V + d13 * R) - q1 * fabs(U) * U + b1
+        f2 = g2 - (d21 * U + d22 * V + d23 * R) - q2 * fabs(V) * V + b2
+        f3 = g3 - (d31 * U + d32 * V + d33 * R) - q3 * fabs(R) * R + b3
+        k1x, k1y, k1p = c * U - s * V, s * U + c * V, R
+        k1u = a11 * f1 + a12 * f2 + a13 * f3
+        k1v = a21 * f1 + a22 * f2 + a23 * f3
+        k1r = a31 * f1 + a32 * f2 + a33 * f3
+        Pb, Ub, Vb, Rb = P + hd * k1p, U + hd * k1u, V + hd * k1v, R + hd * k1r
+        c, s = cos(Pb), sin(Pb)
+        f1 = g1 - (d11 * Ub + d12 * Vb + d13 * Rb) - q1 * fabs(Ub) * Ub + b1
+        f2 = g2 - (d21 * Ub + d22 * Vb + d23 * Rb) - q2 * fabs(Vb) * Vb + b2
+        f3 = g3 - (d31 * Ub + d32 * Vb + d33 * Rb) - q3 * fabs(Rb) * Rb + b3
+        k2x, k2y, k2p = c * Ub - s * Vb, s * Ub + c * Vb, Rb
+        k2u = a11 * f1 + a12 * f2 + a13 * f3
+        k2v = a21 * f1 + a22 * f2 + a23 * f3
+        k2r = a31 * f1 + a32 * f2 + a33 * f3
+        Pb, Ub, Vb, Rb = P + hd * k2p, U + hd * k2u, V + hd * k2v, R + hd * k2r
+        c, s = cos(Pb), sin(Pb)
+        f1 = g1 - (d11 * Ub + d12 * Vb + d13 * Rb) - q1 * fabs(Ub) * Ub + b1
+        f2 = g2 - (d21 * Ub + d22 * Vb + d23 * Rb) - q2 * fabs(Vb) * Vb + b2
+        f3 = g3 - (d31 * Ub + d32 * Vb + d33 * Rb) - q3 * fabs(Rb) * Rb + b3
+        k3x, k3y, k3p = c * Ub - s * Vb, s * Ub + c * Vb, Rb
+        k3u = a11 * f1 + a12 * f2 + a13 * f3
+        k3v = a21 * f1 + a22 * f2 + a23 * f3
+        k3r = a31 * f1 + a32 * f2 + a33 * f3
+        Pb, Ub, Vb, Rb = P + dt * k3p, U + dt * k3u, V + dt * k3v, R + dt * k3r
+        c, s = cos(Pb), sin(Pb)
+        f1 = g1 - (d11 * Ub + d12 * Vb + d13 * Rb) - q1 * fabs(Ub) * Ub + b1
+        f2 = g2 - (d21 * Ub + d22 * Vb + d23 * Rb) - q2 * fabs(Vb) * Vb + b2
+        f3 = g3 - (d31 * Ub + d32 * Vb + d33 * Rb) - q3 * fabs(Rb) * Rb + b3
+        k4x, k4y, k4p = c * Ub - s * Vb, s * Ub + c * Vb, Rb
+        k4u = a11 * f1 + a12 * f2 + a13 * f3
+        k4v = a21 * f1 + a22 * f2 + a23 * f3
+        k4r = a31 * f1 + a32 * f2 + a33 * f3
+        X = X + sd * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        Y = Y + sd * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+        P = P + sd * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
+        U = U + sd * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
+        V = V + sd * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        R = R + sd * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
+    return np.array([X, Y, P, U, V, R])
+
+
+def step_rk4_arrays(x, u, h, params):
+    """The same RK4 in array form (the reference :func:`step` reproduces to rounding)."""
     if not h > 0:
         raise ValueError(f"step size must be positive, got {h!r}")
     n = max(1, math.ceil(h / params.max_substep - 1e-9))

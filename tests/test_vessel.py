@@ -189,3 +189,17 @@ def test_mismatch_changes_response(kwargs):
 def test_invalid_params_rejected(kwargs):
     with pytest.raises(ValueError):
         VesselParams(**kwargs)
+
+
+def test_scalar_rk4_is_the_array_rk4_to_rounding():
+    """vessel.step (RK4 on Python floats, for speed) against the same RK4 written on arrays."""
+    rng = np.random.default_rng(7)
+    for i in range(300):
+        p = VesselParams(mass_scale=rng.uniform(0.5, 2), damping_scale=rng.uniform(0.5, 2),
+                         d_quad=rng.uniform(0, 1e7, 3) * (i % 2), bias=rng.normal(size=3) * 1e5,
+                         max_substep=float(rng.choice([0.01, 0.03, 0.25])))
+        x = rng.normal(size=6) * [10, 10, 2, 1, 1, 0.05]
+        u = rng.normal(size=6) * [1e6, 1e6, 1e9, 1e5, 1e5, 1e8]
+        h = float(rng.choice([0.1, 0.013, 0.5, 1.0]))
+        np.testing.assert_allclose(vessel.step(x, u, h, p), vessel.step_rk4_arrays(x, u, h, p),
+                                   rtol=1e-14, atol=1e-15)

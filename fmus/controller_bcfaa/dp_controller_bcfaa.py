@@ -45,6 +45,7 @@ class DPControllerBCFAA(DPSlave):
                                "Gaussian fuzzy sets per input (rules = n_sets^6)")
         predictor.fmu_parameters(self)
         self._theta = None
+        self._cache = None
         for a in predictor.ATTRS:
             setattr(self, a, None)
 
@@ -57,32 +58,52 @@ class DPControllerBCFAA(DPSlave):
             basis=FuzzyBasis(n_sets=self.n_sets))
         if self._theta is None or self._theta.shape[0] != self._params.basis.size:
             self._theta = bcfaa.initial_theta(self._params)
+        elif not self._theta.flags.f_contiguous:  # restored (serialised row-major): own column-major copy
+            self._theta = np.asfortranarray(self._theta)
+        self._cache = None
         self._pred = predictor.fmu_predictor(self, self._params.M, self._params.D)
 
     def _measurement(self):
         return np.array([self.x, self.y, self.psi]), np.array([self.u, self.v, self.r])
 
-    def _compensated(self, eta, nu, ff):
-        law = lambda e, v: bcfaa.control(e, v, self._theta, ff, self._params)
-        return self._pred.command(predictor.state_from_attrs(self), eta, nu, law, load=ff)
+    def _inputs_key(self):
+        return (self.x, self.y, self.psi, self.u, self.v, self.r,
+                self.tau_env_x, self.tau_env_y, self.tau_env_n)
+
+    def _command(self):
+        """The command at the current communication point and what eq. 30 needs from it, computed
+        once per communication point: doStep reuses what the outputs were computed from when the
+        inputs are unchanged (the cache is dropped whenever theta or the predictor state move)."""
+        key = self._inputs_key()
+        cached = self._cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        eta, nu = np.array(key[:3]), np.array(key[3:6])
+        ff = np.array(key[6:])
+        if self._pred is not None:
+            tau, eta_p, nu_p, xi = predictor.bcfaa_compensated(
+                self._pred, predictor.state_from_attrs(self), eta, nu, self._theta, ff, self._params)
+            value = (eta, nu, ff, tau, eta_p, nu_p, xi)
+        else:
+            xi = self._params.basis.xi(np.concatenate((eta, nu)))
+            tau = bcfaa.control(eta, nu, self._theta, ff, self._params, xi=xi)
+            value = (eta, nu, ff, tau, None, None, xi)
+        self._cache = (key, value)
+        return value
 
     def compute_outputs(self):
-        eta, nu = self._measurement()
-        ff = np.array([getattr(self, n) for n in ENV_LOAD])
-        if self._pred is not None:
-            tau = self._compensated(eta, nu, ff)[0]
-        else:
-            tau = bcfaa.control(eta, nu, self._theta, ff, self._params)
+        tau = self._command()[3]
         return dict(zip(THRUST, tau.tolist()))
 
     def advance(self, t, h):
-        eta, nu = self._measurement()
         if self._pred is not None:
             predictor.fmu_check_step(self, h)
-            ff = np.array([getattr(self, n) for n in ENV_LOAD])
-            tau, eta_p, nu_p = self._compensated(eta, nu, ff)
-            self._theta = predictor.bcfaa_theta_step(self._theta, eta_p, nu_p, self._params, h)
+        eta, nu, ff, tau, eta_p, nu_p, xi = self._command()
+        self._cache = None
+        if self._pred is not None:
+            predictor.bcfaa_theta_step(self._theta, eta_p, nu_p, self._params, h, xi=xi, out=self._theta)
             state = self._pred.update(predictor.state_from_attrs(self), eta, nu, tau, load=ff)
             predictor.state_to_attrs(self, state)
         else:
-            self._theta = self._theta + h * bcfaa.theta_dot(eta, nu, self._params)
+            # theta + h theta_dot (eq. 30, explicit Euler), in place: the same numbers
+            bcfaa.theta_step_inplace(self._theta, xi, self._params, bcfaa.z2_of(eta, nu, self._params), h)
