@@ -74,10 +74,10 @@ class BCFAAController:
         ``(tau, eta_p, nu_p, xi)``."""
         return bcfaa_compensated(pred, pstate, eta, nu, theta, ff, self.params, load=load)
 
-    def advance_predicted(self, theta, eta_p, nu_p, h, xi=None):
-        if xi is None:
-            xi = [self.xi(eta_p[j], nu_p[j]) for j in range(3)]
-        return bcfaa_theta_step(theta, eta_p, nu_p, self.params, h, xi=xi, out=theta)
+    def advance_predicted(self, theta, eta_p, nu_p, h, aux=None):
+        if aux is None:
+            aux = {"xi": [self.xi(eta_p[j], nu_p[j]) for j in range(3)]}
+        return bcfaa_theta_step(theta, eta_p, nu_p, self.params, h, out=theta, **aux)
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,7 @@ class PIDController:
         law = lambda e, v: self.law(integral, e, v, ff)
         return pred.command(pstate, eta, nu, law, load=load) + (None,)
 
-    def advance_predicted(self, integral, eta_p, nu_p, h, xi=None):
+    def advance_predicted(self, integral, eta_p, nu_p, h, aux=None):
         return pid_integral_step(integral, eta_p, self.params, h)
 
 
@@ -210,7 +210,7 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
             break
         x = step(x, np.concatenate((delivered, env_k)), h, vp)
         if compensate:
-            cstate = controller.advance_predicted(cstate, eta_p, nu_p, h, xi=xi_p)
+            cstate = controller.advance_predicted(cstate, eta_p, nu_p, h, aux=xi_p)
             pstate = pred.update(pstate, eta, nu, u, load=env_k)
         else:
             cstate = controller.advance(cstate, eta, nu, h)

@@ -17,6 +17,7 @@ direction the medium flows *to* -- a head wind pushes astern, a beam wind pushes
 
 from dataclasses import dataclass
 import csv
+import functools
 import math
 from pathlib import Path
 
@@ -118,6 +119,20 @@ def relative_angle(direction_from_deg, psi):
     return ssa(math.radians(direction_from_deg) - psi)
 
 
+@functools.lru_cache(maxsize=64)
+def _isherwood_tables(p):
+    """The regression of eq. 34 at the tabulated angles for ship data ``p`` (a frozen, hashable
+    EnvironmentParams): computed once per parameter set, not on every load evaluation."""
+    L, B = p.L, p.B
+    terms = np.array([1.0, 2 * p.A_L / L**2, 2 * p.A_T / B**2, L / B, p.S / L, p.C / L])
+    cx_tab = -(ISHERWOOD_A @ np.append(terms, p.masts))
+    cy_tab = ISHERWOOD_B @ np.append(terms, p.A_SS / p.A_L)
+    cn_tab = ISHERWOOD_C @ terms
+    for tab in (cx_tab, cy_tab, cn_tab):
+        tab.flags.writeable = False
+    return cx_tab, cy_tab, cn_tab
+
+
 def isherwood_coefficients(gamma, p):
     """Isherwood (1972) coefficients (CX, CY, CN) at relative wind angle ``gamma`` [rad].
 
@@ -125,11 +140,10 @@ def isherwood_coefficients(gamma, p):
     interpolated in |gamma|. Signs: CX < 0 for a head wind (pushes astern); CY, CN are odd in gamma,
     with CY < 0 for a wind from starboard (gamma > 0 pushes to port, the lee side).
     """
-    L, B = p.L, p.B
-    terms = np.array([1.0, 2 * p.A_L / L**2, 2 * p.A_T / B**2, L / B, p.S / L, p.C / L])
-    cx_tab = -(ISHERWOOD_A @ np.append(terms, p.masts))
-    cy_tab = ISHERWOOD_B @ np.append(terms, p.A_SS / p.A_L)
-    cn_tab = ISHERWOOD_C @ terms
+    try:
+        cx_tab, cy_tab, cn_tab = _isherwood_tables(p)
+    except TypeError:  # an unhashable parameter object: no cache
+        cx_tab, cy_tab, cn_tab = _isherwood_tables.__wrapped__(p)
     a = abs(math.degrees(gamma))
     sign = 1.0 if gamma >= 0 else -1.0
     cx = float(np.interp(a, ISHERWOOD_GAMMA_DEG, cx_tab))

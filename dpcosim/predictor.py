@@ -520,7 +520,7 @@ def pid_integral_step(integral, eta_p, params, h):
     return np.asarray(integral, dtype=float) + h * e
 
 
-def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None, out=None):
+def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None, out=None, z2=None):
     """Adaptive law eq. 30 over [t_k, t_k + h), column j at the state predicted to T_j.
 
     theta[:, j] <- theta[:, j] + h (-gamma_j xi(P_j) z2_j(P_j)), P_j = (eta_p[j], nu_p[j]).
@@ -540,9 +540,13 @@ def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None, out=None):
         Where to write the result (may be ``theta`` itself: the update in place, without the
         copy); default a new column-major array. The numbers are the same either way:
         ``theta + h (-(a)) == theta - h a`` exactly.
+    z2 : sequence of 3-tuples, optional
+        z2 of eq. 7 at the three predicted states (bcfaa.z2_of), when the caller has them.
     """
     from .bcfaa import z2_of
 
+    if z2 is None:
+        z2 = [z2_of(eta_p[j], nu_p[j], params) for j in range(3)]
     if out is None:
         out = np.array(theta, dtype=float, order="F")
     elif out is not theta:
@@ -550,8 +554,7 @@ def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None, out=None):
     tmp = np.empty(out.shape[0])
     for j in range(3):
         xi_j = params.basis.xi(np.concatenate((eta_p[j], nu_p[j]))) if xi is None else xi[j]
-        z2 = z2_of(eta_p[j], nu_p[j], params)
-        np.multiply(xi_j, float(params.gamma[j] * z2[j]), out=tmp)
+        np.multiply(xi_j, float(params.gamma[j] * z2[j][j]), out=tmp)
         np.multiply(tmp, h, out=tmp)
         col = out[:, j]
         np.subtract(col, tmp, out=col)
@@ -572,31 +575,43 @@ class BCFAALaw:
         self.theta, self.ff, self.params = theta, ff, params
         self._xi = {}
 
-    def xi_at(self, eta, nu):
+    def _at(self, eta, nu):
         x = np.concatenate((eta, nu))
         key = x.tobytes()
-        xi = self._xi.get(key)
-        if xi is None:
-            xi = self._xi[key] = self.params.basis.xi(x)
-        return xi
+        got = self._xi.get(key)
+        if got is None:
+            from .bcfaa import _terms
+
+            got = self._xi[key] = (self.params.basis.xi(x), _terms(eta, nu, self.params))
+        return got
+
+    def xi_at(self, eta, nu):
+        return self._at(eta, nu)[0]
+
+    def z2_at(self, eta, nu):
+        return self._at(eta, nu)[1][1]
 
     def __call__(self, eta, nu, channels=(0, 1, 2)):
-        from .bcfaa import control_channel
-
-        xi = self.xi_at(eta, nu)
+        # bcfaa.control_channel, with the basis and the non-fuzzy terms evaluated once per state
+        xi, (terms, _) = self._at(eta, nu)
         out = np.zeros(3)
         for j in channels:
-            out[j] = control_channel(eta, nu, self.theta, self.ff, self.params, int(j), xi)
+            j = int(j)
+            known, rtz1, k2z2 = terms[j]
+            out[j] = known + float(np.dot(self.theta[:, j], xi)) - rtz1 - k2z2 - float(self.ff[j])
         return out
 
 
 def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
-    """Compensated BCFAA command at t_k: ``(tau, eta_p, nu_p, xi)`` with ``xi`` the basis at the
-    three predicted states (for :func:`bcfaa_theta_step`). ``ff`` is the law's feedforward,
-    ``load`` the measured load for the predictor (default ``ff``)."""
+    """Compensated BCFAA command at t_k: ``(tau, eta_p, nu_p, aux)`` with ``aux`` the basis
+    ``xi`` and the ``z2`` at the three predicted states (keyword arguments of
+    :func:`bcfaa_theta_step`). ``ff`` is the law's feedforward, ``load`` the measured load for the
+    predictor (default ``ff``)."""
     law = BCFAALaw(theta, ff, params)
     tau, eta_p, nu_p = pred.command(state, eta, nu, law, load=ff if load is None else load)
-    return tau, eta_p, nu_p, [law.xi_at(eta_p[j], nu_p[j]) for j in range(3)]
+    aux = {"xi": [law.xi_at(eta_p[j], nu_p[j]) for j in range(3)],
+           "z2": [law.z2_at(eta_p[j], nu_p[j]) for j in range(3)]}
+    return tau, eta_p, nu_p, aux
 
 
 # ---- FMU plumbing: the predictor state as plain attributes of a slave ------------------------------

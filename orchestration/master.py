@@ -245,9 +245,13 @@ class Master:
         """Run the experiment, handing each communication-point row to ``sink(row)``.
 
         Terminates and frees every FMU on every path. Rows up to a failure have been handed to
-        the sink when the exception propagates.
+        the sink when the exception propagates. ``self.timing`` holds the wall time of the setup
+        (instantiate, start values, initialisation) and of the stepping loop [s] (benchmarks).
         """
         t_stop = self.system.experiment["stop_time"]
+        clock = time.perf_counter
+        self.timing = {"setup_s": None, "loop_s": None, "steps": 0}
+        t_setup = clock()
         try:
             for name, slave in self.slaves.items():
                 slave.instantiate(logging_on=logging_on)
@@ -255,6 +259,8 @@ class Master:
                                 f"{self.system.path}: components.{name}.start")
             for slave in self.slaves.values():
                 slave.initialize(self.t0, t_stop)
+            t_loop = clock()
+            self.timing["setup_s"] = t_loop - t_setup
             for k in range(self.n_steps + 1):
                 t = self.t0 + k * self.h
                 current, given = self._communicate(k)
@@ -263,8 +269,10 @@ class Master:
                 if k == self.n_steps:
                     break
                 self._step(k, t, current)
+                self.timing["steps"] = k + 1
                 if progress is not None:
                     progress(k + 1, self.n_steps)
+            self.timing["loop_s"] = clock() - t_loop
         finally:
             for slave in self.slaves.values():
                 slave.close()

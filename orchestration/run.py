@@ -70,7 +70,7 @@ def eta_d_of(master):
 
 
 def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm=None, start=None,
-               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True, fmus=None):
+               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True, fmus=None, keep=True):
     """Co-simulate a system and write its results; returns a :class:`RunResult`.
 
     Parameters
@@ -90,6 +90,11 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     fmus : dict, optional
         FMU name -> .fmu path to use as they are (nothing is built); by default the FMUs in
         ``fmu_dir`` are built when missing or stale.
+    keep : bool
+        Keep the rows in memory (default). ``keep=False`` streams them to results.csv only, so
+        memory stays flat however long the run (24 h simulated is 864,000 rows); the result then
+        has ``results = None``, no metrics and no figures (read the CSV back with
+        ``results.read_csv`` for those).
     """
     system = system_mod.load(name_or_path)
     system = system_mod.with_overrides(system, stop_time, step_size, algorithm, start)
@@ -100,7 +105,7 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     out_dir.mkdir(parents=True, exist_ok=True)
 
     master = Master(system, {k: str(v) for k, v in fmus.items()})
-    sink = CSVSink(out_dir / "results.csv", master.columns)
+    sink = CSVSink(out_dir / "results.csv", master.columns, keep=keep)
     metadata = {
         "system": system.name, "system_file": str(system.path), "description": system.description,
         "notes": system.notes, "experiment": system.experiment,
@@ -118,16 +123,16 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     finally:
         sink.close()
     wall = time.perf_counter() - t_wall
-    results = sink.array()
+    results = sink.array() if keep else None
+    simulated = (sink.count - 1) * master.h
     metadata.update({"status": "ok" if error is None else type(error).__name__, "error": str(error or ""),
-                     "rows": sink.count, "wall_time_s": wall,
-                     "real_time_factor": (results["time"][-1] - results["time"][0]) / wall
-                     if sink.count > 1 and wall > 0 else None})
+                     "rows": sink.count, "wall_time_s": wall, "timing": getattr(master, "timing", None),
+                     "real_time_factor": simulated / wall if sink.count > 1 and wall > 0 else None})
     eta_d = eta_d_of(master)
-    metrics = metrics_mod.compute(results, eta_d) if sink.count > 1 else {}
+    metrics = metrics_mod.compute(results, eta_d) if keep and sink.count > 1 else {}
     (out_dir / "metadata.json").write_text(json.dumps(metadata, indent=1, default=str))
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    if plot and sink.count > 1:
+    if plot and keep and sink.count > 1:
         from .plots import plot_runs
         plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})")
     result = RunResult(system, out_dir, results, metrics, metadata, error)

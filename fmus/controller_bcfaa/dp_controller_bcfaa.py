@@ -101,7 +101,7 @@ class DPControllerBCFAA(DPSlave):
         eta, nu, ff, tau, eta_p, nu_p, xi = self._command()
         self._cache = None
         if self._pred is not None:
-            predictor.bcfaa_theta_step(self._theta, eta_p, nu_p, self._params, h, xi=xi, out=self._theta)
+            predictor.bcfaa_theta_step(self._theta, eta_p, nu_p, self._params, h, out=self._theta, **xi)
             state = self._pred.update(predictor.state_from_attrs(self), eta, nu, tau, load=ff)
             predictor.state_to_attrs(self, state)
         else:
