@@ -121,7 +121,7 @@ def step(x, u, h, params):
 
     The arithmetic is :func:`rhs` and the RK4 stages written out on Python floats, in numpy's
     order of operations: numpy's per-call overhead on 3- and 6-vectors was 90 % of the cost. It
-    agrees with the array form :func:`step_rk4_arrays` to rounding (numpy's 3x3 products may use
+    agrees with the same RK4 on arrays of :func:`rhs` (tests/test_vessel.py) to rounding (numpy's 3x3 products may use
     fused multiply-adds; ~1e-16 relative).
     """
     if not h > 0:
@@ -182,18 +182,3 @@ def step(x, u, h, params):
         R = R + sd * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
     return np.array([X, Y, P, U, V, R])
 
-
-def step_rk4_arrays(x, u, h, params):
-    """The same RK4 in array form (the reference :func:`step` reproduces to rounding)."""
-    if not h > 0:
-        raise ValueError(f"step size must be positive, got {h!r}")
-    n = max(1, math.ceil(h / params.max_substep - 1e-9))
-    dt = h / n
-    x = np.array(x, dtype=float)
-    for _ in range(n):
-        k1 = rhs(0.0, x, u, params)
-        k2 = rhs(0.0, x + 0.5 * dt * k1, u, params)
-        k3 = rhs(0.0, x + 0.5 * dt * k2, u, params)
-        k4 = rhs(0.0, x + dt * k3, u, params)
-        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x

@@ -191,6 +191,20 @@ def test_invalid_params_rejected(kwargs):
         VesselParams(**kwargs)
 
 
+def rk4_on_arrays(x, u, h, params):
+    """Classical RK4 on the array RHS vessel.rhs, ceil(h / max_substep) equal substeps (the oracle)."""
+    n = max(1, math.ceil(h / params.max_substep - 1e-9))
+    dt = h / n
+    x = np.array(x, dtype=float)
+    for _ in range(n):
+        k1 = vessel.rhs(0.0, x, u, params)
+        k2 = vessel.rhs(0.0, x + 0.5 * dt * k1, u, params)
+        k3 = vessel.rhs(0.0, x + 0.5 * dt * k2, u, params)
+        k4 = vessel.rhs(0.0, x + dt * k3, u, params)
+        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
 def test_scalar_rk4_is_the_array_rk4_to_rounding():
     """vessel.step (RK4 on Python floats, for speed) against the same RK4 written on arrays."""
     rng = np.random.default_rng(7)
@@ -201,5 +215,5 @@ def test_scalar_rk4_is_the_array_rk4_to_rounding():
         x = rng.normal(size=6) * [10, 10, 2, 1, 1, 0.05]
         u = rng.normal(size=6) * [1e6, 1e6, 1e9, 1e5, 1e5, 1e8]
         h = float(rng.choice([0.1, 0.013, 0.5, 1.0]))
-        np.testing.assert_allclose(vessel.step(x, u, h, p), vessel.step_rk4_arrays(x, u, h, p),
+        np.testing.assert_allclose(vessel.step(x, u, h, p), rk4_on_arrays(x, u, h, p),
                                    rtol=1e-14, atol=1e-15)
