@@ -1,7 +1,7 @@
 """Build the DP FMUs with pythonfmu: ``python orchestration/build.py [--out DIR] [--force]``.
 
 Each FMU is built from its slave script in ``fmus/<name>/`` plus a private copy of the pure model
-package ``dpcosim`` and of ``fmus/common/fmu_base.py``, bundled under a package name of its own
+package ``dpcosim`` and of ``fmus/common/*.py`` (the shared slave bases), bundled under a package name of its own
 (``dp_<name>_lib``): all pythonfmu FMUs of a process share one interpreter and one ``sys.modules``,
 so two FMUs importing the same module name would silently run one copy (SPEC section 8).
 
@@ -46,7 +46,7 @@ def build_options(name):
 
 def _sources(name):
     script = FMU_SRC / FMUS[name]
-    files = [script, FMU_SRC / "common" / "fmu_base.py"]
+    files = [script, *sorted((FMU_SRC / "common").glob("*.py"))]
     files += sorted(p for p in (ROOT / "dpcosim").rglob("*") if p.is_file() and "__pycache__" not in p.parts)
     return files
 
@@ -90,7 +90,8 @@ def _build_one(name, out):
         lib = stage / f"{script.stem}_lib"
         lib.mkdir()
         (lib / "__init__.py").write_text(f'"""Private copy of dpcosim for the {name} FMU."""\n')
-        shutil.copy2(FMU_SRC / "common" / "fmu_base.py", lib / "fmu_base.py")
+        for common in sorted((FMU_SRC / "common").glob("*.py")):
+            shutil.copy2(common, lib / common.name)
         shutil.copytree(ROOT / "dpcosim", lib / "dpcosim", ignore=shutil.ignore_patterns("__pycache__"))
         staged_script = stage / script.name
         shutil.copy2(script, staged_script)

@@ -1,0 +1,126 @@
+"""Shared base of the two controller FMUs (BCFAA, PID): their common interface and delay compensation.
+
+Both controllers take the vessel state and the environment load (feedforward, zero when unwired),
+give the commanded body-frame thrust at the communication point (direct feedthrough) and advance
+their own law state in doStep. With ``predictor = 1`` the command of channel j is the law at the
+state dpcosim.predictor predicts for t + T_j from the measurement, the nominal model and this
+controller's own command history; the predictor state is FMU state (``internal_state``).
+
+A subclass implements ``command(eta, nu, ff)`` -> tuple whose first element is tau (the rest is
+what ``advance_law`` needs: predicted states, fuzzy basis, ...), and ``advance_law(command, h)``.
+The command of a communication point is computed once: getReal computes it, doStep reuses it while
+the inputs are unchanged.
+
+This file is copied into each FMU next to fmu_base.py (see orchestration/build.py).
+"""
+
+import numpy as np
+
+from .dpcosim import predictor
+from .dpcosim.variables import ENV_LOAD, STATE, THRUST
+from .fmu_base import DPSlave
+
+POSE = ("x", "y", "psi")
+#: attribute names under which a controller keeps the PredictorState
+PREDICTOR_ATTRS = tuple("_pred_" + f for f in predictor.PredictorState.FIELDS)
+
+
+class DPController(DPSlave):
+    """Base of the controller slaves. See the module docstring."""
+
+    feedthrough = STATE + ENV_LOAD
+    #: the law's own internal state (subclasses), saved by getFMUstate with the predictor's
+    law_state = ()
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.inputs(*STATE, *ENV_LOAD)
+        self.outputs(*THRUST)
+        for axis, unit in zip(POSE, ("m", "m", "rad")):
+            self.parameter(f"{axis}_d", 0.0, unit, f"Desired {axis} (eta_d)")
+        self._cache = None
+        self._pred = None
+        for a in PREDICTOR_ATTRS:
+            setattr(self, a, None)
+
+    @property
+    def internal_state(self):
+        return tuple(self.law_state) + PREDICTOR_ATTRS
+
+    def predictor_parameters(self):
+        """Register the delay-compensation parameters (call after the law's own parameters)."""
+        self.integer_parameter("predictor", 0, "Delay compensation by state prediction over the input "
+                               "delays: 1 on, 0 off (the paper's design)")
+        for dof, T in zip(("x", "y", "n"), (15.0, 10.0, 12.0)):
+            self.parameter(f"T_{dof}", T, "s", f"Predictor: input delay of the tau_{dof} channel (a "
+                           "multiple of pred_step)")
+        self.parameter("pred_step", 0.1, "s", "Predictor: communication step it is discretised at "
+                       "(doStep refuses another)")
+        self.integer_parameter("observer", 1, "Predictor: unmeasured-load observer 1 on, 0 off")
+        self.parameter("T_w", 10.0, "s", "Predictor: time constant of the unmeasured-load observer")
+        self.integer_parameter("pred_use_load", 0, "Predictor: 1 adds the measured tau_env input, held, "
+                               "to the predicted load")
+        self.integer_parameter("pred_future", 0, "Predictor: unknown future commands of shorter-delay "
+                               "channels 0 held, 1 from the law on the predicted state")
+
+    # ---- what subclasses implement --------------------------------------------------------------
+    def command(self, eta, nu, ff):
+        """(tau, ...) at the current communication point."""
+        raise NotImplementedError
+
+    def advance_law(self, command, h):
+        """Advance the law's own state over [t, t + h) given this point's ``command`` tuple."""
+        raise NotImplementedError
+
+    # ---- predictor plumbing ----------------------------------------------------------------------
+    def init_predictor(self, M, D):
+        """Build the Predictor from the parameters (None when off) with the nominal model M, D; its
+        state is reset unless the attributes already hold one that fits (after setFMUstate)."""
+        self._cache = None
+        if not self.predictor:
+            self._pred = None
+            return
+        self._pred = predictor.Predictor(
+            delays=[self.T_x, self.T_y, self.T_n], h=self.pred_step, M=M, D=D,
+            observer_time_constant=self.T_w if self.observer else None,
+            use_measured_load=bool(self.pred_use_load), future="law" if self.pred_future else "hold")
+        hist = getattr(self, PREDICTOR_ATTRS[0], None)
+        if not (isinstance(hist, np.ndarray) and hist.shape == (self._pred.L, 3)):
+            self.predictor_state = self._pred.initial_state()
+
+    @property
+    def predictor_state(self):
+        return predictor.PredictorState(*(getattr(self, a) for a in PREDICTOR_ATTRS))
+
+    @predictor_state.setter
+    def predictor_state(self, state):
+        # plain numpy arrays / ints / bools: what the FMU base serialises bit-exactly
+        for a, f in zip(PREDICTOR_ATTRS, predictor.PredictorState.FIELDS):
+            value = getattr(state, f)
+            setattr(self, a, value.copy() if isinstance(value, np.ndarray) else value)
+
+    # ---- FMI side ---------------------------------------------------------------------------------
+    def _command(self):
+        key = (self.x, self.y, self.psi, self.u, self.v, self.r,
+               self.tau_env_x, self.tau_env_y, self.tau_env_n)
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        value = self.command(np.array(key[:3]), np.array(key[3:6]), np.array(key[6:]))
+        self._cache = (key, value)
+        return value
+
+    def compute_outputs(self):
+        return dict(zip(THRUST, self._command()[0].tolist()))
+
+    def advance(self, t, h):
+        if self._pred is not None and abs(h - self.pred_step) > 1e-9 * self.pred_step:
+            raise ValueError(f"the predictor is discretised at pred_step = {self.pred_step} s, "
+                             f"got a communication step of {h} s")
+        command = self._command()
+        self._cache = None                      # theta / integral / predictor state move now
+        self.advance_law(command, h)
+        if self._pred is not None:
+            eta = np.array([self.x, self.y, self.psi])
+            nu = np.array([self.u, self.v, self.r])
+            ff = np.array([self.tau_env_x, self.tau_env_y, self.tau_env_n])
+            self.predictor_state = self._pred.update(self.predictor_state, eta, nu, command[0], load=ff)
