@@ -129,15 +129,16 @@ def claims(runner, verdicts):
     r = runner.runs
     rows = ["| paper's claim | what we measure | holds? |", "|---|---|---|"]
 
-    def better(a, b, dofs=("x", "y")):
-        return all(iae(r[a])[DOFS.index(d)] < iae(r[b])[DOFS.index(d)] for d in dofs)
+    def bcfaa_beats_pid(claim, a, b):
+        """A claim row: BCFAA run ``a`` has a lower IAE than PID run ``b`` in x and y."""
+        ia, ib = iae(r[a]), iae(r[b])
+        holds = ia[0] < ib[0] and ia[1] < ib[1]
+        rows.append(f"| {claim} | IAE x, y: BCFAA {ia[0]:.1f}, {ia[1]:.1f} m s; PID {ib[0]:.1f}, {ib[1]:.1f} m s "
+                    f"| {'yes' if holds else 'no'} |")
 
     for dist, fig in (("svd", "Figs. 2-4"), ("sf", "Figs. 8-10")):
-        a, b = f"bcfaa_{dist}_nodelay", f"pid_{dist}_nodelay"
-        ia, ib = iae(r[a]), iae(r[b])
-        rows.append(f"| Without delay, {dist.upper()} ({fig}): BCFAA positions more accurately and faster than PID "
-                    f"| IAE x, y: BCFAA {ia[0]:.1f}, {ia[1]:.1f} m s; PID {ib[0]:.1f}, {ib[1]:.1f} m s "
-                    f"| {'yes' if better(a, b) else 'no'} |")
+        bcfaa_beats_pid(f"Without delay, {dist.upper()} ({fig}): BCFAA positions more accurately and faster "
+                        f"than PID", f"bcfaa_{dist}_nodelay", f"pid_{dist}_nodelay")
     unc = [n for n in r if n.endswith("_uncompensated")]
     div = [n for n in unc if not r[n].ok]
     rows.append(f"| With the delay T = [15, 10, 12] s, both designs keep the ship in position (Figs. 5-7, 11-13) "
@@ -151,11 +152,8 @@ def claims(runner, verdicts):
                                   f"{math.degrees(final(r[n])[2]):.2g} deg" for n in comp)
                 + f" | {'yes' if all(settled(r[n]) for n in comp) else 'no'} |")
     for dist, fig in (("svd", "Figs. 5-7"), ("sf", "Figs. 11-13")):
-        a, b = f"bcfaa_{dist}", f"pid_{dist}"
-        ia, ib = iae(r[a]), iae(r[b])
-        rows.append(f"| With delay, {dist.upper()} ({fig}): PID has larger errors than BCFAA (here: both compensated) "
-                    f"| IAE x, y: BCFAA {ia[0]:.1f}, {ia[1]:.1f} m s; PID {ib[0]:.1f}, {ib[1]:.1f} m s "
-                    f"| {'yes' if better(a, b) else 'no'} |")
+        bcfaa_beats_pid(f"With delay, {dist.upper()} ({fig}): PID has larger errors than BCFAA (here: both "
+                        f"compensated)", f"bcfaa_{dist}", f"pid_{dist}")
     wa = [r["bcfaa_svd"].metrics[c]["wear"] for c in ("tau_x", "tau_y", "tau_n")]
     wb = [r["pid_svd"].metrics[c]["wear"] for c in ("tau_x", "tau_y", "tau_n")]
     rows.append("| PID forces oscillate and wear the actuators; BCFAA is smoother (Figs. 4, 7) "
