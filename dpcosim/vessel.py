@@ -138,42 +138,21 @@ def step(x, u, h, params):
     hd = 0.5 * dt
     sd = dt / 6.0
     cos, sin, fabs = math.cos, math.sin, abs
-    for _ in range(n):
+
+    def f(P, U, V, R):
+        """eq. 1 at one stage: (x_dot, y_dot, psi_dot, u_dot, v_dot, r_dot)."""
         c, s = cos(P), sin(P)
         f1 = g1 - (d11 * U + d12 * V + d13 * R) - q1 * fabs(U) * U + b1
         f2 = g2 - (d21 * U + d22 * V + d23 * R) - q2 * fabs(V) * V + b2
         f3 = g3 - (d31 * U + d32 * V + d33 * R) - q3 * fabs(R) * R + b3
-        k1x, k1y, k1p = c * U - s * V, s * U + c * V, R
-        k1u = a11 * f1 + a12 * f2 + a13 * f3
-        k1v = a21 * f1 + a22 * f2 + a23 * f3
-        k1r = a31 * f1 + a32 * f2 + a33 * f3
-        Pb, Ub, Vb, Rb = P + hd * k1p, U + hd * k1u, V + hd * k1v, R + hd * k1r
-        c, s = cos(Pb), sin(Pb)
-        f1 = g1 - (d11 * Ub + d12 * Vb + d13 * Rb) - q1 * fabs(Ub) * Ub + b1
-        f2 = g2 - (d21 * Ub + d22 * Vb + d23 * Rb) - q2 * fabs(Vb) * Vb + b2
-        f3 = g3 - (d31 * Ub + d32 * Vb + d33 * Rb) - q3 * fabs(Rb) * Rb + b3
-        k2x, k2y, k2p = c * Ub - s * Vb, s * Ub + c * Vb, Rb
-        k2u = a11 * f1 + a12 * f2 + a13 * f3
-        k2v = a21 * f1 + a22 * f2 + a23 * f3
-        k2r = a31 * f1 + a32 * f2 + a33 * f3
-        Pb, Ub, Vb, Rb = P + hd * k2p, U + hd * k2u, V + hd * k2v, R + hd * k2r
-        c, s = cos(Pb), sin(Pb)
-        f1 = g1 - (d11 * Ub + d12 * Vb + d13 * Rb) - q1 * fabs(Ub) * Ub + b1
-        f2 = g2 - (d21 * Ub + d22 * Vb + d23 * Rb) - q2 * fabs(Vb) * Vb + b2
-        f3 = g3 - (d31 * Ub + d32 * Vb + d33 * Rb) - q3 * fabs(Rb) * Rb + b3
-        k3x, k3y, k3p = c * Ub - s * Vb, s * Ub + c * Vb, Rb
-        k3u = a11 * f1 + a12 * f2 + a13 * f3
-        k3v = a21 * f1 + a22 * f2 + a23 * f3
-        k3r = a31 * f1 + a32 * f2 + a33 * f3
-        Pb, Ub, Vb, Rb = P + dt * k3p, U + dt * k3u, V + dt * k3v, R + dt * k3r
-        c, s = cos(Pb), sin(Pb)
-        f1 = g1 - (d11 * Ub + d12 * Vb + d13 * Rb) - q1 * fabs(Ub) * Ub + b1
-        f2 = g2 - (d21 * Ub + d22 * Vb + d23 * Rb) - q2 * fabs(Vb) * Vb + b2
-        f3 = g3 - (d31 * Ub + d32 * Vb + d33 * Rb) - q3 * fabs(Rb) * Rb + b3
-        k4x, k4y, k4p = c * Ub - s * Vb, s * Ub + c * Vb, Rb
-        k4u = a11 * f1 + a12 * f2 + a13 * f3
-        k4v = a21 * f1 + a22 * f2 + a23 * f3
-        k4r = a31 * f1 + a32 * f2 + a33 * f3
+        return (c * U - s * V, s * U + c * V, R,
+                a11 * f1 + a12 * f2 + a13 * f3, a21 * f1 + a22 * f2 + a23 * f3, a31 * f1 + a32 * f2 + a33 * f3)
+
+    for _ in range(n):
+        k1x, k1y, k1p, k1u, k1v, k1r = f(P, U, V, R)
+        k2x, k2y, k2p, k2u, k2v, k2r = f(P + hd * k1p, U + hd * k1u, V + hd * k1v, R + hd * k1r)
+        k3x, k3y, k3p, k3u, k3v, k3r = f(P + hd * k2p, U + hd * k2u, V + hd * k2v, R + hd * k2r)
+        k4x, k4y, k4p, k4u, k4v, k4r = f(P + dt * k3p, U + dt * k3u, V + dt * k3v, R + dt * k3r)
         X = X + sd * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
         Y = Y + sd * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
         P = P + sd * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
