@@ -6,8 +6,11 @@ package ``dpcosim`` and of ``fmus/common/*.py`` (the shared slave bases), bundle
 so two FMUs importing the same module name would silently run one copy (SPEC section 8).
 
 Only what changed is rebuilt: the SHA-256 of an FMU's sources (slave, common base, dpcosim,
-pythonfmu version) is written into the FMU (``resources/build_info.json``, also its GUID and
-version) and compared before building.
+pythonfmu version, the binary fix) is written into the FMU (``resources/build_info.json``, also its
+GUID and version) and compared before building.
+
+After pythonfmu has built an FMU, its linux64 binary gets the fix of ``orchestration/pythonfmu_patch.py``
+(pythonfmu 0.7.0 writes into freed memory when the process exits).
 """
 
 import argparse
@@ -24,6 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 FMU_SRC = ROOT / "fmus"
 DEFAULT_OUT = ROOT / "build" / "fmus"
+PATCH_SOURCE = Path(__file__).resolve().with_name("pythonfmu_patch.py")
 
 # FMU file name -> slave script (its stem is the pythonfmu module name, unique per FMU)
 FMUS = {
@@ -57,6 +61,7 @@ def source_hash(name):
 
     h = hashlib.sha256(pythonfmu.__version__.encode())
     h.update(json.dumps(build_options(name), sort_keys=True).encode())
+    h.update(PATCH_SOURCE.read_bytes())  # a change to the binary fix rebuilds every FMU
     for f in _sources(name):
         h.update(str(f.relative_to(ROOT)).encode())
         h.update(f.read_bytes())
@@ -81,6 +86,8 @@ def stale(out=DEFAULT_OUT):
 def _build_one(name, out):
     from pythonfmu.builder import FmuBuilder
 
+    from orchestration.pythonfmu_patch import patch_fmu
+
     from dpcosim import __version__
 
     script = FMU_SRC / FMUS[name]
@@ -98,9 +105,12 @@ def _build_one(name, out):
         info = {"fmu": name, "source_sha256": digest, "version": f"{__version__}+{digest[:12]}",
                 "guid": "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "dpcosim:" + digest)) + "}"}
         (stage / "build_info.json").write_text(json.dumps(info, indent=1))
-        dest = Path(out) / f"{name}.fmu"
-        FmuBuilder.build_FMU(staged_script, dest=dest, project_files=[lib, stage / "build_info.json"],
+        built = stage / f"{name}.fmu"
+        FmuBuilder.build_FMU(staged_script, dest=built, project_files=[lib, stage / "build_info.json"],
                              **build_options(name))
+        patch_fmu(built)  # before it reaches ``out``: an unpatched FMU never looks up to date
+        dest = Path(out) / f"{name}.fmu"
+        shutil.move(built, dest)
     return dest
 
 
@@ -126,6 +136,8 @@ def main(argv=None):
     parser.add_argument("--force", action="store_true", help="rebuild even when up to date")
     parser.add_argument("--only", nargs="*", choices=list(FMUS), help="build only these FMUs")
     args = parser.parse_args(argv)
+    from orchestration.errors import BuildError
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = args.only or list(FMUS)
@@ -134,7 +146,11 @@ def main(argv=None):
         if not args.force and built_hash(fmu) == source_hash(name):
             print(f"{fmu}: up to date")
             continue
-        _build_one(name, out)
+        try:
+            _build_one(name, out)
+        except BuildError as exc:
+            print(f"build.py: error: {exc}", file=sys.stderr)
+            return 1
         print(f"{fmu}: built")
     return 0
 

@@ -13,5 +13,9 @@ class FMUError(CosimError, RuntimeError):
     """An FMI call returned an error status (the message names the FMU, the call and its log)."""
 
 
+class BuildError(CosimError, RuntimeError):
+    """An FMU cannot be built as specified (the message names the file and what was found)."""
+
+
 class DivergenceError(CosimError, ArithmeticError):
     """The co-simulation left its physical envelope (non-finite value or runaway position)."""
