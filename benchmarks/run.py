@@ -36,6 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import orchestration  # noqa: E402,F401  (first: single-threaded BLAS, see orchestration/__init__.py)
 import numpy as np  # noqa: E402
 
 from dpcosim import closed_loop as cl  # noqa: E402
@@ -199,6 +200,8 @@ def main(argv=None):
     fmus = ensure_fmus(quiet=True)
     print(f"system {SYSTEM}: h = {H} s, {stop:g} s simulated ({n_steps} steps), {args.reps} repetitions, "
           f"{os.cpu_count()} CPUs")
+    print("BLAS threads: " + ", ".join(f"{v}={os.environ.get(v)}" for v in orchestration.BLAS_THREAD_VARIABLES)
+          + "  (orchestration/__init__.py; set them before running to compare)")
 
     loops, setups, inproc = [], [], []
     rows = run = None

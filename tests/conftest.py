@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import orchestration  # noqa: F401  (before numpy: single-threaded BLAS, as in the co-simulation tool)
 import numpy as np
 import pytest
 
