@@ -77,6 +77,7 @@ import math
 
 import numpy as np
 
+from .bcfaa import _terms
 from .vessel import D_PAPER, M_PAPER
 
 #: 3-point Gauss-Legendre nodes on [0, 1] and weights (sum 1)
@@ -261,11 +262,12 @@ class Predictor:
         self.levels = np.unique(self.n)                      # distinct horizons, ascending
         # command()'s fast path: [Phi^m | K_w | K] as one matrix acting on [z0, w, U] (its
         # leading (m+1) 4 x (7 + 3 m) block is horizon m), the Gauss-node maps acting on the rows
-        # z_l and V_l = U_l + w, giving (psi, u, v) at node c in column 3 c + (0, 1, 2)
+        # columns z_l and V_l = U_l + w, giving variable q in (psi, u, v) at node c in row 3 q + c,
+        # so that each variable is a contiguous (3, m) block (fast elementwise cos / sin / products)
         self._big = np.ascontiguousarray(np.concatenate(
             (self.Phi_pow.reshape(-1, 4), self.kernel_w.reshape(-1, 3), self._kernel_mat), axis=1))
-        self._PhiC = np.ascontiguousarray(self.Phi_c[:, :3, :].transpose(2, 0, 1).reshape(4, 9))
-        self._GammaC = np.ascontiguousarray(self.Gamma_c[:, :3, :].transpose(2, 0, 1).reshape(3, 9))
+        self._PhiC = np.ascontiguousarray(self.Phi_c[:, :3, :].transpose(1, 0, 2).reshape(9, 4))
+        self._GammaC = np.ascontiguousarray(self.Gamma_c[:, :3, :].transpose(1, 0, 2).reshape(9, 3))
         self._cols3 = np.arange(3)
 
     # ---- state handling ----------------------------------------------------------------------
@@ -359,11 +361,11 @@ class Predictor:
         m = U.shape[0]
         vec = np.concatenate(((eta[2],), nu, w, U.ravel()))
         Z = (self._big[: (m + 1) * 4, : 7 + 3 * m] @ vec).reshape(m + 1, 4)
-        Zc = Z[:-1] @ self._PhiC + (U + w) @ self._GammaC          # (m, 9): (psi, u, v) per node
-        psi, u, v = Zc[:, 0::3], Zc[:, 1::3], Zc[:, 2::3]
+        Zc = self._PhiC @ Z[:-1].T + self._GammaC @ (U + w).T       # (9, m): row 3 q + node
+        psi, u, v = Zc[0:3], Zc[3:6], Zc[6:9]                       # (3 nodes, m) each
         c, s = np.cos(psi), np.sin(psi)
-        dx = float(np.sum(c * u - s * v, axis=0) @ GAUSS_WEIGHTS)
-        dy = float(np.sum(s * u + c * v, axis=0) @ GAUSS_WEIGHTS)
+        dx = float(GAUSS_WEIGHTS @ np.sum(c * u - s * v, axis=1))
+        dy = float(GAUSS_WEIGHTS @ np.sum(s * u + c * v, axis=1))
         zf = Z[-1]
         return np.array([eta[0] + self.h * dx, eta[1] + self.h * dy, zf[0]]), zf[1:].copy()
 
@@ -580,8 +582,6 @@ class BCFAALaw:
         key = x.tobytes()
         got = self._xi.get(key)
         if got is None:
-            from .bcfaa import _terms
-
             got = self._xi[key] = (self.params.basis.xi(x), _terms(eta, nu, self.params))
         return got
 
