@@ -7,13 +7,17 @@ Timing contract (SPEC section 6), on the grid ``t_k = t0 + k h`` (computed from 
    inputs and gives its outputs at t_k. Every output read at t_k is pushed into the delay line of
    each connection it feeds; a destination receives the value pushed ``n = T / h`` points earlier
    (the connection's initial value 0 before that), so with T = 0 the vessel receives the command
-   computed from the measurement at t_k.
+   computed from the measurement at t_k. (Routes whose connections all have n = 0 keep no line:
+   they pass the values of t_k straight on, which is what a line of n = 0 returns.)
 2. *Step* [t_k, t_k + h): ``jacobi`` steps all components with the inputs of t_k.
    ``gauss-seidel`` steps them one after another (no-feedthrough components first, then the
    dependency order) and, before each step, refreshes the inputs of undelayed connections from
    components already at t_k + h. Delayed inputs are the same in both (their values are history).
 
-One getReal and one setReal per FMU per communication point; value references resolved once.
+One getReal and one setReal per FMU per communication point; value references and the ctypes
+arrays of those calls resolved once (``fmu.RealPort``). Per step the master moves plain Python
+floats between plans built at wiring: a few small numpy operations per route cost more than the
+copying itself (docs/performance.md).
 """
 
 from dataclasses import dataclass
@@ -48,6 +52,8 @@ class DelayLine:
     def read(self, k):
         lag = k - self.steps
         out = self.buffer[lag % self.length, self._cols]
+        if k >= self.length - 1:   # every lag reached: no initial value to put in (the usual case)
+            return out
         return np.where(lag >= 0, out, self.initial)
 
 
@@ -60,6 +66,16 @@ class _Route:
     dst_index: np.ndarray    # positions in the destination's input vector
     line: DelayLine
     direct: bool             # True if any element has zero delay (a dependency at t_k)
+
+    def __post_init__(self):
+        # The per-step plan, as Python ints (indexing a list with numpy ints is slower).
+        self.src_pos = tuple(int(i) for i in self.src_index)
+        self.dst_pos = tuple(int(j) for j in self.dst_index)
+        self.pairs = tuple(zip(self.src_pos, self.dst_pos))
+        # A route without delay reads, at t_k, exactly what its source gave at t_k (DelayLine with
+        # n = 0): it copies the source's outputs and keeps no history.
+        self.undelayed = not self.line.steps.any()
+        self.zero = tuple(bool(n == 0) for n in self.line.steps)
 
 
 class Master:
@@ -111,8 +127,8 @@ class Master:
             inputs[dst].append(dvar)
         self.inputs = inputs
         self.outputs = outputs
-        self._out_vrs = {n: self.slaves[n].vrs(outputs[n]) for n in self.slaves}
-        self._in_vrs = {n: self.slaves[n].vrs(inputs[n]) for n in self.slaves}
+        self._out_vrs = {n: self.slaves[n].real_port(outputs[n]) for n in self.slaves}
+        self._in_vrs = {n: self.slaves[n].real_port(inputs[n]) for n in self.slaves}
 
         grouped = {}
         for c in self.system.connections:
@@ -126,6 +142,8 @@ class Master:
                        for (s, d), (si, di, n) in grouped.items()]
         self._routes_from = {n: [r for r in self.routes if r.src == n] for n in self.slaves}
         self._routes_to = {n: [r for r in self.routes if r.dst == n] for n in self.slaves}
+        # only delayed routes keep a history (undelayed ones copy the source's current outputs)
+        self._lines_from = {n: [r for r in self._routes_from[n] if not r.undelayed] for n in self.slaves}
 
         # Dependency order at a communication point: feedthrough components after the sources of
         # their undelayed inputs; components without feedthrough break every loop.
@@ -157,6 +175,7 @@ class Master:
         for n in self.slaves:
             self.columns += [f"{n}.{v}" for v in self.recorded_inputs[n]]
         self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
+        self._rec_plan = [(n, tuple(self._rec_in_index[n])) for n in self.slaves if self._rec_in_index[n]]
 
         self._div = []
         for ref, limit in self.system.divergence.items():
@@ -167,38 +186,45 @@ class Master:
 
     # ---- one communication point ---------------------------------------------------------------
     def _gather(self, name, k, current):
-        """Input vector of component ``name`` at step k; ``current`` maps name -> outputs at k."""
-        u = np.zeros(len(self.inputs[name]))
+        """Input list of component ``name`` at step k; ``current`` maps name -> outputs at k.
+
+        Every connected input is driven by exactly one route (``_wire``), so every element is set.
+        The sources of undelayed elements are already in ``current`` (dependency order), and a
+        delayed route's line has their values of t_k pushed, so the line reads them too.
+        """
+        u = [0.0] * len(self.inputs[name])
         for r in self._routes_to[name]:
-            delayed = r.line.read(k)
-            if r.direct and r.src in current:
-                fresh = current[r.src][r.src_index]
-                delayed = np.where(r.line.steps == 0, fresh, delayed)
-            u[r.dst_index] = delayed
+            if r.undelayed:
+                y = current[r.src]
+                for i, j in r.pairs:
+                    u[j] = y[i]
+            else:
+                for j, v in zip(r.dst_pos, r.line.read(k).tolist()):
+                    u[j] = v
         return u
 
     def _read(self, name, k, current):
-        y = np.asarray(self.slaves[name].get_real(self._out_vrs[name]), dtype=float)
+        y = self.slaves[name].get_real(self._out_vrs[name])
         current[name] = y
-        for r in self._routes_from[name]:
-            r.line.push(k, y[r.src_index])
+        for r in self._lines_from[name]:
+            r.line.push(k, [y[i] for i in r.src_pos])
         return y
 
     def _set(self, name, u):
         if len(u):
-            self.slaves[name].set_real(self._in_vrs[name], u.tolist())
+            self.slaves[name].set_real(self._in_vrs[name], u)
 
     def _communicate(self, k):
         current, given = {}, {}
         for n in self.no_feedthrough:
             self._read(n, k, current)
         for n in self.feedthrough_order:
-            given[n] = self._gather(n, k, current)
-            self._set(n, given[n])
+            given[n] = u = self._gather(n, k, current)
+            self._set(n, u)
             self._read(n, k, current)
         for n in self.no_feedthrough:
-            given[n] = self._gather(n, k, current)
-            self._set(n, given[n])
+            given[n] = u = self._gather(n, k, current)
+            self._set(n, u)
         return current, given
 
     def _step(self, k, t, current):
@@ -210,29 +236,34 @@ class Master:
         fresh = {}
         for n in self.no_feedthrough + self.feedthrough_order:
             if any(r.direct and r.src in fresh for r in self._routes_to[n]):
-                merged = {**current, **fresh}
-                u = np.zeros(len(self.inputs[n]))
+                u = [0.0] * len(self.inputs[n])
                 for r in self._routes_to[n]:
-                    value = r.line.read(k)          # history (delayed elements) at step k
-                    src_now = merged[r.src][r.src_index]
-                    u[r.dst_index] = np.where(r.line.steps == 0, src_now, value)
+                    src_now = fresh.get(r.src, current[r.src])
+                    if r.undelayed:
+                        for i, j in r.pairs:
+                            u[j] = src_now[i]
+                    else:
+                        value = r.line.read(k).tolist()   # history (delayed elements) at step k
+                        for e, (i, j) in enumerate(r.pairs):
+                            u[j] = src_now[i] if r.zero[e] else value[e]
                 self._set(n, u)
             self.slaves[n].do_step(t, self.h)
             if any(r.direct for r in self._routes_from[n]):
-                fresh[n] = np.asarray(self.slaves[n].get_real(self._out_vrs[n]), dtype=float)
+                fresh[n] = self.slaves[n].get_real(self._out_vrs[n])
 
     def _row(self, t, current, given):
         row = [t]
         for n in self.slaves:
-            row.extend(current[n])
-        for n in self.slaves:
-            row.extend(given.get(n, np.zeros(len(self.inputs[n])))[self._rec_in_index[n]])
+            row += current[n]
+        for n, index in self._rec_plan:
+            u = given.get(n)
+            row += [u[i] for i in index] if u is not None else [0.0] * len(index)
         return row
 
     def _check(self, t, current):
         for n, y in current.items():
-            if not np.all(np.isfinite(y)):
-                bad = [self.outputs[n][i] for i in np.flatnonzero(~np.isfinite(y))]
+            if not all(map(math.isfinite, y)):
+                bad = [self.outputs[n][i] for i, v in enumerate(y) if not math.isfinite(v)]
                 raise DivergenceError(f"diverged at t = {t:g} s: {n}.{bad[0]} is not finite")
         for comp, i, limit, ref in self._div:
             value = current[comp][i]
