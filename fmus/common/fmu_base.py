@@ -8,6 +8,9 @@ It owns, once for every FMU (scipy.integrate-style: subclasses implement only th
 * validation at the FMI boundary: non-finite Real inputs, non-positive steps and a current time
   that is not the FMU's own are refused with an error status and a log message;
 * direct feedthrough: outputs are recomputed lazily from the inputs set at the communication point;
+* lean getReal / setReal: the variables of a value-reference list are resolved once (a plan per
+  list, cached) and read or written as attributes, with every check of pythonfmu's path kept; lists
+  the plan does not cover (unknown references, other types, custom accessors) take pythonfmu's path;
 * FMU state: getFMUstate / setFMUstate / serialisation save *all* internal state (integrators,
   theta, histories), not only the registered variables; restoring rebuilds what ``initialize()``
   derives from the parameters, so a state deserialised into another instance runs on exactly;
@@ -158,6 +161,8 @@ class DPSlave(Fmi2Slave):
         self._outputs_valid = False
         self._output_values = {}
         self._held_logs = []  # logged during construction: released by the first FMI call
+        self._get_plans = {}  # tuple of value references -> plan of get_real (see _plan_get)
+        self._set_plans = {}  # tuple of value references -> plan of set_real (see _plan_set)
 
     def _build_info(self):
         try:
@@ -166,6 +171,12 @@ class DPSlave(Fmi2Slave):
             return {}
 
     # ---- registration ---------------------------------------------------------------------
+    def register_variable(self, var, nested=True):
+        super().register_variable(var, nested)
+        if hasattr(self, "_get_plans"):  # a plan made before this registration may be wrong now
+            self._get_plans.clear()
+            self._set_plans.clear()
+
     def real(self, name, causality, start=None, unit=None, description=None, variability=None,
              initial=None):
         """Register a Real with its unit; signals take unit and description from the vocabulary."""
@@ -277,12 +288,74 @@ class DPSlave(Fmi2Slave):
                 if var.causality == Fmi2Causality.parameter and var.variability == Fmi2Variability.fixed:
                     self._fail(f"refused to set fixed parameter {var.name} after initialisation")
 
+    # getReal / setReal plans. pythonfmu's path costs, per value, a dict lookup, an isinstance and
+    # a lambda that calls getattr / setattr, plus our checks looking each variable up again. A plan
+    # is made once per list of value references (the host sends the same lists at every step) and
+    # only for variables accessed exactly as that path would: Reals with pythonfmu's own attribute
+    # accessors on a plain name, or our outputs (getter _output). Anything else gets no plan
+    # (False) and takes pythonfmu's path, with its errors.
+    _DEFAULT_ACCESSOR = "Fmi2Slave.register_variable.<locals>.<lambda>"
+    _OUTPUT_GETTER = "DPSlave.real.<locals>.<lambda>"
+
+    def _plain(self, vr):
+        var = self.vars.get(vr)
+        if not isinstance(var, Real) or "." in var.name:
+            return None
+        return var
+
+    def _plan_get(self, vrs):
+        """(first output name or None, names, output flags or None if all are outputs), or False."""
+        names, flags = [], []
+        for vr in vrs:
+            var = self._plain(vr)
+            if var is None or var.getter is None:
+                return False
+            kind = var.getter.__qualname__
+            if kind != self._OUTPUT_GETTER and kind != self._DEFAULT_ACCESSOR:
+                return False
+            names.append(var.name)
+            flags.append(kind == self._OUTPUT_GETTER)
+        first = next((n for n, out in zip(names, flags) if out), None)
+        return first, tuple(names), None if all(flags) else tuple(flags)
+
+    def _plan_set(self, vrs):
+        """(names, first fixed parameter name or None) for set_real, or False."""
+        names, fixed = [], None
+        for vr in vrs:
+            var = self._plain(vr)
+            if var is None or var.setter is None or var.setter.__qualname__ != self._DEFAULT_ACCESSOR:
+                return False
+            if (fixed is None and var.causality == Fmi2Causality.parameter
+                    and var.variability == Fmi2Variability.fixed):
+                fixed = var.name
+            names.append(var.name)
+        return tuple(names), fixed
+
     def set_real(self, vrs, values):
-        self._check_settable(vrs)
-        for vr, value in zip(vrs, values):
-            if not math.isfinite(value):
-                self._fail(f"refused non-finite value {value!r} for {self.vars[vr].name}")
-        super().set_real(vrs, values)
+        if self._held_logs is not None:
+            self._release_held_logs()
+        key = tuple(vrs)
+        plan = self._set_plans.get(key)
+        if plan is None:
+            plan = self._set_plans[key] = self._plan_set(key)
+        if plan is False:
+            self._check_settable(vrs)
+            for vr, value in zip(vrs, values):
+                if not math.isfinite(value):
+                    self._fail(f"refused non-finite value {value!r} for {self.vars[vr].name}")
+            super().set_real(vrs, values)
+            self._outputs_valid = False
+            return
+        # The same checks in the same order as the path above, nothing set unless all pass.
+        names, fixed = plan
+        if fixed is not None and self._initialized:
+            self._fail(f"refused to set fixed parameter {fixed} after initialisation")
+        if not all(map(math.isfinite, values)):
+            for name, value in zip(names, values):
+                if not math.isfinite(value):
+                    self._fail(f"refused non-finite value {value!r} for {name}")
+        for name, value in zip(names, values):
+            setattr(self, name, value)
         self._outputs_valid = False
 
     def set_boolean(self, vrs, values):
@@ -291,7 +364,19 @@ class DPSlave(Fmi2Slave):
         self._outputs_valid = False
 
     def get_real(self, vrs):
-        return super().get_real(vrs)
+        key = tuple(vrs)
+        plan = self._get_plans.get(key)
+        if plan is None:
+            plan = self._get_plans[key] = self._plan_get(key)
+        if plan is False:
+            return super().get_real(vrs)
+        first_output, names, flags = plan
+        if first_output is not None and not self._outputs_valid:
+            self._output(first_output)  # recompute (or fail naming the first output asked for)
+        values = self._output_values
+        if flags is None:               # outputs only: what a master asks for at every step
+            return [float(values[name]) for name in names]
+        return [float(values[name]) if out else float(getattr(self, name)) for name, out in zip(names, flags)]
 
     def get_integer(self, vrs):
         return super().get_integer(vrs)
