@@ -24,7 +24,7 @@ class CSVSink:
         self._flush_every = flush_every
 
     def __call__(self, row):
-        self._f.write(",".join(repr(float(v)) for v in row) + "\n")
+        self._f.write(",".join(map(repr, map(float, row))) + "\n")   # map: no generator frame per value
         if self.rows is not None:
             self.rows.append(row)
         self.count += 1
