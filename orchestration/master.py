@@ -161,6 +161,13 @@ class Master:
             remaining = [n for n in remaining if n not in ready]
         self.no_feedthrough = [n for n in self.slaves if n not in ft]
         self.feedthrough_order = order
+        # Gauss-Seidel steps in this order; after its step a component's outputs are read only if
+        # a later one takes them undelayed (the earlier ones have stepped already), or if it has no
+        # feedthrough (then they are its outputs at the next communication point as well).
+        self._gs_order = self.no_feedthrough + self.feedthrough_order
+        later = {n: set(self._gs_order[i + 1:]) for i, n in enumerate(self._gs_order)}
+        self._gs_read_after = {n: (n not in ft) or any(r.direct and r.dst in later[n] for r in self._routes_from[n])
+                               for n in self._gs_order}
 
         # Recorded columns: every output, plus every input fed by a connection that declares a
         # delay (e.g. the thrust as delivered to the hull, vessel.tau_x).
@@ -227,6 +234,41 @@ class Master:
             self._set(n, u)
         return current, given
 
+    def _communicate_gs(self, k):
+        """:meth:`_communicate` for Gauss-Seidel, reusing what the previous step already exchanged:
+        an input list equal to the one the FMU holds is not set again, and outputs read after the
+        step (:meth:`_step`) are not read again when they are still the FMU's outputs at t_k (no
+        feedthrough, or the same inputs). The same values, so one setReal and one getReal per FMU
+        per step."""
+        current, given, post, held = {}, {}, self._post, self._held
+        for n in self.no_feedthrough:
+            self._take(n, k, current, post.pop(n, None))
+        for n in self.feedthrough_order:
+            given[n] = u = self._gather(n, k, current)
+            y = post.pop(n, None)
+            if held.get(n) != u:
+                self._set_held(n, u)
+                y = None        # new inputs: the outputs read after the step are not the ones of t_k
+            self._take(n, k, current, y)
+        for n in self.no_feedthrough:
+            given[n] = u = self._gather(n, k, current)
+            if held.get(n) != u:
+                self._set_held(n, u)
+        return current, given
+
+    def _take(self, name, k, current, y):
+        """Outputs of ``name`` at t_k: ``y`` if known already, else read; pushed into the lines."""
+        if y is None:
+            self._read(name, k, current)
+            return
+        current[name] = y
+        for r in self._lines_from[name]:
+            r.line.push(k, [y[i] for i in r.src_pos])
+
+    def _set_held(self, name, u):
+        self._set(name, u)
+        self._held[name] = u
+
     def _step(self, k, t, current):
         if self.algorithm == "jacobi":
             for n in self.slaves:
@@ -234,7 +276,7 @@ class Master:
             return
         # Gauss-Seidel: components already at t + h feed the undelayed inputs of the next ones.
         fresh = {}
-        for n in self.no_feedthrough + self.feedthrough_order:
+        for n in self._gs_order:
             if any(r.direct and r.src in fresh for r in self._routes_to[n]):
                 u = [0.0] * len(self.inputs[n])
                 for r in self._routes_to[n]:
@@ -246,10 +288,10 @@ class Master:
                         value = r.line.read(k).tolist()   # history (delayed elements) at step k
                         for e, (i, j) in enumerate(r.pairs):
                             u[j] = src_now[i] if r.zero[e] else value[e]
-                self._set(n, u)
+                self._set_held(n, u)
             self.slaves[n].do_step(t, self.h)
-            if any(r.direct for r in self._routes_from[n]):
-                fresh[n] = self.slaves[n].get_real(self._out_vrs[n])
+            if self._gs_read_after[n]:
+                fresh[n] = self._post[n] = self.slaves[n].get_real(self._out_vrs[n])
 
     def _row(self, t, current, given):
         row = [t]
@@ -292,9 +334,11 @@ class Master:
                 slave.initialize(self.t0, t_stop)
             t_loop = clock()
             self.timing["setup_s"] = t_loop - t_setup
+            self._post, self._held = {}, {}   # Gauss-Seidel: outputs read after a step, inputs held
+            communicate = self._communicate if self.algorithm == "jacobi" else self._communicate_gs
             for k in range(self.n_steps + 1):
                 t = self.t0 + k * self.h
-                current, given = self._communicate(k)
+                current, given = communicate(k)
                 sink(self._row(t, current, given))
                 self._check(t, current)
                 if k == self.n_steps:

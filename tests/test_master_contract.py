@@ -375,3 +375,28 @@ def test_recorded_columns(fmu_paths):
     assert [r.line.steps.tolist() for r in m.routes if (r.src, r.dst) == ("controller", "vessel")] \
         == [list(PAPER_DELAY_STEPS)]
     assert m.feedthrough_order == ["environment", "controller"] and m.no_feedthrough == ["vessel"]
+
+
+
+@pytest.mark.parametrize("system", ["bcfaa_svd", "pid_svd_nodelay"])
+def test_gauss_seidel_makes_one_get_and_at_most_one_set_per_fmu_per_step(fmu_paths, system):
+    """Issue 3's call budget holds for Gauss-Seidel too: the outputs read after a step and the
+    inputs set before it are reused at the next point where they are still those of t_k (the
+    bit-identical results are checked by the timing-contract tests above). Over 20 steps: 21 reads
+    per FMU (one per point), at most 21 sets, 20 steps."""
+    m = _master(system, fmu_paths, algorithm="gauss-seidel", stop_time=2.0)
+    counts = {n: {"get": 0, "set": 0, "step": 0} for n in m.slaves}
+    for name, s in m.slaves.items():
+        def wrap(fn, key, name=name):
+            def inner(*a, **k):
+                counts[name][key] += 1
+                return fn(*a, **k)
+            return inner
+        s.get_real = wrap(s.get_real, "get")
+        s.set_real = wrap(s.set_real, "set")
+        s.do_step = wrap(s.do_step, "step")
+    rows = []
+    m.run(rows.append)
+    assert len(rows) == 21
+    for name, c in counts.items():
+        assert c["get"] == 21 and 1 <= c["set"] <= 21 and c["step"] == 20, (name, c)
