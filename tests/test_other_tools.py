@@ -330,11 +330,11 @@ int main(int argc, char **argv) {
     }
     terminate(c);
     free_instance(c);
-    /* pythonfmu 0.7.0 stays loaded (dlclose keeps it) and its ELF finaliser reads an object that
-     * exit() has already destroyed with the C++ atexit handlers (heap corruption, SIGABRT at exit):
-     * leave without running them. */
-    fflush(stdout);
-    _exit(0);
+    /* A normal exit through exit()'s handlers: with pythonfmu 0.7.0's shipped binary its ELF
+     * finaliser wrote into the interpreter guard freed by the C++ static destructors (SIGABRT
+     * after a correct run); our build makes the finaliser return (orchestration/pythonfmu_patch.py),
+     * and the static destructor finalises the interpreter this host's FMU started. */
+    return 0;
 }
 """
 
