@@ -32,6 +32,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from orchestration.pythonfmu_patch import patch_fmu  # noqa: E402  (first: single-threaded BLAS)
+
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 
@@ -65,7 +67,9 @@ def build_floor(out):
 
     script = Path(out) / "floor_slave.py"
     script.write_text(textwrap.dedent(FLOOR_SLAVE))
-    return FmuBuilder.build_FMU(script, dest=out)
+    fmu = FmuBuilder.build_FMU(script, dest=out)
+    patch_fmu(fmu)  # like every FMU we build: pythonfmu 0.7.0 writes into freed memory at exit
+    return fmu
 
 
 def per_call(func, number, repeat):

@@ -36,10 +36,11 @@ from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement, tostring
 from xml.dom import minidom
 
-import numpy as np
-
 if __package__ in (None, ""):   # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import orchestration  # noqa: E402,F401  (before numpy: single-threaded BLAS, orchestration/__init__.py)
+import numpy as np  # noqa: E402
 
 from orchestration import system as system_mod  # noqa: E402
 from orchestration.build import DEFAULT_OUT, ensure_fmus  # noqa: E402

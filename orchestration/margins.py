@@ -17,11 +17,12 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+import orchestration  # noqa: E402,F401  (before numpy: single-threaded BLAS, orchestration/__init__.py)
+import numpy as np  # noqa: E402
 
 from dpcosim import closed_loop as cl                      # noqa: E402
 from dpcosim import delay_analysis as da                   # noqa: E402

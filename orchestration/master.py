@@ -20,6 +20,7 @@ floats between plans built at wiring: a few small numpy operations per route cos
 copying itself (docs/performance.md).
 """
 
+from array import array
 from dataclasses import dataclass
 import math
 import time
@@ -28,6 +29,11 @@ import numpy as np
 
 from .errors import DivergenceError, SystemFileError
 from .fmu import Slave
+
+
+def _bits(values):
+    """The exact bit pattern of a list of floats (== would take -0.0 for 0.0)."""
+    return array("d", values).tobytes()
 
 
 class DelayLine:
@@ -222,6 +228,8 @@ class Master:
             self.slaves[name].set_real(self._in_vrs[name], u)
 
     def _communicate(self, k):
+        if self.algorithm != "jacobi":
+            return self._communicate_gs(k)
         current, given = {}, {}
         for n in self.no_feedthrough:
             self._read(n, k, current)
@@ -246,13 +254,13 @@ class Master:
         for n in self.feedthrough_order:
             given[n] = u = self._gather(n, k, current)
             y = post.pop(n, None)
-            if held.get(n) != u:
+            if held.get(n) != _bits(u):
                 self._set_held(n, u)
                 y = None        # new inputs: the outputs read after the step are not the ones of t_k
             self._take(n, k, current, y)
         for n in self.no_feedthrough:
             given[n] = u = self._gather(n, k, current)
-            if held.get(n) != u:
+            if held.get(n) != _bits(u):
                 self._set_held(n, u)
         return current, given
 
@@ -267,7 +275,7 @@ class Master:
 
     def _set_held(self, name, u):
         self._set(name, u)
-        self._held[name] = u
+        self._held[name] = _bits(u)
 
     def _step(self, k, t, current):
         if self.algorithm == "jacobi":
@@ -335,10 +343,9 @@ class Master:
             t_loop = clock()
             self.timing["setup_s"] = t_loop - t_setup
             self._post, self._held = {}, {}   # Gauss-Seidel: outputs read after a step, inputs held
-            communicate = self._communicate if self.algorithm == "jacobi" else self._communicate_gs
             for k in range(self.n_steps + 1):
                 t = self.t0 + k * self.h
-                current, given = communicate(k)
+                current, given = self._communicate(k)
                 sink(self._row(t, current, given))
                 self._check(t, current)
                 if k == self.n_steps:

@@ -70,7 +70,7 @@ def dynamic_symbol_offset(data, name):
                 # map the virtual address to the file through the section that holds it
                 _, _, _, sh_addr, sec_offset, sec_size, *_ = sections[st_shndx]
                 if not sh_addr <= st_value < sh_addr + sec_size:
-                    break
+                    raise ValueError(f"{name!r} lies outside its section")
                 return st_value - sh_addr + sec_offset
     raise ValueError(f"no defined dynamic symbol {name!r}")
 
@@ -81,18 +81,20 @@ def patch_library(data, where="library"):
     Idempotent: an already patched library is returned unchanged. ``where`` names the file in
     error messages.
     """
+    digest = hashlib.sha256(data).hexdigest()
     try:
         offset = dynamic_symbol_offset(data, SYMBOL)
-    except ValueError as exc:
-        raise BuildError(f"{where}: cannot locate {SYMBOL}: {exc}") from None
-    head = data[offset:offset + len(ORIGINAL)]
-    if head == PATCHED:
+    except (ValueError, IndexError, struct.error, ZeroDivisionError) as exc:  # not the ELF we know
+        offset, problem = None, f"cannot locate {SYMBOL}: {exc}"
+    if offset is not None and data[offset:offset + len(PATCHED)] == PATCHED:
         return data
-    digest = hashlib.sha256(data).hexdigest()
     if digest not in KNOWN_LIBRARIES:
         raise BuildError(f"{where}: unknown pythonfmu export library (sha256 {digest}); the unload fix "
-                       f"of orchestration/pythonfmu_patch.py was analysed on {sorted(KNOWN_LIBRARIES.values())} "
-                       "only: review the new library's unload path before building with it")
+                         f"of orchestration/pythonfmu_patch.py was analysed on {sorted(KNOWN_LIBRARIES.values())} "
+                         "only: review the new library's unload path before building with it")
+    if offset is None:
+        raise BuildError(f"{where}: {problem}")
+    head = data[offset:offset + len(ORIGINAL)]
     if head != ORIGINAL:
         raise BuildError(f"{where}: {SYMBOL} starts with {head.hex()}, expected {ORIGINAL.hex()}")
     return data[:offset] + PATCHED + data[offset + len(PATCHED):]
@@ -101,20 +103,24 @@ def patch_library(data, where="library"):
 def patch_fmu(path):
     """Apply :func:`patch_library` to the linux64 binary of the FMU at ``path``, in place.
 
-    Returns the names of the archive members that were changed.
+    Returns the names of the archive members that were changed (none if already patched); an FMU
+    without a linux64 binary is refused, so that no FMU passes unmended unnoticed.
     """
     path = Path(path)
     with zipfile.ZipFile(path) as z:
         members = [(info, z.read(info)) for info in z.infolist()]
-    changed = []
+    changed, found = [], []
     out = []
     for info, data in members:
         if info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
+            found.append(info.filename)
             new = patch_library(data, where=f"{path}:{info.filename}")
             if new != data:
                 changed.append(info.filename)
             data = new
         out.append((info, data))
+    if not found:
+        raise BuildError(f"{path}: no binaries/linux64/*.so to mend (has pythonfmu changed its layout?)")
     if changed:
         tmp = path.with_suffix(".fmu.tmp")
         with zipfile.ZipFile(tmp, "w") as z:

@@ -16,6 +16,7 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import orchestration  # noqa: E402,F401  (before numpy: single-threaded BLAS, orchestration/__init__.py)
 import numpy as np  # noqa: E402
 
 from dpcosim.vessel import DELAY_PAPER, ETA0_PAPER  # noqa: E402

@@ -17,13 +17,13 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
-import orchestration  # noqa: F401  (before numpy: single-threaded BLAS, as in the co-simulation tool)
-import numpy as np
-import pytest
-
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+import orchestration  # noqa: E402,F401  (before numpy: single-threaded BLAS, as in the co-simulation tool)
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 # ---- the paper's figures, typed from the paper (not imported from dpcosim) ----------------------

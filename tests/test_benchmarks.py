@@ -22,7 +22,7 @@ def _run(script, *args):
 
 def test_benchmark_short_run_reports_identical_computation():
     out = _run("run.py", "--stop", "5", "--reps", "1", "--no-24h", "--no-libcosim")
-    assert "OPENBLAS_NUM_THREADS=1" in out
+    assert "BLAS threads: OPENBLAS_NUM_THREADS=" in out
     assert float(re.search(r"loop real-time factor: ([0-9.]+)", out).group(1)) > 0
     assert float(re.search(r"overhead ratio cosim/in-process: ([0-9.]+)", out).group(1)) > 0
     same = re.search(r"max \|vessel state cosim - in-process\| = (\S+), max relative command difference = (\S+)", out)

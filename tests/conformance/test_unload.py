@@ -99,3 +99,25 @@ def test_exit_writes_no_freed_memory_under_valgrind(built, tmp_path):
     shipped_faults = _invalid_accesses_in_hook(out["shipped"][1])
     assert shipped_faults and "free'd" in shipped_faults[0]
     assert _invalid_accesses_in_hook(out["patched"][1]) == []
+
+
+# ---- the build step's refusals: nothing unknown is patched, nothing unmended passes ---------------
+def test_patch_refuses_what_it_was_not_analysed_on(tmp_path):
+    from orchestration.errors import BuildError
+    from orchestration.pythonfmu_patch import patch_fmu, patch_library
+
+    shipped = SHIPPED.read_bytes()
+    patched = patch_library(shipped)
+    assert patch_library(patched) == patched                       # idempotent
+    assert sum(a != b for a, b in zip(shipped, patched)) == 1
+    for bad, what in ((b"not an ELF file", "unknown pythonfmu export library"),
+                      (shipped[:100], "unknown pythonfmu export library"),
+                      (shipped[:-1] + bytes([shipped[-1] ^ 1]), "unknown pythonfmu export library")):
+        with pytest.raises(BuildError, match=what):
+            patch_library(bad, where="lib.so")
+    empty = tmp_path / "no_linux.fmu"
+    with zipfile.ZipFile(empty, "w") as z:
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+        z.writestr("binaries/win64/x.dll", b"MZ")
+    with pytest.raises(BuildError, match="no binaries/linux64"):
+        patch_fmu(empty)
