@@ -301,8 +301,8 @@ def _master(path_or_name, fmu_paths, **over):
     return Master(system, fmu_paths)
 
 
-def test_jacobi_makes_one_get_and_one_set_per_fmu_per_communication_point(fmu_paths):
-    m = _master("bcfaa_svd", fmu_paths, stop_time=1.0)
+def _count_calls(m):
+    """Count getReal, setReal and doStep per component of master ``m`` (its Slave objects)."""
     counts = {n: {"get": 0, "set": 0, "step": 0} for n in m.slaves}
     for name, s in m.slaves.items():
         def wrap(fn, key, name=name):
@@ -313,6 +313,12 @@ def test_jacobi_makes_one_get_and_one_set_per_fmu_per_communication_point(fmu_pa
         s.get_real = wrap(s.get_real, "get")
         s.set_real = wrap(s.set_real, "set")
         s.do_step = wrap(s.do_step, "step")
+    return counts
+
+
+def test_jacobi_makes_one_get_and_one_set_per_fmu_per_communication_point(fmu_paths):
+    m = _master("bcfaa_svd", fmu_paths, stop_time=1.0)
+    counts = _count_calls(m)
     rows = []
     m.run(rows.append)
     assert len(rows) == 11
@@ -385,16 +391,7 @@ def test_gauss_seidel_makes_one_get_and_at_most_one_set_per_fmu_per_step(fmu_pat
     bit-identical results are checked by the timing-contract tests above). Over 20 steps: 21 reads
     per FMU (one per point), at most 21 sets, 20 steps."""
     m = _master(system, fmu_paths, algorithm="gauss-seidel", stop_time=2.0)
-    counts = {n: {"get": 0, "set": 0, "step": 0} for n in m.slaves}
-    for name, s in m.slaves.items():
-        def wrap(fn, key, name=name):
-            def inner(*a, **k):
-                counts[name][key] += 1
-                return fn(*a, **k)
-            return inner
-        s.get_real = wrap(s.get_real, "get")
-        s.set_real = wrap(s.set_real, "set")
-        s.do_step = wrap(s.do_step, "step")
+    counts = _count_calls(m)
     rows = []
     m.run(rows.append)
     assert len(rows) == 21
