@@ -14,8 +14,9 @@ Timing contract (SPEC section 6), on the grid ``t_k = t0 + k h`` (computed from 
    dependency order) and, before each step, refreshes the inputs of undelayed connections from
    components already at t_k + h. Delayed inputs are the same in both (their values are history).
 
-One getReal and one setReal per FMU per communication point; value references and the ctypes
-arrays of those calls resolved once (``fmu.RealPort``). Per step the master moves plain Python
+One getReal and one setReal per FMU per step, in both orderings (Gauss-Seidel reuses the outputs it
+read after a step and the inputs it set before it, where they are still those of t_k); value
+references and the ctypes arrays of those calls resolved once (``fmu.RealPort``). Per step the master moves plain Python
 floats between plans built at wiring: a few small numpy operations per route cost more than the
 copying itself (docs/performance.md).
 """
@@ -217,7 +218,10 @@ class Master:
         return u
 
     def _read(self, name, k, current):
-        y = self.slaves[name].get_real(self._out_vrs[name])
+        return self._take(name, k, current, self.slaves[name].get_real(self._out_vrs[name]))
+
+    def _take(self, name, k, current, y):
+        """Record ``y`` as the outputs of ``name`` at t_k and push them into its delay lines."""
         current[name] = y
         for r in self._lines_from[name]:
             r.line.push(k, [y[i] for i in r.src_pos])
@@ -248,34 +252,29 @@ class Master:
         step (:meth:`_step`) are not read again when they are still the FMU's outputs at t_k (no
         feedthrough, or the same inputs). The same values, so one setReal and one getReal per FMU
         per step."""
-        current, given, post, held = {}, {}, self._post, self._held
+        current, given, post = {}, {}, self._post
         for n in self.no_feedthrough:
-            self._take(n, k, current, post.pop(n, None))
+            y = post.pop(n, None)
+            self._take(n, k, current, y) if y is not None else self._read(n, k, current)
         for n in self.feedthrough_order:
             given[n] = u = self._gather(n, k, current)
             y = post.pop(n, None)
-            if held.get(n) != _bits(u):
-                self._set_held(n, u)
+            if self._hold(n, u):
                 y = None        # new inputs: the outputs read after the step are not the ones of t_k
-            self._take(n, k, current, y)
+            self._take(n, k, current, y) if y is not None else self._read(n, k, current)
         for n in self.no_feedthrough:
             given[n] = u = self._gather(n, k, current)
-            if held.get(n) != _bits(u):
-                self._set_held(n, u)
+            self._hold(n, u)
         return current, given
 
-    def _take(self, name, k, current, y):
-        """Outputs of ``name`` at t_k: ``y`` if known already, else read; pushed into the lines."""
-        if y is None:
-            self._read(name, k, current)
-            return
-        current[name] = y
-        for r in self._lines_from[name]:
-            r.line.push(k, [y[i] for i in r.src_pos])
-
-    def _set_held(self, name, u):
+    def _hold(self, name, u):
+        """Set ``u`` on ``name`` unless it holds exactly these values already; True if it set them."""
+        bits = _bits(u)
+        if self._held.get(name) == bits:
+            return False
         self._set(name, u)
-        self._held[name] = _bits(u)
+        self._held[name] = bits
+        return True
 
     def _step(self, k, t, current):
         if self.algorithm == "jacobi":
@@ -296,7 +295,7 @@ class Master:
                         value = r.line.read(k).tolist()   # history (delayed elements) at step k
                         for e, (i, j) in enumerate(r.pairs):
                             u[j] = src_now[i] if r.zero[e] else value[e]
-                self._set_held(n, u)
+                self._hold(n, u)
             self.slaves[n].do_step(t, self.h)
             if self._gs_read_after[n]:
                 fresh[n] = self._post[n] = self.slaves[n].get_real(self._out_vrs[n])
