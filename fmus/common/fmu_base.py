@@ -319,7 +319,8 @@ class DPSlave(Fmi2Slave):
         return first, tuple(names), None if all(flags) else tuple(flags)
 
     def _plan_set(self, vrs):
-        """(names, first fixed parameter name or None) for set_real, or False."""
+        """(names, first fixed parameter name or None: then :meth:`_check_settable` applies) for
+        set_real, or False."""
         names, fixed = [], None
         for vr in vrs:
             var = self._plain(vr)
@@ -332,8 +333,6 @@ class DPSlave(Fmi2Slave):
         return tuple(names), fixed
 
     def set_real(self, vrs, values):
-        if self._held_logs is not None:
-            self._release_held_logs()
         key = tuple(vrs)
         plan = self._set_plans.get(key)
         if plan is None:
@@ -348,8 +347,10 @@ class DPSlave(Fmi2Slave):
             return
         # The same checks in the same order as the path above, nothing set unless all pass.
         names, fixed = plan
-        if fixed is not None and self._initialized:
-            self._fail(f"refused to set fixed parameter {fixed} after initialisation")
+        if fixed is not None:           # a list with a fixed parameter (never a master's inputs)
+            self._check_settable(vrs)
+        elif self._held_logs is not None:
+            self._release_held_logs()
         if not all(map(math.isfinite, values)):
             for name, value in zip(names, values):
                 if not math.isfinite(value):
