@@ -36,6 +36,8 @@ SYMBOL = "finalizePythonInterpreter"
 ENDBR64 = b"\xf3\x0f\x1e\xfa"
 ORIGINAL = ENDBR64 + b"\x55"   # endbr64; push %rbp   (start of the function as shipped)
 PATCHED = ENDBR64 + b"\xc3"    # endbr64; ret
+#: bytes in our FMI loader (fmus/common/loader/fmi2_loader.c), which is not pythonfmu's library
+LOADER_MARKER = b"DPCOSIM_FMI2_LOADER"
 
 
 def dynamic_symbol_offset(data, name):
@@ -104,7 +106,9 @@ def patch_fmu(path):
     """Apply :func:`patch_library` to the linux64 binary of the FMU at ``path``, in place.
 
     Returns the names of the archive members that were changed (none if already patched); an FMU
-    without a linux64 binary is refused, so that no FMU passes unmended unnoticed.
+    without a linux64 binary is refused, so that no FMU passes unmended unnoticed. Our loader
+    (``binaries/linux64/<id>.so`` in front of pythonfmu's ``binaries/linux64/pythonfmu/<id>.so``,
+    orchestration/build.py) is no pythonfmu library and is left as it is.
     """
     path = Path(path)
     with zipfile.ZipFile(path) as z:
@@ -112,7 +116,8 @@ def patch_fmu(path):
     changed, found = [], []
     out = []
     for info, data in members:
-        if info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
+        if (info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so")
+                and LOADER_MARKER not in data):
             found.append(info.filename)
             new = patch_library(data, where=f"{path}:{info.filename}")
             if new != data:

@@ -4,7 +4,8 @@ It owns, once for every FMU (scipy.integrate-style: subclasses implement only th
 
 * variable registration with a unit and a description from one vocabulary (``dpcosim.variables``);
 * the modelDescription that pythonfmu 0.7.0 leaves incomplete: UnitDefinitions, ``unit`` on every
-  Real, ModelStructure Outputs with their direct-feedthrough dependencies, InitialUnknowns;
+  Real, ModelStructure Outputs with their direct-feedthrough dependencies, InitialUnknowns with
+  theirs (every ``dependencies`` attribute explicit, empty where there are none);
 * validation at the FMI boundary: non-finite Real inputs, non-positive steps and a current time
   that is not the FMU's own are refused with an error status and a log message;
 * direct feedthrough: outputs are recomputed lazily from the inputs set at the communication point;
@@ -228,6 +229,9 @@ class DPSlave(Fmi2Slave):
     # ---- what subclasses implement ----------------------------------------------------------
     #: names of inputs each output depends on directly (direct feedthrough); default: none
     feedthrough = ()
+    #: names of the inputs and parameters the outputs depend on at initialisation (InitialUnknowns);
+    #: None: the feedthrough inputs and every parameter
+    initial_dependencies = None
 
     def initialize(self):
         """Build parameters and initial state from the start values (called once, after them)."""
@@ -508,17 +512,29 @@ class DPSlave(Fmi2Slave):
         for child in list(structure):
             structure.remove(child)
         out_names = [v.name for v in self.vars.values() if v.causality == Fmi2Causality.output]
-        deps = " ".join(str(index[n]) for n in self.feedthrough)
+        # FMI 2.0 reads an Unknown without ``dependencies`` as "depends on every known", which a
+        # strict host (OMSimulator) turns into an algebraic loop: every Unknown gets the attribute,
+        # an empty list where it depends on nothing. Indices ordered by size (FMI 2.0, 2.2.8).
+        ft = sorted(index[n] for n in self.feedthrough)
         if out_names:
             outs = SubElement(structure, "Outputs")
             for n in out_names:
-                attrs = {"index": str(index[n]), "dependencies": deps}
-                if deps:
-                    attrs["dependenciesKind"] = " ".join("dependent" for _ in self.feedthrough)
+                attrs = {"index": str(index[n]), "dependencies": " ".join(map(str, ft))}
+                if ft:
+                    attrs["dependenciesKind"] = " ".join("dependent" for _ in ft)
                 SubElement(outs, "Unknown", attrs)
+            # At initialisation the knowns are the inputs and the variables with initial="exact"
+            # (parameters): an output depends on its feedthrough inputs and, unless the slave says
+            # otherwise (``initial_dependencies``), on every parameter. No dependenciesKind: FMI
+            # 2.0 allows only "dependent" there, which is what its absence means.
+            if self.initial_dependencies is None:
+                params = [v.name for v in self.vars.values() if v.causality == Fmi2Causality.parameter]
+                init = sorted(set(ft) | {index[n] for n in params})
+            else:
+                init = sorted(index[n] for n in self.initial_dependencies)
             inits = SubElement(structure, "InitialUnknowns")
             for n in out_names:
-                SubElement(inits, "Unknown", index=str(index[n]))
+                SubElement(inits, "Unknown", index=str(index[n]), dependencies=" ".join(map(str, init)))
         return root
 
 
