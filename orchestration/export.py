@@ -12,10 +12,22 @@ Neither libcosim nor ecos has connection delays, so a delayed connection becomes
 connection of the system file with elements of delay T > 0 gets a ``delay_line`` FMU
 (``fmus/delay_line/``) named ``<connection>_delay`` between source and destination, channel i carrying
 one element with ``steps_i = T / h`` (h: the system's step size; T must be a multiple of h, as for our
-master). Elements with zero delay, and connections without one, connect directly. The delay line has
-no direct feedthrough, so it adds exactly T in any fixed-step host (see docs/other-tools.md for the
-timing of each engine against our master). ``DIR/export.json`` (``resources/export.json`` in the
-.ssp) records the mapping.
+master) and the unit of that element's source (one delay-line build per unit set:
+``delay_line_N_N_N.m.fmu`` for a thrust). Elements with zero delay, and connections without one,
+connect directly. The delay line has no direct feedthrough, so it adds exactly T in any fixed-step
+host. ``DIR/export.json`` (``resources/export.json`` in the .ssp) records the mapping.
+
+**Timing: ``--target libcosim|ecos|strict`` (default libcosim).** libcosim and ecos step every FMU and
+then transfer the outputs they read right after each doStep, so an output with direct feedthrough
+reaches its destination one step later than in our master (``SampledJacobiMaster`` is the exact
+model of both engines). For those targets the export compensates where it can: a delayed element
+whose source output has direct feedthrough (ModelStructure dependencies not empty) is exported with
+one step less (``steps - 1``; a one-step delay becomes a direct connection), so that the measurement
+a command was computed from reaches the hull exactly T after it was taken, as in our master. Lags on
+undelayed feedthrough connections cannot be compensated (there is no negative delay): they are
+listed. ``strict`` is the literal export (``steps = T / h``), for hosts that resolve direct
+feedthrough at each communication point as our master does (OMSimulator). What was changed is
+printed and written to export.json (``target``, ``timing``).
 
 What cannot be exported is refused with an error naming the system file and the field: a start value
 of an unknown variable, of a variable that takes none, or of the wrong type; a connection whose ends
@@ -28,6 +40,7 @@ import argparse
 from dataclasses import dataclass, field
 import hashlib
 import json
+import math
 import re
 import sys
 import tempfile
@@ -42,12 +55,17 @@ if __package__ in (None, ""):   # run as a script: make the repository importabl
 import orchestration  # noqa: E402,F401  (before numpy: single-threaded BLAS, orchestration/__init__.py)
 import numpy as np  # noqa: E402
 
+from dpcosim.variables import UNITS as KNOWN_UNITS  # noqa: E402  (the units a delay line can carry)
 from orchestration import system as system_mod  # noqa: E402
-from orchestration.build import DEFAULT_OUT, ensure_fmus  # noqa: E402
+from orchestration.build import DEFAULT_OUT, ensure_delay_line, ensure_fmus  # noqa: E402
 from orchestration.errors import CosimError, SystemFileError  # noqa: E402
 from orchestration.master import Master  # noqa: E402
 
 FORMATS = ("ssp", "osp")
+TARGETS = ("libcosim", "ecos", "strict")
+DEFAULT_TARGET = "libcosim"
+#: targets whose fixed-step algorithm samples every output right after the FMU's own doStep
+LAGGING_TARGETS = ("libcosim", "ecos")
 DELAY_FMU = "delay_line"
 DELAY_CHANNELS = 6            # fmus/delay_line/dp_delay_line.py CHANNELS
 PARAMETER_SET = "start_values"
@@ -79,6 +97,9 @@ class ExportPlan:
     connections: list             # (src comp, src var, dst comp, dst var)
     delays: list                  # dicts describing each delayed element
     notes: list                   # what is not carried over (printed on stderr)
+    target: str = DEFAULT_TARGET  # the engine the timing is exported for
+    timing: list = field(default_factory=list)     # what the target's timing changed
+    lags: list = field(default_factory=list)       # feedthrough lags the target keeps
 
     @property
     def step_size(self):
@@ -98,6 +119,9 @@ class ExportPlan:
             "connections": [f"{a}.{b} -> {c}.{d}" for a, b, c, d in self.connections],
             "delays": self.delays,
             "parameter_set": PARAMETER_SET,
+            "target": self.target,
+            "timing": self.timing,
+            "uncompensated_lags": self.lags,
             "not_exported": self.notes,
         }
 
@@ -164,13 +188,28 @@ def _start_values(comp_name, md, start, where):
     return out
 
 
-def plan(system, fmu_dir=DEFAULT_OUT):
-    """Work out the exported components and connections of a loaded :class:`System`."""
+def _unit(var):
+    unit = var.unit or (var.declaredType.unit if getattr(var, "declaredType", None) is not None else None)
+    return unit or "1"
+
+
+def _feedthrough(md, var):
+    """True if output ``var`` of ``md`` has direct feedthrough (no dependencies attribute: FMI 2.0
+    reads it as depending on every input)."""
+    for u in md.outputs:
+        if u.variable is var:
+            return u.dependencies is None or len(u.dependencies) > 0
+    return True
+
+
+def plan(system, fmu_dir=DEFAULT_OUT, target=DEFAULT_TARGET):
+    """Work out the exported components and connections of a loaded :class:`System` for ``target``."""
+    if target not in TARGETS:
+        raise SystemFileError(f"--target {target!r}: expected one of {', '.join(TARGETS)}")
     where = str(system.path)
     h = float(system.experiment["step_size"])
     need_catalogue = any(not c.fmu.endswith(".fmu") for c in system.components.values())
-    need_delay = any(system.delay_steps(c) > 0 for c in system.connections)
-    catalogue = ensure_fmus(fmu_dir, quiet=True) if (need_catalogue or need_delay) else {}
+    catalogue = ensure_fmus(fmu_dir, quiet=True) if need_catalogue else {}
 
     components, used_files = {}, {}
 
@@ -227,11 +266,40 @@ def plan(system, fmu_dir=DEFAULT_OUT):
                                   f"exported (the delay line carries Real signals)")
         by_conn.setdefault(c.name, []).append((c, src, svar, dst, dvar, n))
 
-    delay_md = None
+    # The target's timing: one step less where the source of a delayed element has direct feedthrough.
+    timing, lags = [], []
+    compensate = target in LAGGING_TARGETS
+    for cname, elements in list(by_conn.items()):
+        kept = []
+        for c, src, svar, dst, dvar, n in elements:
+            if compensate and _feedthrough(components[src].md, variables[src][svar]) and "hold_outputs" in variables[src]:
+                timing.append({"connection": cname, "from": c.source, "to": c.destination, "delay_s": c.delay,
+                               "steps_system": n, "steps_exported": n - 1,
+                               "why": f"{c.source} has direct feedthrough: {target} delivers it one step late"})
+                n -= 1
+                if n == 0:
+                    connections.append((src, svar, dst, dvar))
+                    continue
+                kept.append((c, src, svar, dst, dvar, n, 1))
+                continue
+            kept.append((c, src, svar, dst, dvar, n, 0))
+        by_conn[cname] = kept
+    if compensate:
+        # With one step less, the command must be the one computed from the inputs of the point it
+        # was sampled after: our FMUs hold their outputs over the step when hold_outputs = 1.
+        for src in dict.fromkeys(t["from"].split(".", 1)[0] for t in timing):
+            components[src].start["hold_outputs"] = ("Integer", 1)
+            timing.append({"component": src, "set": "hold_outputs = 1",
+                           "why": f"{target} reads {src}'s outputs right after its doStep: they must "
+                                  f"still be those computed from the inputs of the point just left"})
+        for src, svar, dst, dvar in connections:
+            if components[src].delay_of is None and _feedthrough(components[src].md, variables[src][svar]):
+                lags.append(f"{src}.{svar} -> {dst}.{dvar}")
+
+    notes = []
     for cname, elements in by_conn.items():
-        if delay_md is None:
-            delay_path = Path(catalogue[DELAY_FMU])
-            delay_md = _read_md(DELAY_FMU, delay_path, f"{where}: delay line")
+        if not elements:
+            continue
         chunks = [elements[i:i + DELAY_CHANNELS] for i in range(0, len(elements), DELAY_CHANNELS)]
         for j, chunk in enumerate(chunks, start=1):
             dname = f"{cname}_delay" if len(chunks) == 1 else f"{cname}_delay_{j}"
@@ -241,24 +309,36 @@ def plan(system, fmu_dir=DEFAULT_OUT):
             if dname in components:
                 raise SystemFileError(f"{where}: connections.{cname}: the delay line's name {dname!r} is "
                                       f"already a component of the system")
+            units = []
+            for c, src, svar, dst, dvar, n, skip in chunk:
+                unit = _unit(variables[src][svar])
+                if unit not in KNOWN_UNITS:
+                    notes.append(f"unit {unit!r} of {c.source} is not in dpcosim.variables.UNITS: its "
+                                 f"delay-line channel carries unit '1'")
+                    unit = "1"
+                units.append(unit)
+            delay_path = Path(ensure_delay_line(units, fmu_dir, quiet=True))
+            delay_md = _read_md(DELAY_FMU, delay_path, f"{where}: delay line")
             start = {"step_size": h}
-            for i, (c, src, svar, dst, dvar, n) in enumerate(chunk, start=1):
+            for i, (c, src, svar, dst, dvar, n, skip) in enumerate(chunk, start=1):
                 start[f"steps_{i}"] = n
+                if skip:   # the engines resolve t0: that command would arrive one step early
+                    start[f"skip_{i}"] = skip
                 connections.append((src, svar, dname, f"in_{i}"))
                 connections.append((dname, f"out_{i}", dst, dvar))
                 delays.append({"connection": cname, "from": c.source, "to": c.destination,
-                               "delay_s": c.delay, "steps": n, "component": dname, "channel": i})
+                               "delay_s": c.delay, "steps": n, "component": dname, "channel": i,
+                               "unit": units[i - 1]})
             components[dname] = ExportComponent(
                 dname, delay_path, file_name_for(delay_path), delay_md,
                 _start_values(dname, delay_md, start, f"{where}: delay line {dname}"), delay_of=cname)
 
-    notes = []
     if system.divergence:
         notes.append(f"divergence limits ({', '.join(system.divergence)}): the master's stop criterion, "
                      f"no equivalent in SSP/OSP")
     notes.append(f"algorithm {system.experiment['algorithm']!r}: the engines use their own fixed-step "
                  f"algorithm (timing: docs/other-tools.md)")
-    return ExportPlan(system, components, connections, delays, notes)
+    return ExportPlan(system, components, connections, delays, notes, target, timing, lags)
 
 
 # ---- writers ---------------------------------------------------------------------------------------
@@ -409,6 +489,115 @@ class SampledJacobiMaster(Master):
         return current, given
 
 
+def preload_tbb():
+    """Load PyPI's libtbb.so.12 (package ``tbb``) globally, so that ecospy's native library, which
+    needs it and has no search path of its own, finds it without Debian's libtbb12. Returns its path,
+    or None when a system copy is used or none is installed."""
+    import ctypes
+    import importlib.metadata
+
+    try:
+        ctypes.CDLL("libtbb.so.12")
+        return None
+    except OSError:
+        pass
+    try:
+        files = importlib.metadata.files("tbb") or []
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    for f in files:
+        if f.name == "libtbb.so.12":
+            path = Path(f.locate()).resolve()
+            if path.is_file():
+                ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+                return path
+    return None
+
+
+def run_in_engine(ssp, engine, stop_time, step_size, names):
+    """Run an exported .ssp in ``engine`` (libcosim or ecos, in-process) to ``stop_time``; return an
+    array of ``names`` ('comp.var', Real) at t_0..t_n, one row per communication point, as the engine
+    reports them after each step."""
+    n = int(round(stop_time / step_size))
+    if engine == "libcosim":
+        from libcosimpy.CosimExecution import CosimExecution
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        from libcosimpy.CosimEnums import CosimVariableType
+        from libcosimpy.CosimObserver import CosimObserver
+
+        log_output_level(CosimLogLevel.WARNING)
+        ex = CosimExecution.from_ssp_file(str(ssp))
+        obs = CosimObserver.create_time_series()
+        ex.add_observer(obs)
+        idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+        refs = []
+        for name in names:
+            comp, var = name.split(".", 1)
+            vr = {v.name.decode(): v.reference for v in ex.slave_variables(idx[comp])}[var]
+            refs.append((idx[comp], vr))
+            obs.start_time_series(idx[comp], vr, CosimVariableType.REAL)
+        if not ex.step(n):
+            raise CosimError(f"libcosim: stepping to {stop_time} s failed")
+        out = np.empty((n + 1, len(names)))
+        for j, (i, vr) in enumerate(refs):
+            # libcosimpy 0.0.6 drops as many trailing samples as there are step numbers 0: t_0..t_(n-1)
+            # from step 0, then t_n on its own
+            _, _, values = obs.time_series_real_samples(i, vr, from_step=0, sample_count=n + 1)
+            out[:n, j] = values[:n]
+            _, _, values = obs.time_series_real_samples(i, vr, from_step=n, sample_count=1)
+            out[n, j] = values[0]
+        return out
+    if engine == "ecos":
+        preload_tbb()
+        from ecospy import EcosLib, EcosSimulation
+
+        EcosLib.set_log_level("warn")
+        ids = [name.replace(".", "::", 1) for name in names]
+        with EcosSimulation(step_size=step_size, ssp_path=str(ssp)) as sim:
+            sim.init(parameter_set=PARAMETER_SET)
+            rows = [[sim.get_real(i) for i in ids]]
+            for _ in range(n):
+                sim.step(1)
+                rows.append([sim.get_real(i) for i in ids])
+            sim.terminate()
+        return np.array(rows)
+    raise SystemFileError(f"--run {engine!r}: expected libcosim or ecos")
+
+
+def compare_with_master(name_or_path, engines, out, stop_time=None, target=DEFAULT_TARGET, fmu_dir=DEFAULT_OUT):
+    """Export a system, run it in ``engines`` and in our master; print and return the metrics."""
+    from orchestration import metrics as metrics_mod
+    from orchestration.run import run_system
+
+    ssp, p = export_system(name_or_path, "ssp", out, stop_time=stop_time, fmu_dir=fmu_dir, target=target)
+    e = p.system.experiment
+    stop, h = float(e["stop_time"]), float(e["step_size"])
+    names = ["vessel.x", "vessel.y", "vessel.psi"]
+    eta_d = [float(p.components["controller"].start.get(f"{a}_d", (None, 0.0))[1])
+             if "controller" in p.components else 0.0 for a in ("x", "y", "psi")]
+    results = {}
+    ours = run_system(name_or_path, out=Path(out) / "master", stop_time=stop_time, plot=False, fmu_dir=fmu_dir)
+    t = ours.results["time"]
+    results["master"] = metrics_mod.compute(ours.results, eta_d)
+    for engine in engines:
+        arr = run_in_engine(ssp, engine, stop, h, names)
+        rec = np.zeros(len(arr), dtype=[("time", float)] + [(n, float) for n in names])
+        rec["time"] = t[:len(arr)] if len(t) >= len(arr) else h * np.arange(len(arr))
+        for j, n in enumerate(names):
+            rec[n] = arr[:, j]
+        results[engine] = metrics_mod.compute(rec, eta_d)
+    print(f"{p.system.name} ({p.target} export, {stop:g} s):")
+    print(f"{'run':10s} {'IAE x':>10s} {'IAE y':>10s} {'IAE psi':>10s} {'final|e| x':>11s} {'y':>10s} {'psi[deg]':>10s}")
+    base = results["master"]
+    for run, m in results.items():
+        iae = [m[d]["IAE"] for d in ("x", "y", "psi")]
+        ratio = "" if run == "master" else "  IAE/master-1: " + ", ".join(
+            f"{a / base[d]['IAE'] - 1:+.2%}" for a, d in zip(iae, ("x", "y", "psi")))
+        print(f"{run:10s} {iae[0]:10.4g} {iae[1]:10.4g} {iae[2]:10.4g} {m['x']['final']:11.3g} "
+              f"{m['y']['final']:10.3g} {math.degrees(m['psi']['final']):10.3g}{ratio}")
+    return results
+
+
 def run_reference(system, fmus, sampled=True):
     """Run ``system`` (a loaded System) on our master, plain Jacobi or :class:`SampledJacobiMaster`.
 
@@ -431,13 +620,15 @@ def exported_system(p):
     return system_mod.System(s.name, s.path, s.description, comps, conns, dict(s.experiment), {}, s.notes)
 
 
-def export_system(name_or_path, fmt, out, stop_time=None, start=None, fmu_dir=DEFAULT_OUT):
-    """Load a system (catalogue name or .toml), apply overrides, export it; returns (path, plan)."""
+def export_system(name_or_path, fmt, out, stop_time=None, start=None, fmu_dir=DEFAULT_OUT,
+                  target=DEFAULT_TARGET):
+    """Load a system (catalogue name or .toml), apply overrides, export it for ``target``; returns
+    (path, plan)."""
     if fmt not in FORMATS:
         raise SystemFileError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     system = system_mod.load(name_or_path)
     system = system_mod.with_overrides(system, stop_time=stop_time, start=start)
-    p = plan(system, fmu_dir)
+    p = plan(system, fmu_dir, target)
     return write(p, fmt, out), p
 
 
@@ -451,19 +642,48 @@ def main(argv=None):
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--stop-time", type=float, help="override the stop time of the default experiment [s]")
     ap.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="start value (repeatable)")
+    ap.add_argument("--target", default=DEFAULT_TARGET, choices=TARGETS,
+                    help="the engine whose timing the export is made for (default %(default)s): libcosim and "
+                         "ecos get one step less on delayed feedthrough outputs; strict is the literal "
+                         "export for hosts that resolve feedthrough at each communication point (OMSimulator)")
     ap.add_argument("--fmu-dir", default=str(DEFAULT_OUT), help="where the FMUs are built (default build/fmus)")
+    ap.add_argument("--run", action="append", choices=("libcosim", "ecos"),
+                    help="also run the exported .ssp in this engine and our master, and print their "
+                         "metrics side by side (repeatable; implies an SSP export)")
     ap.add_argument("--debug", action="store_true", help="show tracebacks")
     args = ap.parse_args(argv)
+    if args.run:
+        try:
+            compare_with_master(args.system, args.run, args.out, stop_time=args.stop_time,
+                                target=args.target, fmu_dir=args.fmu_dir)
+        except CosimError as exc:
+            if args.debug:
+                raise
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        return 0
     try:
         path, p = export_system(args.system, args.format, args.out, stop_time=args.stop_time,
-                                start=parse_set(args.set), fmu_dir=args.fmu_dir)
+                                start=parse_set(args.set), fmu_dir=args.fmu_dir, target=args.target)
     except CosimError as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    shorter = [t for t in p.timing if "steps_exported" in t]
+    print(f"target {p.target}: " + (f"{len(shorter)} delayed element(s) one step shorter"
+                                     if p.target in LAGGING_TARGETS else
+                                     "literal timing (the host resolves feedthrough at each point)"))
+    for t in p.timing:
+        if "set" in t:
+            print(f"timing: {t['component']}: {t['set']} ({t['why']})")
+        else:
+            print(f"timing: {t['from']} -> {t['to']}: {t['steps_system']} -> {t['steps_exported']} steps "
+                  f"({t['why']})")
+    for lag in p.lags:
+        print(f"timing: {lag}: one step late in {p.target}, not compensated (no delay to shorten)")
     for d in p.delays:
-        print(f"{d['from']} -> {d['to']}: delay {d['delay_s']:g} s = {d['steps']} steps, "
+        print(f"{d['from']} -> {d['to']}: delay {d['delay_s']:g} s, exported {d['steps']} steps [{d['unit']}], "
               f"via {d['component']}.in_{d['channel']} / out_{d['channel']}")
     for note in p.notes:
         print(f"note: not exported: {note}", file=sys.stderr)

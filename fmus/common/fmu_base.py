@@ -149,6 +149,17 @@ class DPSlave(Fmi2Slave):
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         _guard_entry_points(cls)  # a slave's own overrides are entry points too
+        init = cls.__dict__.get("__init__")
+        if init is not None:
+            # Variables the base adds after the slave's own (their value references come last):
+            # registered once, when the most-derived __init__ has run.
+            @functools.wraps(init)
+            def wrapped(self, *args, **kw):
+                init(self, *args, **kw)
+                if getattr(type(self).__init__, "_dp_class", None) is cls:
+                    self._register_base_variables()
+            wrapped._dp_class = cls
+            cls.__init__ = wrapped
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -164,6 +175,14 @@ class DPSlave(Fmi2Slave):
         self._held_logs = []  # logged during construction: released by the first FMI call
         self._get_plans = {}  # tuple of value references -> plan of get_real (see _plan_get)
         self._set_plans = {}  # tuple of value references -> plan of set_real (see _plan_set)
+
+    def _register_base_variables(self):
+        if self.feedthrough:
+            self.integer_parameter(
+                "hold_outputs", 0, "1: after doStep the outputs keep the values of the last communication "
+                "point until an input is set (a sampled-data output: what a host that reads outputs right "
+                "after doStep, as libcosim and ecos do, then receives is the value computed from the "
+                "inputs of that point); 0: recomputed from the new state (FMI's default semantics)")
 
     def _build_info(self):
         try:
@@ -421,14 +440,17 @@ class DPSlave(Fmi2Slave):
             self.log(f"{self.instance_name}: refused doStep at t = {current_time!r}: the FMU is at "
                      f"t = {self._time!r}", Fmi2Status.error)
             return False
+        hold = bool(getattr(self, "hold_outputs", 0))
         try:
+            if hold and not self._outputs_valid:   # what is held: the outputs of this point
+                self._output_values = self.compute_outputs()
             self.advance(self._time, step_size)
         except Exception as exc:
             self.log(f"{self.instance_name}: doStep failed at t = {current_time!r}: {exc}",
                      Fmi2Status.error)
             return False
         self._time = current_time + step_size
-        self._outputs_valid = False
+        self._outputs_valid = hold    # held outputs stay valid until an input is set
         return True
 
     def log(self, msg, status=Fmi2Status.ok, category=None, debug=None):
@@ -441,6 +463,8 @@ class DPSlave(Fmi2Slave):
         state = {name: _encode(np.array(getattr(self, name)) if isinstance(getattr(self, name), np.ndarray)
                                else getattr(self, name))
                  for name in ("_time", "_initialized") + tuple(self.internal_state)}
+        if getattr(self, "hold_outputs", 0) and self._outputs_valid:   # held outputs are state too
+            state["__held__"] = {k: float(v).hex() for k, v in self._output_values.items()}
         for var in self.vars.values():
             if var.causality != Fmi2Causality.output:
                 state[var.name] = _encode(var.getter())
@@ -450,8 +474,11 @@ class DPSlave(Fmi2Slave):
         by_name = {v.name: v for v in self.vars.values()}
         if not isinstance(state, dict) or "__invalid__" in state:
             self._fail(f"refused FMU state: {state.get('__invalid__') if isinstance(state, dict) else state!r}")
+        held = state.get("__held__")
         try:
             for name, value in state.items():
+                if name == "__held__":
+                    continue
                 value = _decode(value)
                 if name in by_name:
                     by_name[name].setter(value)
@@ -464,6 +491,9 @@ class DPSlave(Fmi2Slave):
         except Exception as exc:
             self._fail(f"cannot restore the FMU state: {exc}")
         self._outputs_valid = False
+        if held is not None:
+            self._output_values = {k: float.fromhex(v) for k, v in held.items()}
+            self._outputs_valid = True
 
     @staticmethod
     def _fmu_state_to_bytes(state):

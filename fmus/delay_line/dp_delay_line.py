@@ -7,7 +7,7 @@ between the source and the destination of every delayed connection.
 Channel i (``in_i`` -> ``out_i``, i = 1..n) delays its input by ``steps_i`` >= 1 communication
 steps of ``step_size`` seconds, i.e. by ``T_i = steps_i * step_size``. On the grid ``t_k = t0 + k h``::
 
-    out_i(t_k) = in_i(t_{k - steps_i})    if k >= steps_i
+    out_i(t_k) = in_i(t_{k - steps_i})    if k >= steps_i + skip_i
                = 0                         otherwise (the connection's initial value)
 
 where ``in_i(t_j)`` is the value the host set before the doStep from t_j (held over [t_j, t_j + h)).
@@ -77,11 +77,16 @@ class DPDelayLine(DPSlave):
         for i in range(1, self._channels + 1):
             self.integer_parameter(f"steps_{i}", 1, f"Delay of channel {i} in steps of step_size "
                                                     f"(>= 1; delay T_{i} = steps_{i} * step_size)")
+        for i in range(1, self._channels + 1):
+            self.integer_parameter(f"skip_{i}", 0, f"Channel {i} takes its input as 0 at the first skip_{i} "
+                                                   f"grid points (0: none; the export sets 1 where the "
+                                                   f"engine's t0 value would arrive one step early)")
         self._buffer = np.zeros((1, self._channels))
         self._k = 0
         self._t0 = 0.0
 
     def _steps(self):
+        self._skip = np.array([int(getattr(self, f"skip_{i}")) for i in range(1, self._channels + 1)])
         steps = [getattr(self, f"steps_{i}") for i in range(1, self._channels + 1)]
         for i, n in enumerate(steps, start=1):
             if not (isinstance(n, int) and 1 <= n <= MAX_STEPS):
@@ -117,5 +122,5 @@ class DPDelayLine(DPSlave):
                              f"must be a whole multiple of step_size, to {GRID_TOL:g} of a step)")
         inputs = np.array([getattr(self, f"in_{i}") for i in range(1, self._channels + 1)], dtype=float)
         for _ in range(k_end - self._k):   # the input is held over the step: m grid steps of it
-            self._buffer[self._k % self._n, self._cols] = inputs
+            self._buffer[self._k % self._n, self._cols] = np.where(self._k < self._skip, 0.0, inputs)
             self._k += 1
