@@ -82,13 +82,47 @@ def test_delay_line_passes_fmpy_validate(fmus):
     assert validate_fmu(str(fmus["delay_line"])) == []
 
 
-def test_delay_line_refuses_another_step_size(slave):
+def test_delay_line_steps_to_rounding_and_in_whole_multiples(slave):
+    """A host that accumulates t += h: its steps differ from step_size by rounding and its last step
+    is a ~1e-15 s remainder; both are taken (the remainder moves nothing). A step of 3 h is 3 steps
+    with the input held. The outputs are those of the exact grid."""
+    s = slave("delay_line", {"step_size": H, "steps_1": 2, "steps_2": 5})
+    t, k, rows = 0.0, 0, []
+    while t < 5.0:
+        h = min(H, 5.0 - t)
+        s.set(in_1=float(k), in_2=-float(k))
+        rows.append((t, h, *s.get("out_1", "out_2")))
+        s.step(t, h)
+        t += h
+        k += 1
+    remainder = [r for r in rows if r[1] < 1e-9]
+    assert len(remainder) == 1 and 0 < remainder[0][1] < 1e-14, remainder    # 1.8e-15 s here
+    assert s.get("out_1", "out_2").tolist() == [48.0, -45.0]    # t = 5 (grid point 50): in(t_48), in(t_45)
+    on_grid = [r for r in rows if r[1] >= 1e-9]
+    assert [r[2] for r in on_grid] == [max(0.0, j - 2.0) if j >= 2 else 0.0 for j in range(50)]
+    b = slave("delay_line", {"step_size": H, "steps_1": 4})
+    b.set(in_1=7.0)
+    b.step(0.0, 3 * H)                       # 3 grid steps with in_1 = 7 held
+    b.set(in_1=9.0)
+    assert b.get("out_1").tolist() == [0.0]
+    b.step(3 * H, H)
+    assert b.get("out_1").tolist() == [7.0]  # t_4: in(t_0) = 7
+
+
+def test_delay_line_refuses_a_step_off_its_grid(slave):
     from fmpy.fmi1 import FMICallException
 
     s = slave("delay_line", {"step_size": H, "steps_1": 2})
-    s.step(0.0, H)
     with pytest.raises(FMICallException):
-        s.step(H, H / 2)
+        s.step(0.0, 0.05)
+    s.step(0.0, H + 1e-12)                  # rounding: taken
+
+
+def test_delay_line_skip_zeroes_the_first_samples(slave):
+    s = slave("delay_line", {"step_size": H, "steps_1": 2, "skip_1": 1, "steps_2": 2})
+    got = drive(s, signal, 6)
+    assert got[:, 0].tolist() == [0.0, 0.0, 0.0, 11.0, 12.0, 13.0, 14.0]   # in(t_0) = 10 skipped
+    assert got[:, 1].tolist() == [0.0, 0.0, 20.0, 21.0, 22.0, 23.0, 24.0]
 
 
 @pytest.mark.parametrize("steps", [0, -3])
@@ -163,16 +197,19 @@ THRUST = [("controller.tau_x", "vessel.tau_x"), ("controller.tau_y", "vessel.tau
           ("controller.tau_n", "vessel.tau_n")]
 
 
+THRUST_LINE = "delay_line_N_N_N.m.fmu"   # the delay line built for a thrust's units
+
+
 def test_ssp_of_bcfaa_svd(fmus, tmp_path):
-    ssp, p = export.export_system("bcfaa_svd", "ssp", tmp_path, stop_time=40.0)
+    ssp, p = export.export_system("bcfaa_svd", "ssp", tmp_path, stop_time=40.0, target="strict")
     assert ssp == tmp_path / "bcfaa_svd.ssp"
     root, names, manifest = ssd_of(ssp)
     assert root.tag == f"{{{export.NS['ssd']}}}SystemStructureDescription" and root.get("version") == "1.0"
     assert sorted(n for n in names if n.endswith(".fmu")) == sorted(
-        f"resources/{f}" for f in ("vessel.fmu", "environment.fmu", "controller_bcfaa.fmu", "delay_line.fmu"))
+        f"resources/{f}" for f in ("vessel.fmu", "environment.fmu", "controller_bcfaa.fmu", THRUST_LINE))
     comps = ssd_components(root)
     assert set(comps) == {"vessel", "environment", "controller", "thrust_delay"}
-    assert comps["thrust_delay"].get("source") == "resources/delay_line.fmu"
+    assert comps["thrust_delay"].get("source") == f"resources/{THRUST_LINE}"
     # the delay: 15, 10, 12 s at h = 0.1 s, as integer steps, through channels 1..3
     assert ssd_parameters(comps["thrust_delay"]) == {
         "step_size": ("Real", "0.1"), "steps_1": ("Integer", "150"), "steps_2": ("Integer", "100"),
@@ -195,11 +232,51 @@ def test_ssp_of_bcfaa_svd(fmus, tmp_path):
     step = exp.find("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", SSD)
     assert step.get("baseStepSize") == "0.1"
     assert manifest["delays"][0] == {"connection": "thrust", "from": "controller.tau_x", "to": "vessel.tau_x",
-                                     "delay_s": 15.0, "steps": 150, "component": "thrust_delay", "channel": 1}
+                                     "delay_s": 15.0, "steps": 150, "component": "thrust_delay", "channel": 1,
+                                     "unit": "N"}
+    assert [d["unit"] for d in manifest["delays"]] == ["N", "N", "N.m"]
+    assert manifest["target"] == "strict" and manifest["timing"] == [] and manifest["uncompensated_lags"] == []
+
+
+def test_engine_targets_compensate_the_feedthrough_lag(fmus, tmp_path):
+    """libcosim / ecos (the default): the thrust, a delayed output with direct feedthrough, one step
+    shorter, its first sample skipped, the controller holding its outputs over the step; the
+    environment's undelayed feedthrough lag listed as not compensated; all in export.json."""
+    for target in ("libcosim", "ecos"):
+        ssp, p = export.export_system("bcfaa_svd", "ssp", tmp_path / target, stop_time=40.0, target=target)
+        root, _, manifest = ssd_of(ssp)
+        comps = ssd_components(root)
+        assert ssd_parameters(comps["thrust_delay"]) == {
+            "step_size": ("Real", "0.1"), "steps_1": ("Integer", "149"), "steps_2": ("Integer", "99"),
+            "steps_3": ("Integer", "119"), "skip_1": ("Integer", "1"), "skip_2": ("Integer", "1"),
+            "skip_3": ("Integer", "1")}
+        assert ssd_parameters(comps["controller"]) == {"hold_outputs": ("Integer", "1"),
+                                                       **{k: v for k, v in ssd_parameters(comps["controller"]).items()
+                                                          if k != "hold_outputs"}}
+        assert "hold_outputs" not in ssd_parameters(comps["environment"])
+        assert manifest["target"] == target
+        shortened = [t for t in manifest["timing"] if "steps_exported" in t]
+        assert [(t["from"], t["steps_system"], t["steps_exported"]) for t in shortened] == [
+            ("controller.tau_x", 150, 149), ("controller.tau_y", 100, 99), ("controller.tau_n", 120, 119)]
+        assert {"component": "controller", "set": "hold_outputs = 1"}.items() <= [
+            t for t in manifest["timing"] if "set" in t][0].items()
+        assert sorted(manifest["uncompensated_lags"]) == sorted(
+            f"environment.tau_env_{a} -> {d}.tau_env_{a}" for a in "xyn" for d in ("vessel", "controller"))
+    with pytest.raises(SystemFileError, match="--target 'omsimulator'"):
+        export.export_system("bcfaa_svd", "ssp", tmp_path, target="omsimulator")
+
+
+def test_one_step_delay_becomes_direct_for_the_engines(fmus, tmp_path):
+    path = write_system(tmp_path, "[connections.thrust]\ndelay = [0.1, 0.0, 1.2]\n")
+    out, p = export.export_system(path, "osp", tmp_path / "osp")
+    _, sims, conns = osp_of(out)
+    assert ("controller.tau_x", "vessel.tau_x") in conns and ("controller.tau_y", "vessel.tau_y") in conns
+    assert ("controller.tau_n", "thrust_delay.in_1") in conns
+    assert osp_initial(sims["thrust_delay"])["steps_1"] == ("Integer", "11")
 
 
 def test_osp_of_bcfaa_svd(fmus, tmp_path):
-    out, p = export.export_system("bcfaa_svd", "osp", tmp_path / "osp")
+    out, p = export.export_system("bcfaa_svd", "osp", tmp_path / "osp", target="strict")
     root, sims, conns = osp_of(out)
     assert root.get("version") == "0.1"
     assert [e.tag.split("}")[1] for e in root] == ["StartTime", "EndTime", "BaseStepSize", "Algorithm",
@@ -207,7 +284,7 @@ def test_osp_of_bcfaa_svd(fmus, tmp_path):
     assert root.find("o:BaseStepSize", OSP).text == "0.1" and root.find("o:EndTime", OSP).text == "600.0"
     assert {n: s.get("source") for n, s in sims.items()} == {
         "vessel": "vessel.fmu", "environment": "environment.fmu", "controller": "controller_bcfaa.fmu",
-        "thrust_delay": "delay_line.fmu"}
+        "thrust_delay": THRUST_LINE}
     for s in sims.values():
         assert (out / s.get("source")).is_file() and s.get("stepSize") == "0.1"
     assert osp_initial(sims["thrust_delay"])["steps_1"] == ("Integer", "150")
@@ -232,7 +309,7 @@ def write_system(tmp_path, text, name="custom"):
 
 def test_zero_delay_elements_connect_directly(fmus, tmp_path):
     path = write_system(tmp_path, "[connections.thrust]\ndelay = [15.0, 0.0, 1.2]\n")
-    out, p = export.export_system(path, "osp", tmp_path / "osp")
+    out, p = export.export_system(path, "osp", tmp_path / "osp", target="strict")
     _, sims, conns = osp_of(out)
     assert ("controller.tau_y", "vessel.tau_y") in conns
     assert ("controller.tau_x", "thrust_delay.in_1") in conns and ("thrust_delay.out_1", "vessel.tau_x") in conns
@@ -246,13 +323,13 @@ def test_start_values_carry_over_with_their_types(fmus, tmp_path):
     path = write_system(tmp_path, '[components.vessel.start]\nx0 = -12\ny0 = 3.25\n'
                                   '[components.environment.start]\ndisturbance = "sf"\n'
                                   '[components.controller.start]\nKP_x = 5e5\n')
-    ssp, _ = export.export_system(path, "ssp", tmp_path, start={"vessel.psi0": 0.1})
+    ssp, _ = export.export_system(path, "ssp", tmp_path, start={"vessel.psi0": 0.1}, target="strict")
     comps = ssd_components(ssd_of(ssp)[0])
     assert ssd_parameters(comps["vessel"]) == {"x0": ("Real", "-12.0"), "y0": ("Real", "3.25"),
                                                "psi0": ("Real", "0.1")}
     assert ssd_parameters(comps["environment"]) == {"disturbance": ("String", "sf")}
     assert ssd_parameters(comps["controller"]) == {"KP_x": ("Real", "500000.0")}
-    out, _ = export.export_system(path, "osp", tmp_path / "osp")
+    out, _ = export.export_system(path, "osp", tmp_path / "osp", target="strict")
     _, sims, _ = osp_of(out)
     assert osp_initial(sims["vessel"]) == {"x0": ("Real", "-12.0"), "y0": ("Real", "3.25")}
 
@@ -301,7 +378,7 @@ def test_bad_names_and_connections_are_refused(fmus, tmp_path):
 
 def test_exported_topology_is_the_system_for_our_master(fmus, tmp_path):
     """The plan as a System: delay lines as components, no connection delays left."""
-    _, p = export.export_system("bcfaa_svd", "osp", tmp_path)
+    _, p = export.export_system("bcfaa_svd", "osp", tmp_path, target="strict")
     s = export.exported_system(p)
     assert all(c.delay is None for c in s.connections)
     assert s.components["thrust_delay"].start == {"step_size": 0.1, "steps_1": 150, "steps_2": 100,
@@ -313,8 +390,15 @@ def test_cli(fmus, tmp_path):
     run = subprocess.run([sys.executable, str(script), "--system", "bcfaa_svd", "--format", "ssp",
                           "--out", str(tmp_path), "--stop-time", "40"], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
-    assert "controller.tau_x -> vessel.tau_x: delay 15 s = 150 steps" in run.stdout
+    assert "target libcosim: 3 delayed element(s) one step shorter" in run.stdout
+    assert "timing: controller.tau_x -> vessel.tau_x: 150 -> 149 steps" in run.stdout
+    assert "timing: controller: hold_outputs = 1" in run.stdout
+    assert "controller.tau_x -> vessel.tau_x: delay 15 s, exported 149 steps [N]" in run.stdout
     assert (tmp_path / "bcfaa_svd.ssp").is_file()
+    strict = subprocess.run([sys.executable, str(script), "--system", "bcfaa_svd", "--format", "ssp", "--target",
+                             "strict", "--out", str(tmp_path / "s")], capture_output=True, text=True)
+    assert strict.returncode == 0, strict.stderr
+    assert "controller.tau_x -> vessel.tau_x: delay 15 s, exported 150 steps [N]" in strict.stdout
     bad = subprocess.run([sys.executable, str(script), "--system", "nope", "--format", "osp",
                           "--out", str(tmp_path)], capture_output=True, text=True)
     assert bad.returncode == 1 and bad.stderr.startswith("error: unknown system 'nope'")

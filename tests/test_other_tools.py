@@ -1,23 +1,31 @@
 """Our FMUs and exported systems in other FMI tools: libcosim (libcosimpy), ecos (ecospy), a C host.
 
 * Every FMU loads and steps in libcosimpy and in ecospy, with the same numbers as in FMPy.
-* The exported ``bcfaa_svd`` (SSP and OSP) runs in libcosimpy and ecospy and matches our master at every
-  communication point under the exact timing relation of docs/other-tools.md: both engines read an
-  FMU's outputs right after its doStep and transfer them to the next step, so they equal
-  ``SampledJacobiMaster`` (our Jacobi master with every feedthrough hop lagged one step). Nothing is
-  a tolerance for timing: the vessel state must agree to 1e-6 (it agrees to ~1e-11), the other
-  columns to 1e-9 of their range.
-* A plain C host runs a pythonfmu FMU with ``LD_PRELOAD`` of libpython and ``PYTHONPATH``.
+* The exported ``bcfaa_svd`` (SSP and OSP, the default libcosim/ecos timing compensation) runs in
+  libcosimpy and ecospy and matches ``SampledJacobiMaster`` (the exact model of both engines: every
+  output sampled right after its FMU's doStep) run on the exported topology, at every communication
+  point: the vessel state to 1e-9 m, the other columns to 1e-9 of their range. The literal export
+  (``--target strict``) keeps the relation with the system itself.
+* The FMUs' loader: a plain C host and ecos's own CLI run them under ``env -i PATH=/usr/bin:/bin`` (no
+  LD_PRELOAD, no PYTHONPATH); pythonfmu's binary on its own (the control) needs both; the
+  DPCOSIM_* variables and the configuration file override what the build recorded.
 
-The stop time is 40 s: the uncompensated bcfaa_svd diverges later, and the comparison is against our
-master at the same stop time, so it holds whether or not the system is stable.
+ecospy's native library needs libtbb.so.12: PyPI's ``tbb`` provides it (loaded first,
+``export.preload_tbb``); ecospy's wheel ships its executables without the executable bit, so the ecos
+CLI is run from a copy (chmod, and an rpath to PyPI's libtbb set with PyPI's ``patchelf``).
+
+The stop time is 40 s; the comparisons are against our master at the same stop time, so they hold
+whether or not a system is stable.
 """
 
+import json
 import os
 import shutil
+import stat
 import subprocess
 import sys
 import sysconfig
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +34,9 @@ import pytest
 from orchestration import export
 from orchestration import system as system_mod
 
+TBB = export.preload_tbb()   # before ecospy: its libecosc.so needs libtbb.so.12
 libcosimpy = pytest.importorskip("libcosimpy", reason="pip install libcosimpy (test extra)")
-ecospy = pytest.importorskip("ecospy", reason="pip install ecospy (test extra; needs libtbb12)")
+ecospy = pytest.importorskip("ecospy", reason="pip install ecospy tbb (test extra: PyPI's tbb has libtbb.so.12)")
 
 from libcosimpy.CosimEnums import CosimVariableType  # noqa: E402
 from libcosimpy.CosimExecution import CosimExecution  # noqa: E402
@@ -130,20 +139,30 @@ def _columns(columns, rows, names):
 
 @pytest.fixture(scope="module")
 def exported(fmus, tmp_path_factory):
+    """bcfaa_svd exported for the engines (default target: compensated) as SSP and OSP, and literally."""
     out = tmp_path_factory.mktemp("export")
     ssp, p = export.export_system("bcfaa_svd", "ssp", out, stop_time=STOP)
     osp, _ = export.export_system("bcfaa_svd", "osp", out / "osp", stop_time=STOP)
-    return ssp, osp, p
+    literal, lp = export.export_system("bcfaa_svd", "ssp", out / "strict", stop_time=STOP, target="strict")
+    return {"ssp": ssp, "osp": osp, "plan": p, "strict": literal, "strict_plan": lp}
+
+
+def _sampled(system, fmus):
+    cols, rows, master = export.run_reference(system, fmus, sampled=True)
+    post = np.array([np.concatenate([d["environment"], d["controller"]]) for d in master.post_set])
+    return cols, rows, post
 
 
 @pytest.fixture(scope="module")
-def reference(fmus):
-    """Our master on bcfaa_svd at the same stop time: plain Jacobi and the engines' timing."""
+def reference(fmus, exported):
+    """Our master on bcfaa_svd at the same stop time (plain Jacobi), and the engines' exact model,
+    SampledJacobiMaster, on the compensated export's topology and on the system itself (literal)."""
     system = system_mod.with_overrides(system_mod.load("bcfaa_svd"), stop_time=STOP)
     plain = export.run_reference(system, fmus, sampled=False)
-    cols, rows, master = export.run_reference(system, fmus, sampled=True)
-    post = np.array([np.concatenate([d["environment"], d["controller"]]) for d in master.post_set])
-    return {"plain": plain[:2], "sampled": (cols, rows), "post_set": post}
+    cols, rows, post = _sampled(export.exported_system(exported["plan"]), fmus)
+    lcols, lrows, lpost = _sampled(system, fmus)
+    return {"plain": plain[:2], "sampled": (cols, rows), "post_set": post,
+            "literal": (lcols, lrows), "literal_post_set": lpost}
 
 
 def _libcosim_series(execution, names, n):
@@ -183,9 +202,9 @@ def _ecos_series(ssp, names, n):
     return np.array(rows)
 
 
-def _check_state(engine, ref, what):
+def _check_state(engine, ref, what, tol=1e-9):
     err = np.abs(engine - ref).max(axis=0)
-    assert np.all(err <= 1e-6), f"{what}: vessel state differs by {dict(zip(STATE, err))}"
+    assert np.all(err <= tol), f"{what}: vessel state differs by {dict(zip(STATE, err))}"
     return err.max()
 
 
@@ -195,29 +214,37 @@ def _check_scaled(engine, ref, names, what):
     assert np.all(err <= 1e-9), f"{what}: relative differences {dict(zip(names, err))}"
 
 
-@pytest.mark.parametrize("fmt", ["ssp", "osp"])
-def test_exported_bcfaa_svd_in_libcosim_matches_master(exported, reference, fmt):
-    ssp, osp, _ = exported
-    ex = (CosimExecution.from_ssp_file(str(ssp)) if fmt == "ssp"
-          else CosimExecution.from_osp_config_file(str(osp)))
+def _libcosim_matches(ex, cols, rows, what, tol=1e-9):
     names = STATE + OUTPUTS + DELIVERED
     lc = _libcosim_series(ex, names, N)
-    cols, rows = reference["sampled"]
     ref = _columns(cols, rows, names)
     assert ref.shape == lc.shape == (N + 1, len(names))
     # rows t_k, k = 0..N: vessel state and every output at t_k exactly as SampledJacobiMaster ...
-    _check_state(lc[:, :6], ref[:, :6], f"libcosim ({fmt})")
-    _check_scaled(lc[:, 6:12], ref[:, 6:12], OUTPUTS, f"libcosim ({fmt}) outputs")
+    _check_state(lc[:, :6], ref[:, :6], what, tol)
+    _check_scaled(lc[:, 6:12], ref[:, 6:12], OUTPUTS, f"{what} outputs")
     # ... and an input reads back the value the FMU was stepped with over [t_(k-1), t_k)
     # (libcosim observes after the step, before it sets the next input); at t_0 the initial one.
-    _check_scaled(lc[1:, 12:], ref[:-1, 12:], DELIVERED, f"libcosim ({fmt}) delivered thrust")
-    _check_scaled(lc[:1, 12:], ref[:1, 12:], DELIVERED, f"libcosim ({fmt}) delivered thrust at t_0")
+    _check_scaled(lc[1:, 12:], ref[:-1, 12:], DELIVERED, f"{what} delivered thrust")
+    _check_scaled(lc[:1, 12:], ref[:1, 12:], DELIVERED, f"{what} delivered thrust at t_0")
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_exported_bcfaa_svd_in_libcosim_matches_master(exported, reference, fmt):
+    ex = (CosimExecution.from_ssp_file(str(exported["ssp"])) if fmt == "ssp"
+          else CosimExecution.from_osp_config_file(str(exported["osp"])))
+    _libcosim_matches(ex, *reference["sampled"], f"libcosim ({fmt})")
+
+
+def test_literal_export_in_libcosim_is_sampled_jacobi_of_the_system(exported, reference):
+    """--target strict: the engine's timing on the system itself (the relation of the literal export;
+    this bcfaa_svd drifts off with it: 1e-6 m is kept for the vessel state, which grows to ~100 m)."""
+    ex = CosimExecution.from_ssp_file(str(exported["strict"]))
+    _libcosim_matches(ex, *reference["literal"], "libcosim (strict export)", tol=1e-6)
 
 
 def test_exported_bcfaa_svd_in_ecos_matches_master(exported, reference):
-    ssp, _, _ = exported
     names = STATE + OUTPUTS + DELIVERED
-    ec = _ecos_series(ssp, names, N)
+    ec = _ecos_series(exported["ssp"], names, N)
     cols, rows = reference["sampled"]
     ref = _columns(cols, rows, names)
     assert ec.shape == ref.shape
@@ -229,22 +256,37 @@ def test_exported_bcfaa_svd_in_ecos_matches_master(exported, reference):
     _check_scaled(ec[:, 12:], ref[:, 12:], DELIVERED, "ecos delivered thrust")
 
 
-def test_engines_and_resolved_master_agree_only_up_to_the_first_step(exported, reference):
+def test_compensated_export_delivers_our_masters_thrust_timing(exported, reference):
+    """What the compensation buys: under the engines' timing the hull receives, from t_0 on, the
+    command our master sends it, up to what the uncompensated environment lag changes (~1e-3 of the
+    thrust over 40 s here); the literal export is off by the one-step lag the loop amplifies."""
+    cols, rows = reference["plain"]
+    master = _columns(cols, rows, DELIVERED + ["vessel.x", "vessel.y"])
+    comp = _columns(*reference["sampled"], DELIVERED + ["vessel.x", "vessel.y"])
+    lit = _columns(*reference["literal"], DELIVERED + ["vessel.x", "vessel.y"])
+    scale = np.abs(master[:, :3]).max(axis=0)
+    comp_err = (np.abs(comp[:, :3] - master[:, :3]).max(axis=0) / scale).max()
+    lit_err = (np.abs(lit[:, :3] - master[:, :3]).max(axis=0) / scale).max()
+    assert np.array_equal(comp[:2, :3], master[:2, :3])
+    assert comp_err < 1e-2 < lit_err, (comp_err, lit_err)
+    assert np.abs(comp[:, 3:] - master[:, 3:]).max() < 1e-2 * np.abs(lit[:, 3:] - master[:, 3:]).max()
+
+
+def test_engines_and_resolved_master_agree_only_up_to_the_first_step(reference):
     """The documented relation is not a tolerance: against the plain (resolved) Jacobi master the
-    engines agree exactly at t_0 and t_1 (the first step has the same inputs) and differ from t_2 on,
-    by far more than 1e-6 on this diverging system."""
+    literal export's engine timing agrees exactly at t_0 and t_1 (the first step has the same inputs)
+    and differs from t_2 on, by far more than 1e-6 on this system."""
     cols, rows = reference["plain"]
     plain = _columns(cols, rows, STATE)
-    sampled = _columns(*reference["sampled"], STATE)
+    sampled = _columns(*reference["literal"], STATE)
     assert np.array_equal(plain[:2], sampled[:2])
     assert np.abs(plain[2:] - sampled[2:]).max() > 1e-3
 
 
 def test_our_master_on_the_exported_topology_reproduces_its_own_delays(exported, reference, fmus):
-    """The delay_line FMU is exact under our master's timing too: the exported topology (delay line
-    as an FMU, no connection delays) gives our master's bcfaa_svd run bit for bit."""
-    _, _, p = exported
-    cols, rows, _ = export.run_reference(export.exported_system(p), fmus, sampled=False)
+    """The delay_line FMU is exact under our master's timing too: the literal export's topology
+    (delay line as an FMU, no connection delays) gives our master's bcfaa_svd run bit for bit."""
+    cols, rows, _ = export.run_reference(export.exported_system(exported["strict_plan"]), fmus, sampled=False)
     pcols, prows = reference["plain"]
     names = STATE + OUTPUTS
     assert np.array_equal(_columns(cols, rows, names), _columns(pcols, prows, names))
@@ -347,55 +389,150 @@ def libpython():
     return path if path.exists() else None
 
 
-@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-@pytest.mark.skipif(libpython() is None, reason="this Python has no shared libpython")
-def test_c_host_runs_an_fmu_with_ld_preload(fmus, fmu_dirs, tmp_path, slave):
-    src = tmp_path / "host.c"
-    src.write_text(C_HOST)
-    exe = tmp_path / "host"
-    subprocess.run(["cc", "-O2", "-o", str(exe), str(src), "-ldl"], check=True)
-    md, unzipdir = fmu_dirs["vessel"]
+CLEAN_ENV = {"PATH": "/usr/bin:/bin"}   # what `env -i PATH=/usr/bin:/bin ...` leaves
+
+
+def _has_loader(fmu):
+    with zipfile.ZipFile(fmu) as z:
+        return json.loads(z.read("resources/build_info.json")).get("loader") is not None
+
+
+needs_loader = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                                  reason="no C compiler: the FMUs are built without the loader")
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc) for the C host")
+    d = tmp_path_factory.mktemp("c_host")
+    (d / "host.c").write_text(C_HOST)
+    subprocess.run(["cc", "-O2", "-o", str(d / "host"), str(d / "host.c"), "-ldl"], check=True)
+    return d / "host"
+
+
+def _host_args(exe, fmu_dirs, name, steps=5):
+    md, unzipdir = fmu_dirs[name]
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    args = [str(exe), unzipdir, md.coSimulation.modelIdentifier, md.guid, "5", str(H),
-            str(vr["tau_x"]), "1e6", str(vr["x"]), str(vr["y"])]
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
-    bare = subprocess.run(args, env=env, capture_output=True, text=True, timeout=60)
-    assert bare.returncode != 0 and "undefined symbol" in bare.stderr, bare.stderr
-    paths = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
-    env.update(LD_PRELOAD=str(libpython()), PYTHONPATH=os.pathsep.join(dict.fromkeys(paths)))
-    run = subprocess.run(args, env=env, capture_output=True, text=True, timeout=60)
-    assert run.returncode == 0, run.stderr
-    got = np.array([[float(x) for x in line.split()] for line in run.stdout.splitlines()])
-    s = slave("vessel", {"tau_x": 1e6})
-    want = [s.get("x", "y")]
-    for k in range(5):
+    inp, outs = {"vessel": ("tau_x", ["x", "y"]), "controller_bcfaa": ("x", ["tau_x", "tau_n"])}[name]
+    return ([str(exe), unzipdir, md.coSimulation.modelIdentifier, md.guid, str(steps), str(H),
+             str(vr[inp]), "1e6" if name == "vessel" else "-10", *(str(vr[o]) for o in outs)], inp, outs)
+
+
+def _fmpy_run(slave, name, inp, outs, steps=5):
+    s = slave(name, {inp: 1e6 if name == "vessel" else -10.0})
+    want = [s.get(*outs)]
+    for k in range(steps):
         s.step(k * H, H)
-        want.append(s.get("x", "y"))
-    assert np.array_equal(got[:, 1:], np.array(want)), (got, want)
+        want.append(s.get(*outs))
+    return np.array(want)
+
+
+def _parse(stdout):
+    return np.array([[float(x) for x in line.split()] for line in stdout.splitlines()])
+
+
+@needs_loader
+@pytest.mark.parametrize("name", ["vessel", "controller_bcfaa"])
+def test_c_host_runs_the_fmus_in_a_clean_environment(fmus, fmu_dirs, c_host, slave, name):
+    """The loader in front: `env -i PATH=/usr/bin:/bin host ...` runs the FMU (numpy and all) with the
+    numbers of FMPy, bit for bit, and exits normally."""
+    assert _has_loader(fmus[name])
+    args, inp, outs = _host_args(c_host, fmu_dirs, name)
+    run = subprocess.run(args, env=CLEAN_ENV, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    got = _parse(run.stdout)
+    assert np.array_equal(got[:, 1:], _fmpy_run(slave, name, inp, outs)), got
     assert got[:, 0].tolist() == pytest.approx([k * H for k in range(6)])
 
 
-def ecos_cli():
-    """ecospy's bundled ``ecos`` executable (a C++ host), or None."""
-    import importlib.util
-
-    exe = Path(importlib.util.find_spec("ecospy").origin).parent / "binaries" / "ecos"
-    return exe if exe.is_file() else None
-
-
-@pytest.mark.skipif(ecos_cli() is None, reason="ecospy ships no ecos executable here")
 @pytest.mark.skipif(libpython() is None, reason="this Python has no shared libpython")
-def test_ecos_cli_runs_the_exported_ssp_with_ld_preload(exported, reference, tmp_path):
-    exe = ecos_cli()
-    if not os.access(exe, os.X_OK):
-        pytest.skip(f"{exe} is not executable: .ci/run does chmod +x")
-    ssp, _, _ = exported
+def test_pythonfmu_binary_alone_needs_ld_preload_and_pythonpath(fmus, fmu_dirs, c_host, slave, tmp_path):
+    """The control: pythonfmu's own binary (what the FMU is without the loader, and what sits under
+    it) fails in a C host without LD_PRELOAD, and runs with LD_PRELOAD of libpython and PYTHONPATH."""
+    md, unzipdir = fmu_dirs["vessel"]
+    bare_dir = tmp_path / "vessel_without_loader"
+    shutil.copytree(unzipdir, bare_dir)
+    ident = md.coSimulation.modelIdentifier
+    below = bare_dir / "binaries" / "linux64" / "pythonfmu" / f"{ident}.so"
+    if below.is_file():
+        shutil.copy2(below, bare_dir / "binaries" / "linux64" / f"{ident}.so")
+    args, inp, outs = _host_args(c_host, fmu_dirs, "vessel")
+    args[1] = str(bare_dir)
+    bare = subprocess.run(args, env=CLEAN_ENV, capture_output=True, text=True, timeout=60)
+    assert bare.returncode != 0 and "undefined symbol" in bare.stderr, bare.stderr
+    # (in this test's environment: under env -i this fmi2Instantiate failed too, observed here; the
+    # loader sets the Python home and the path itself)
     paths = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
     env.update(LD_PRELOAD=str(libpython()), PYTHONPATH=os.pathsep.join(dict.fromkeys(paths)))
-    run = subprocess.run([str(exe), "simulate", "--path", str(ssp), "--stepSize", str(H), "--stopTime", str(STOP),
-                          "--parameterSet", export.PARAMETER_SET, "--noParallel", "-l", "warn"],
-                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    run = subprocess.run(args, env=env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert np.array_equal(_parse(run.stdout)[:, 1:], _fmpy_run(slave, "vessel", inp, outs))
+
+
+@needs_loader
+def test_loader_overrides_environment_and_file(fmus, fmu_dirs, c_host, tmp_path):
+    """DPCOSIM_LIBPYTHON, then the file named by DPCOSIM_PYTHON_CONFIG (or ~/.config/dpcosim/
+    fmu-python.conf), then what the build recorded: a wrong libpython in each fails fmi2Instantiate
+    naming it; the environment wins over the file."""
+    args, _, _ = _host_args(c_host, fmu_dirs, "vessel", steps=1)
+    run = subprocess.run(args, env={**CLEAN_ENV, "DPCOSIM_LIBPYTHON": "/nowhere/libpython-env.so"},
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "cannot load libpython /nowhere/libpython-env.so" in run.stderr, run.stderr
+    conf = tmp_path / "fmu-python.conf"
+    conf.write_text("# test\nlibpython = /nowhere/libpython-file.so\n")
+    run = subprocess.run(args, env={**CLEAN_ENV, "DPCOSIM_PYTHON_CONFIG": str(conf)},
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "/nowhere/libpython-file.so" in run.stderr, run.stderr
+    home = tmp_path / "home"
+    (home / ".config" / "dpcosim").mkdir(parents=True)
+    (home / ".config" / "dpcosim" / "fmu-python.conf").write_text("libpython = /nowhere/libpython-home.so\n")
+    run = subprocess.run(args, env={**CLEAN_ENV, "HOME": str(home)}, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1 and "/nowhere/libpython-home.so" in run.stderr, run.stderr
+    if libpython() is not None:
+        good = {**CLEAN_ENV, "DPCOSIM_PYTHON_CONFIG": str(conf), "DPCOSIM_LIBPYTHON": str(libpython())}
+        run = subprocess.run(args, env=good, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+
+
+def _ecos_binaries():
+    import importlib.util
+
+    return Path(importlib.util.find_spec("ecospy").origin).parent / "binaries"
+
+
+@pytest.fixture(scope="module")
+def ecos_cli(tmp_path_factory):
+    """ecospy's ``ecos`` executable, runnable: copied with the executable bit (the wheel ships it
+    without), and, when the system has no libtbb.so.12, with an rpath to PyPI's copy (PyPI's
+    patchelf), so that it starts under ``env -i`` too."""
+    src = _ecos_binaries()
+    if not (src / "ecos").is_file():
+        pytest.skip("ecospy ships no ecos executable here")
+    d = tmp_path_factory.mktemp("ecos_cli")
+    for name in ("ecos", "proxyfmu"):
+        if (src / name).is_file():
+            shutil.copy2(src / name, d / name)
+            (d / name).chmod((d / name).stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+    if TBB is not None:
+        patchelf = Path(sys.executable).with_name("patchelf")
+        patchelf = str(patchelf) if patchelf.exists() else shutil.which("patchelf")
+        if patchelf is None:
+            pytest.skip("no libtbb.so.12 on the system and no patchelf to point ecos at PyPI's tbb "
+                        "(pip install patchelf: it is in the test extra)")
+        subprocess.run([patchelf, "--set-rpath", str(TBB.parent), str(d / "ecos")], check=True)
+    return d / "ecos"
+
+
+@needs_loader
+def test_ecos_cli_runs_the_exported_ssp_in_a_clean_environment(exported, reference, ecos_cli, tmp_path):
+    """ecos's CLI (a C++ host) under `env -i PATH=/usr/bin:/bin`: the compensated export runs and gives
+    SampledJacobiMaster's vessel state to the 6 decimals of its CSV."""
+    ssp = exported["ssp"]
+    run = subprocess.run([str(ecos_cli), "simulate", "--path", str(ssp), "--stepSize", str(H), "--stopTime",
+                          str(STOP), "--parameterSet", export.PARAMETER_SET, "--noParallel", "-l", "warn"],
+                         cwd=tmp_path, env=CLEAN_ENV, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     lines = (tmp_path / f"{ssp.stem}.csv").read_text().splitlines()
     header = [h.strip() for h in lines[0].split(",")]
