@@ -592,7 +592,7 @@ def compare_with_master(name_or_path, engines, out, stop_time=None, target=DEFAU
     for run, m in results.items():
         iae = [m[d]["IAE"] for d in ("x", "y", "psi")]
         ratio = "" if run == "master" else "  IAE/master-1: " + ", ".join(
-            f"{a / base[d]['IAE'] - 1:+.2%}" for a, d in zip(iae, ("x", "y", "psi")))
+            f"{a / base[d]['IAE'] - 1:+.4%}" for a, d in zip(iae, ("x", "y", "psi")))
         print(f"{run:10s} {iae[0]:10.4g} {iae[1]:10.4g} {iae[2]:10.4g} {m['x']['final']:11.3g} "
               f"{m['y']['final']:10.3g} {math.degrees(m['psi']['final']):10.3g}{ratio}")
     return results

@@ -133,7 +133,13 @@ def test_delay_line_case_is_exact(fmus, slave):
 
 
 # ---- the exported bcfaa_svd ---------------------------------------------------------------------
+#: where the exported topology's master run has the delivered thrust (it records the delay line's
+#: outputs; the vessel's inputs are recorded only on delayed connections, and it has none)
+VIA_LINE = {f"vessel.tau_{a}": f"thrust_delay.out_{i}" for i, a in enumerate("xyn", start=1)}
+
+
 def _columns(columns, rows, names):
+    names = [VIA_LINE[n] if n not in columns and n in VIA_LINE else n for n in names]
     return np.column_stack([rows[:, columns.index(n)] for n in names])
 
 

@@ -34,9 +34,16 @@ linux_x86_64 = pytest.mark.skipif(not (sys.platform.startswith("linux") and os.u
                                   reason="the fix concerns the linux64 binary")
 
 
+def _pythonfmu_member(z):
+    """pythonfmu's linux64 binary in an FMU: under our loader (binaries/linux64/pythonfmu/) or alone."""
+    names = [n for n in z.namelist() if n.startswith("binaries/linux64/") and n.endswith(".so")]
+    below = [n for n in names if n.startswith("binaries/linux64/pythonfmu/")]
+    return (below or names)[0]
+
+
 def _linux_binary(fmu_path, dest):
     with zipfile.ZipFile(fmu_path) as z:
-        member = next(n for n in z.namelist() if n.startswith("binaries/linux64/") and n.endswith(".so"))
+        member = _pythonfmu_member(z)
         dest.write_bytes(z.read(member))
     return member
 
@@ -80,15 +87,17 @@ def _invalid_accesses_in_hook(stderr):
 
 
 @linux_x86_64
-@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed (.ci/run installs it)")
+@pytest.mark.skipif(shutil.which("valgrind") is None,
+                    reason="valgrind not installed: `apt-get install valgrind` to run this test (.ci/run does)")
 def test_exit_writes_no_freed_memory_under_valgrind(built, tmp_path):
     """Patched vessel FMU: no invalid access at exit. The same FMU with pythonfmu's shipped binary
     put back (the control, run side by side): valgrind reports the access into the freed block."""
     twin = tmp_path / "vessel_shipped.fmu"
     with zipfile.ZipFile(built["vessel"]) as src, zipfile.ZipFile(twin, "w") as dst:
+        member = _pythonfmu_member(src)
         for info in src.infolist():
             data = src.read(info)
-            if info.filename.startswith("binaries/linux64/"):
+            if info.filename == member:
                 data = SHIPPED.read_bytes()
             dst.writestr(info, data, compress_type=info.compress_type)
     runs = {"patched": _valgrind_exit(built["vessel"]), "shipped": _valgrind_exit(twin)}
