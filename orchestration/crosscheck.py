@@ -151,9 +151,11 @@ def export(fmu, out):
         f"- Capabilities: canHandleVariableCommunicationStepSize={cs.canHandleVariableCommunicationStepSize},"
         f" canGetAndSetFMUstate={cs.canGetAndSetFMUstate}, canSerializeFMUstate={cs.canSerializeFMUstate},"
         f" needsExecutionTool={cs.needsExecutionTool}.",
-        "- The FMU is written in Python (pythonfmu): the binary embeds CPython. A non-Python host on Linux",
-        "  needs the Python 3 shared library loadable (e.g. `LD_PRELOAD=libpython3.X.so`) and numpy",
-        "  importable by that interpreter (`PYTHONPATH` for a virtual environment). Extract it to a path",
+        "- The FMU is written in Python (pythonfmu): the binary embeds CPython. Its linux64 binary is a",
+        "  loader that finds the Python it was built with (libpython, prefix, site-packages with numpy;",
+        "  recorded in `resources/build_info.json`, overridable by `DPCOSIM_LIBPYTHON`, `DPCOSIM_PYTHONHOME`,",
+        "  `DPCOSIM_PYTHONPATH` or `~/.config/dpcosim/fmu-python.conf`); an FMU built without a C compiler",
+        "  has no loader and needs `LD_PRELOAD=libpython3.X.so` and `PYTHONPATH` in a non-Python host. Extract it to a path",
         "  whose only special characters are spaces: pythonfmu 0.7.0 decodes no other percent-escape of",
         "  the resource URI and crashes in fmi2Instantiate.",
         "",
