@@ -171,3 +171,32 @@ def theta_step_inplace(theta, xi, params, z2, h, tmp=None):
         col = theta[:, j]
         np.subtract(col, tmp, out=col)
     return theta
+
+
+def antiwindup_z2(z2, tau_raw, tau_sat):
+    """z2 for the adaptive law under saturation (conditional adaptation, anti-windup).
+
+    Eq. 30 moves channel j's fuzzy output xi^T theta_j by -h gamma_j |xi|^2 z2_j: towards
+    -sign(z2_j). When the law's command ``tau_raw`` had to be saturated to ``tau_sat`` (known
+    thruster limits) and that move would push channel j further beyond the limit (excess_j =
+    tau_raw_j - tau_sat_j and -z2_j of the same sign), the adaptation of channel j stops for this
+    step (z2_j -> 0): theta does not wind up on an error the thrusters cannot remove. A move back
+    towards the feasible set, and every channel without excess, adapts as usual.
+
+    Parameters
+    ----------
+    z2 : sequence of 3 floats
+        z2 of eq. 7 (the adaptation signal of each channel).
+    tau_raw, tau_sat : (3,) array_like
+        Command before and after saturation [N, N, N m].
+
+    Returns
+    -------
+    tuple of 3 floats
+    """
+    out = []
+    for zj, raw, sat in zip(z2, np.asarray(tau_raw, dtype=float).tolist(),
+                            np.asarray(tau_sat, dtype=float).tolist()):
+        excess = raw - sat
+        out.append(0.0 if excess * -zj > 0.0 else zj)
+    return tuple(out)

@@ -66,3 +66,36 @@ def control(eta, nu, integral, tau_env_ff, params):
 def integral_step(integral, eta, params, h):
     """Integrator update over one communication step of length ``h`` [s]."""
     return np.asarray(integral, dtype=float) + h * error(eta, params)
+
+
+def antiwindup(integral_new, integral_old, psi, tau_raw, tau_sat, params):
+    """Integral after a step under saturation (conditional integration, anti-windup).
+
+    Component i of the (earth-frame) integral adds -R(psi)^T e_i KI_i d_i to the body-frame command
+    (d = integral_new - integral_old). When the command ``tau_raw`` had to be saturated to
+    ``tau_sat`` and that contribution points along the excess ``tau_raw - tau_sat`` (positive dot
+    product), component i keeps its old value: the integral does not wind up on an error the
+    thrusters cannot remove. Components x and y act on the forces X, Y only and psi on the moment N
+    only, so each dot product is in one unit.
+
+    Parameters
+    ----------
+    integral_new, integral_old : (3,) array_like
+        Integral after / before the step [m s, m s, rad s].
+    psi : float
+        Heading the command was computed at [rad].
+    tau_raw, tau_sat : (3,) array_like
+        Command before and after saturation [N, N, N m].
+    params : PIDParams
+    """
+    new = np.array(integral_new, dtype=float)
+    old = np.asarray(integral_old, dtype=float)
+    excess = np.asarray(tau_raw, dtype=float) - np.asarray(tau_sat, dtype=float)
+    if not excess.any():
+        return new
+    RT = rotation(psi).T
+    for i in range(3):
+        contribution = -RT[:, i] * (params.KI[i] * (new[i] - old[i]))
+        if float(contribution @ excess) > 0.0:
+            new[i] = old[i]
+    return new

@@ -27,6 +27,7 @@ UNITS = {
     "N.s2/m2": {"kg": 1, "m": -1},
     "N.m.s2/rad2": {"kg": 1, "m": 2, "rad": -2},
     "J": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3},
 }
 
 DOF = ("x", "y", "n")  # surge / sway / yaw channel suffixes of force-like signals
@@ -42,6 +43,9 @@ SIGNALS = {
     "tau_x": ("N", "Thrust surge force, body-fixed"),
     "tau_y": ("N", "Thrust sway force, body-fixed"),
     "tau_n": ("N.m", "Thrust yaw moment, body-fixed"),
+    "tau_c_x": ("N", "Commanded thrust surge force, body-fixed (input of the thrust allocation)"),
+    "tau_c_y": ("N", "Commanded thrust sway force, body-fixed (input of the thrust allocation)"),
+    "tau_c_n": ("N.m", "Commanded thrust yaw moment, body-fixed (input of the thrust allocation)"),
     "tau_env_x": ("N", "Environmental surge force R(psi)^T b, body-fixed"),
     "tau_env_y": ("N", "Environmental sway force R(psi)^T b, body-fixed"),
     "tau_env_n": ("N.m", "Environmental yaw moment R(psi)^T b, body-fixed"),
@@ -49,6 +53,7 @@ SIGNALS = {
 
 STATE = ("x", "y", "psi", "u", "v", "r")
 THRUST = ("tau_x", "tau_y", "tau_n")
+THRUST_COMMAND = ("tau_c_x", "tau_c_y", "tau_c_n")
 ENV_LOAD = ("tau_env_x", "tau_env_y", "tau_env_n")
 
 

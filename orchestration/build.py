@@ -36,6 +36,7 @@ FMUS = {
     "controller_bcfaa": "controller_bcfaa/dp_controller_bcfaa.py",
     "controller_pid": "controller_pid/dp_controller_pid.py",
     "delay_line": "delay_line/dp_delay_line.py",
+    "thrusters": "thrusters/dp_thrusters.py",
 }
 OPTIONS = dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                canHandleVariableCommunicationStepSize=True)

@@ -16,7 +16,7 @@ This file is copied into each FMU next to fmu_base.py (see orchestration/build.p
 
 import numpy as np
 
-from .dpcosim import predictor
+from .dpcosim import predictor, thrusters
 from .dpcosim.variables import ENV_LOAD, STATE, THRUST
 from .fmu_base import DPSlave
 
@@ -40,6 +40,8 @@ class DPController(DPSlave):
             self.parameter(f"{axis}_d", 0.0, unit, f"Desired {axis} (eta_d)")
         self._cache = None
         self._pred = None
+        self._limits = None     # thrusters.Allocator of the known limits, or None
+        self._raw = None        # the law's command before saturation at this point
         for a in PREDICTOR_ATTRS:
             setattr(self, a, None)
 
@@ -62,6 +64,26 @@ class DPController(DPSlave):
                                "to the predicted load")
         self.integer_parameter("pred_future", 0, "Predictor: unknown future commands of shorter-delay "
                                "channels 0 held, 1 from the law on the predicted state")
+
+    def limit_parameters(self):
+        """Register the known-thruster-limits parameters (issue 12; call after the law's own)."""
+        self.integer_parameter("thrust_limits", 0, "1: the command is saturated to the capability of "
+                               "the thruster layout (dpcosim.thrusters, as the thrusters FMU allocates) "
+                               "before it is output and recorded by the predictor; 0: unlimited (the paper)")
+        self.string_parameter("thrust_layout", "drillship", "Thruster layout of the known limits "
+                              "(dpcosim.thrusters.LAYOUTS; must be the thrusters FMU's)")
+        self.parameter("thrust_capacity_scale", 1.0, "1", "Known limits: factor on every maximum thrust "
+                       "(must be the thrusters FMU's capacity_scale)")
+
+    def init_limits(self):
+        """Build the known limits from the parameters (None when off)."""
+        self._raw = None
+        if not getattr(self, "thrust_limits", 0):
+            self._limits = None
+            return
+        if self.thrust_layout not in thrusters.LAYOUTS:
+            raise ValueError(f"thrust_layout = {self.thrust_layout!r}: not one of {sorted(thrusters.LAYOUTS)}")
+        self._limits = thrusters.Allocator(thrusters.LAYOUTS[self.thrust_layout], self.thrust_capacity_scale)
 
     # ---- what subclasses implement --------------------------------------------------------------
     def command(self, eta, nu, ff):
@@ -106,6 +128,9 @@ class DPController(DPSlave):
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
         value = self.command(np.array(key[:3]), np.array(key[3:6]), np.array(key[6:]))
+        self._raw = value[0]
+        if self._limits is not None:    # output and predictor history hold what can be delivered
+            value = (self._limits.saturate(value[0]),) + tuple(value[1:])
         self._cache = (key, value)
         return value
 

@@ -6,6 +6,10 @@ feedthrough); the fuzzy weights theta (eq. 30) advance in doStep. theta(0) = 0.
 Delay compensation (``predictor`` = 1, default 0 = the paper's design; fmus/common/controller_base.py):
 channel j's command is the law at the state predicted to t + T_j, and column j of theta advances
 with that same predicted state (eq. 30 at the state the command acts on).
+
+Known thruster limits (``thrust_limits`` = 1, fmus/common/controller_base.py): the command is
+saturated to the layout's capability, and the adaptation of a channel stops where it would wind up
+(dpcosim.bcfaa.antiwindup_z2).
 """
 
 import numpy as np
@@ -35,6 +39,7 @@ class DPControllerBCFAA(DPController):
         self.integer_parameter("n_sets", DEFAULTS.basis.n_sets,
                                "Gaussian fuzzy sets per input (rules = n_sets^6)")
         self.predictor_parameters()
+        self.limit_parameters()
         self._theta = None
 
     def initialize(self):
@@ -48,6 +53,7 @@ class DPControllerBCFAA(DPController):
             self._theta = bcfaa.initial_theta(self._params)
         elif not self._theta.flags.f_contiguous:  # restored (serialised row-major): own column-major copy
             self._theta = np.asfortranarray(self._theta)
+        self.init_limits()
         self.init_predictor(self._params.M, self._params.D)
 
     def command(self, eta, nu, ff):
@@ -60,8 +66,17 @@ class DPControllerBCFAA(DPController):
 
     def advance_law(self, command, h):
         tau, eta, nu, eta_p, nu_p, xi = command
+        limited = self._limits is not None
         if self._pred is not None:
+            if limited:     # anti-windup: channel j's adaptation signal z2_j(P_j), masked
+                z2 = [tuple(z) for z in xi["z2"]]
+                masked = bcfaa.antiwindup_z2([z2[j][j] for j in range(3)], self._raw, tau)
+                z2 = [z[:j] + (masked[j],) + z[j + 1:] for j, z in enumerate(z2)]
+                xi = {**xi, "z2": z2}
             predictor.bcfaa_theta_step(self._theta, eta_p, nu_p, self._params, h, out=self._theta, **xi)
         else:
             # theta + h theta_dot (eq. 30, explicit Euler), in place: the same numbers
-            bcfaa.theta_step_inplace(self._theta, xi, self._params, bcfaa.z2_of(eta, nu, self._params), h)
+            z2 = bcfaa.z2_of(eta, nu, self._params)
+            if limited:     # anti-windup: no adaptation further into the limits
+                z2 = bcfaa.antiwindup_z2(z2, self._raw, tau)
+            bcfaa.theta_step_inplace(self._theta, xi, self._params, z2, h)

@@ -6,6 +6,10 @@ feedthrough); the integral of the error advances in doStep. Gains default to eq.
 Delay compensation (``predictor`` = 1, default 0 = the paper's design; fmus/common/controller_base.py,
 nominal model of eq. 44-45): channel j's command is the law at the state predicted to t + T_j, and
 component j of the integral adds the error of that same predicted state.
+
+Known thruster limits (``thrust_limits`` = 1, fmus/common/controller_base.py): the command is
+saturated to the layout's capability, and the integral stops where it would wind up
+(dpcosim.pid.antiwindup).
 """
 
 import numpy as np
@@ -32,12 +36,14 @@ class DPControllerPID(DPController):
             for axis, unit, value in zip(POSE, units, pid.GAINS_NODELAY[gain]):
                 self.parameter(f"{gain}_{axis}", value, unit, f"{gain} gain on the {axis} error (eq. 42)")
         self.predictor_parameters()
+        self.limit_parameters()
         self._integral = np.zeros(3)
 
     def initialize(self):
         self._params = pid.PIDParams(
             **{g: np.array([getattr(self, f"{g}_{a}") for a in POSE]) for g in GAIN_UNITS},
             eta_d=np.array([self.x_d, self.y_d, self.psi_d]))
+        self.init_limits()
         self.init_predictor(M_PAPER, D_PAPER)
 
     def command(self, eta, nu, ff):
@@ -48,8 +54,11 @@ class DPControllerPID(DPController):
         return pid.control(eta, nu, self._integral, ff, self._params), eta, None
 
     def advance_law(self, command, h):
-        _, eta, eta_p = command
+        tau, eta, eta_p = command
         if self._pred is not None:
-            self._integral = predictor.pid_integral_step(self._integral, eta_p, self._params, h)
+            new = predictor.pid_integral_step(self._integral, eta_p, self._params, h)
         else:
-            self._integral = pid.integral_step(self._integral, eta, self._params, h)
+            new = pid.integral_step(self._integral, eta, self._params, h)
+        if self._limits is not None:    # anti-windup: no integration further into the limits
+            new = pid.antiwindup(new, self._integral, eta[2], self._raw, tau, self._params)
+        self._integral = new

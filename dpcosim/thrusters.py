@@ -1,0 +1,441 @@
+"""Thrusters of the paper's ship: layout, constrained thrust allocation and thruster dynamics.
+
+The paper (Xia, Xue & Jiao 2017) has no actuators: its controllers command any generalized force,
+and its BCFAA asks for ~1.5e8 N in the first seconds. This module gives the ship (L = 185 m,
+B = 39.2 m, M11 = 9.19e7 kg with added mass, Table 1 / eq. 44: the size of a DP drillship) a
+documented set of thrusters, and the three pieces a DP system has between the controller and the
+hull. Pure numpy, no FMI (fmus/thrusters/ wraps it).
+
+Layout (:data:`DRILLSHIP`). Six ducted azimuth thrusters, three forward and three aft, 4.5 MW brake
+power each (a drillship has about six azimuths of 3.5-5.5 MW; SPEC section 9). Maximum thrust from
+DNV-ST-0111 [3.9.2], the nominal thrust
+
+    T = eta1 eta2 (D P)^(2/3)  [N],  P = P_B eta_M  [kW],  D [m],
+
+with eta1 = 1200 (ducted propeller), eta_M = 0.93 (azimuth), eta2 = 1 (no further reduction; the
+standard's value for our case is not available here), D = 4.0 m (our choice for a 4.5 MW ducted
+azimuth): T = 1200 (4.0 * 4185)^(2/3) = 785.5 kN. The IMCA rule of thumb for azimuths (0.174
+kN/kW ahead) gives 783 kN: the two agree within 0.3 %. Positions are our choice for a 185 m hull
+(x forward of midship, y to starboard, m): bow (72, 0), (62, -9), (62, 9); stern (-68, -11),
+(-68, 11), (-78, 0), i.e. within 0.42 L of midship and B/4 of the centreline, as on drillships of
+this size. Capacity (:func:`axis_capacity`, pure forces, the other two components zero): 4.71 MN
+surge, 4.57 MN sway, 3.0e8 N m yaw.
+
+Allocation (:class:`Allocator`). Each azimuth produces a horizontal force F_i = T_i (cos a_i,
+sin a_i) (the extended thrust formulation: 2 variables per thruster, linear in them), so the
+generalized force is tau = B f with the 3 x 12 configuration matrix B of
+:func:`configuration_matrix`. The capability of thruster i is the disc |F_i| <= T_max,i; the
+allocation uses the regular polygon of ``n_sides`` sides inscribed in it (vertices on the disc and
+on the body axes), so a delivered force never exceeds the disc, at the price of at most
+1 - cos(pi / n_sides) (1.9 % for 16 sides) between vertices. The allocation solves
+
+    minimise  |W (B f - tau_c)|^2 + eps |f / T_max|^2   subject to  f_i in polygon_i  (all i),
+
+W = diag(1, 1, 1 / l_N) / T_ref (a moment error of l_N times a force error costs the same; l_N =
+L / 2), eps = 1e-8 on the normalised thrusts: a weighted least-squares fit of the commanded force
+(exact whenever tau_c is feasible, up to eps), and among the best fits the one of least sum of
+squared normalised thrusts (a quadratic proxy of power, which grows as T^1.5). When tau_c is
+infeasible the delivered force is therefore the point of the feasible set nearest to tau_c in the W
+norm (unique: the feasible set is convex), not a per-axis clip. The problem is a strictly convex QP
+with 12 variables and 6 n_sides linear constraints; it is solved exactly by the dual active-set
+method of Goldfarb & Idnani (1983), after a fast path: the least-norm solution of B f = tau_c
+(pseudo-inverse) is taken as it is when it satisfies every polygon (then it is the optimum).
+
+Dynamics (:class:`Dynamics`). Each thruster follows its allocated set-point (T_ref, a_ref) with a
+first-order thrust lag (time constant ``t_lag``), a thrust rate limit (``thrust_rate`` times
+T_max per second) and an azimuth rate limit (``azimuth_rate``); a thruster may run astern (signed
+thrust, same capacity assumed) so that it never turns more than 90 deg to a new set-point.
+The rate limits are those of the actuators, enforced in the dynamics: the allocation's set-point
+is rate-unaware (a rate-constrained azimuth set is not convex), so while a thruster turns or ramps
+the delivered force lags the allocated one. Defaults: t_lag = 1 s (Fossen's supply-vessel
+propeller-speed lag, MSS / PythonVehicleSimulator ``supply.py``), thrust rate 0.1 T_max/s and
+azimuth rate 0.2 rad/s (the MSS offshore supply vessel ``osv.m`` normalised thrust rate; the OSP
+dp-ship demo's azimuth rate). Power per thruster P = P_B (|T| / T_max)^(3/2): the nominal-thrust
+formula solved for P, so P = P_B at full thrust.
+
+"Unlimited": with ``t_lag = 0`` and infinite rates the thrusters take their set-points at once;
+with an infinite capacity scale every command is feasible. The thrusters FMU also has an exact
+pass-through mode (delivered = commanded, the project's behaviour before thrusters).
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+# ---- layout --------------------------------------------------------------------------------------
+ETA1 = {"open": 800.0, "tunnel": 900.0, "ducted": 1200.0}   # DNV-ST-0111 [3.9.2], N / (m kW)^(2/3)
+ETA_M = {"azimuth": 0.93, "tunnel": 0.93, "shaft": 0.97}     # DNV-ST-0111 [3.9.2], mechanical losses
+
+
+def nominal_thrust(diameter, brake_power_kw, eta1=ETA1["ducted"], eta2=1.0, eta_m=ETA_M["azimuth"]):
+    """DNV-ST-0111 [3.9.2] nominal thrust T = eta1 eta2 (D P)^(2/3) [N], P = P_B eta_M [kW].
+
+    Parameters
+    ----------
+    diameter : float
+        Propeller diameter D [m].
+    brake_power_kw : float
+        Brake power P_B [kW].
+    eta1, eta2, eta_m : float
+        Propeller-type factor, reduction factor, mechanical efficiency [1].
+    """
+    return eta1 * eta2 * (diameter * brake_power_kw * eta_m) ** (2.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class Thruster:
+    """One azimuth thruster.
+
+    Parameters
+    ----------
+    name : str
+    x, y : float
+        Position in the body frame, forward of midship / to starboard [m].
+    brake_power_kw : float
+        Installed brake power P_B [kW].
+    diameter : float
+        Propeller diameter D [m].
+    eta1, eta2, eta_m : float
+        DNV-ST-0111 nominal-thrust factors [1].
+    """
+
+    name: str
+    x: float
+    y: float
+    brake_power_kw: float = 4500.0
+    diameter: float = 4.0
+    eta1: float = ETA1["ducted"]
+    eta2: float = 1.0
+    eta_m: float = ETA_M["azimuth"]
+
+    @property
+    def t_max(self):
+        """Maximum thrust [N] (:func:`nominal_thrust`)."""
+        return nominal_thrust(self.diameter, self.brake_power_kw, self.eta1, self.eta2, self.eta_m)
+
+    @property
+    def p_max(self):
+        """Brake power at maximum thrust [W]."""
+        return 1e3 * self.brake_power_kw
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A set of azimuth thrusters and the allocation's weighting.
+
+    Parameters
+    ----------
+    thrusters : tuple of Thruster
+    moment_arm : float
+        l_N [m]: the allocation weighs a yaw-moment error of l_N times a force error like that
+        force error.
+    n_sides : int
+        Sides of the polygon inscribed in each thruster's capability disc (a multiple of 4, so that
+        the body axes are vertices).
+    eps : float
+        Weight of the normalised-thrust (power proxy) term against the force error [1].
+    """
+
+    thrusters: tuple
+    moment_arm: float = 92.5
+    n_sides: int = 16
+    eps: float = 1e-8
+
+    @property
+    def n(self):
+        return len(self.thrusters)
+
+    @property
+    def t_max(self):
+        return np.array([t.t_max for t in self.thrusters])
+
+    @property
+    def p_max(self):
+        return np.array([t.p_max for t in self.thrusters])
+
+    @property
+    def positions(self):
+        return np.array([[t.x, t.y] for t in self.thrusters])
+
+
+#: Six 4.5 MW ducted azimuths of the paper's 185 m ship (module docstring).
+DRILLSHIP = Layout(thrusters=(
+    Thruster("bow centre", 72.0, 0.0),
+    Thruster("bow port", 62.0, -9.0),
+    Thruster("bow starboard", 62.0, 9.0),
+    Thruster("stern port", -68.0, -11.0),
+    Thruster("stern starboard", -68.0, 11.0),
+    Thruster("stern centre", -78.0, 0.0),
+))
+LAYOUTS = {"drillship": DRILLSHIP}
+
+
+def configuration_matrix(layout):
+    """B (3, 2n) of tau = B f, f = [Fx_1, Fy_1, ..., Fx_n, Fy_n] body-frame thruster forces [N].
+
+    A force (Fx, Fy) at (x, y) gives X = Fx, Y = Fy, N = x Fy - y Fx (yaw positive to starboard).
+    """
+    B = np.zeros((3, 2 * layout.n))
+    for i, t in enumerate(layout.thrusters):
+        B[:, 2 * i] = (1.0, 0.0, -t.y)
+        B[:, 2 * i + 1] = (0.0, 1.0, t.x)
+    return B
+
+
+def polygon(n_sides):
+    """Outward unit normals (n_sides, 2) and apothem of the regular polygon inscribed in the unit
+    disc with vertices at angles 2 pi m / n_sides (on the axes when n_sides is a multiple of 4)."""
+    theta = 2.0 * math.pi * (np.arange(n_sides) + 0.5) / n_sides
+    return np.column_stack((np.cos(theta), np.sin(theta))), math.cos(math.pi / n_sides)
+
+
+#: weighted force error (in units of T_ref) below which a command counts as met: the mu term of the
+#: allocation leaves an error of order mu |w| ~ 1e-8 on a feasible command
+FEASIBLE_TOL = 1e-6
+
+
+# ---- allocation -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Allocation:
+    """Result of :meth:`Allocator.allocate`.
+
+    f : (2n,) body-frame thruster forces [N]; tau : (3,) achieved generalized force B f [N, N, N m];
+    feasible : the command was met (fast path, or a weighted force error below FEASIBLE_TOL T_ref);
+    iterations : Newton iterations (0 on the fast path).
+    """
+
+    f: np.ndarray
+    tau: np.ndarray
+    feasible: bool
+    iterations: int
+
+
+class Allocator:
+    """Constrained thrust allocation for a :class:`Layout` (module docstring).
+
+    In normalised variables g_i = F_i / T_max,i (|g_i| <= 1) and t = S tau (S = W), the problem
+
+        minimise 1/2 |g|^2 + 1/(2 mu) |A g - t|^2  subject to |g_i| <= 1,   A = S B diag(T_max),
+
+    (mu = ``layout.eps``: the force error dominates; lexicographic up to mu) has the concave dual in
+    three variables w (one per force component)
+
+        maximise  D(w) = w.t - mu/2 |w|^2 - sum_i phi(A_i^T w),
+        phi(v) = |v|^2 / 2 (|v| <= 1),  |v| - 1/2 (|v| > 1)   (a Huber function),
+
+    with the primal g_i = v_i / max(1, |v_i|), v_i = A_i^T w: a thruster below its limit gives the
+    least-norm share, one at its limit gives full thrust in the direction v_i. D is C^1 and
+    piecewise C^2; Newton's method on it, with a backtracking line search, converges in a few
+    iterations (3 x 3 systems). The fast path: when the least-norm solution A^+ t of A g = t is
+    inside every disc it is the optimum (mu -> 0) and is taken as it is.
+
+    Parameters
+    ----------
+    layout : Layout
+    capacity_scale : float
+        Factor on every thruster's maximum thrust [1] (inf: unlimited, the least-norm allocation).
+    """
+
+    def __init__(self, layout=DRILLSHIP, capacity_scale=1.0):
+        if not capacity_scale > 0:
+            raise ValueError(f"capacity_scale must be > 0, got {capacity_scale!r}")
+        self.layout = layout
+        self.capacity_scale = float(capacity_scale)
+        self.unlimited = math.isinf(self.capacity_scale)
+        self.t_max = np.full(layout.n, math.inf) if self.unlimited else layout.t_max * self.capacity_scale
+        self.B = configuration_matrix(layout)
+        self.t_ref = t_ref = float(np.mean(layout.t_max))
+        self._S = np.array([1.0 / t_ref, 1.0 / t_ref, 1.0 / (t_ref * layout.moment_arm)])
+        self._D = np.repeat(layout.t_max if self.unlimited else self.t_max, 2)
+        A = self._S[:, None] * self.B * self._D[None, :]
+        self._A = A
+        self._AT = np.ascontiguousarray(A.T)
+        self._Apinv = A.T @ np.linalg.inv(A @ A.T)            # least-norm solution of A g = t
+        self._AAinv = np.linalg.inv(A @ A.T)
+        n = layout.n
+        self._Ai = np.stack([A[:, 2 * i:2 * i + 2] for i in range(n)])          # (n, 3, 2)
+        self._P = np.einsum("iab,icb->iac", self._Ai, self._Ai)                  # A_i A_i^T
+        self._mu = float(layout.eps)
+
+    # the dual and its pieces at w: (D, g (n, 2), v, |v|, saturated)
+    def _dual(self, w, t):
+        v = (self._AT @ w).reshape(-1, 2)
+        nv = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2)
+        sat = nv > 1.0
+        phi = np.where(sat, nv - 0.5, 0.5 * nv * nv)
+        g = v / np.maximum(nv, 1.0)[:, None]
+        return float(w @ t - 0.5 * self._mu * (w @ w) - phi.sum()), g, v, nv, sat
+
+    def _newton(self, t, tol=1e-13, max_iter=100):
+        mu = self._mu
+        w = self._AAinv @ t
+        Dw, g, v, nv, sat = self._dual(w, t)
+        for iteration in range(1, max_iter + 1):
+            grad = t - mu * w - self._A @ g.ravel()
+            if math.sqrt(grad @ grad) <= tol * (1.0 + math.sqrt(t @ t)):
+                return g, iteration - 1
+            # -Hessian: mu I + sum_i A_i H_i A_i^T, H_i = I below the limit, (I - v^ v^T) / |v| at it
+            c = np.where(sat, 1.0 / nv, 1.0)
+            K = mu * np.eye(3) + np.tensordot(c, self._P, 1)
+            if sat.any():
+                vh = v[sat] / nv[sat][:, None]
+                q = np.einsum("iab,ib->ia", self._Ai[sat], vh)                  # A_i v^_i
+                K -= (q * c[sat][:, None]).T @ q
+            dw = np.linalg.solve(K, grad)
+            slope = float(grad @ dw)
+            a = 1.0
+            while True:
+                D2, g2, v2, nv2, sat2 = self._dual(w + a * dw, t)
+                if D2 >= Dw + 1e-4 * a * slope or a < 1e-10:
+                    break
+                a *= 0.5
+            if a < 1e-10:               # no ascent left at double precision: optimal
+                return g, iteration
+            w = w + a * dw
+            Dw, g, v, nv, sat = D2, g2, v2, nv2, sat2
+        raise RuntimeError(f"thrust allocation did not converge in {max_iter} iterations (t = {t})")
+
+    def allocate(self, tau):
+        """Thruster forces for the commanded generalized force ``tau`` [N, N, N m] (an
+        :class:`Allocation`)."""
+        tau = np.asarray(tau, dtype=float)
+        t = self._S * tau
+        g = self._Apinv @ t
+        gg = g.reshape(-1, 2)
+        if self.unlimited or np.max(gg[:, 0] ** 2 + gg[:, 1] ** 2) <= 1.0:
+            return Allocation(self._D * g, tau.copy(), True, 0)
+        g, iterations = self._newton(t)
+        g = g.ravel()
+        f = self._D * g
+        achieved = self.B @ f
+        feasible = bool(np.linalg.norm(self._S * (achieved - tau)) <= FEASIBLE_TOL)
+        return Allocation(f, achieved, feasible, iterations)
+
+    def saturate(self, tau):
+        """The generalized force the layout delivers for ``tau`` once its set-points are reached:
+        ``tau`` itself when feasible, else the nearest feasible force in the W norm (what a
+        controller that knows its limits takes as its command)."""
+        a = self.allocate(tau)
+        return np.asarray(tau, dtype=float).copy() if a.feasible else a.tau
+
+    def power(self, thrust):
+        """Brake power per thruster [W] for signed thrusts ``thrust`` [N]: P_B (|T| / T_max)^1.5
+        (T_max of the layout, whatever the capacity scale)."""
+        return self.layout.p_max * (np.abs(thrust) / self.layout.t_max) ** 1.5
+
+
+def axis_capacity(allocator, tol=1e-6):
+    """Largest pure surge force, pure sway force and pure yaw moment (the other two components
+    zero) the allocator can deliver [N, N, N m], by bisection on feasibility (relative ``tol``)."""
+    t_sum = float(np.sum(allocator.t_max))
+    arm = float(np.max(np.abs(allocator.layout.positions)))
+    out = []
+    for axis, hi in ((0, t_sum), (1, t_sum), (2, t_sum * arm)):
+        lo, e = 0.0, np.zeros(3)
+        while hi - lo > tol * hi:
+            mid = 0.5 * (lo + hi)
+            e[axis] = mid
+            if allocator.allocate(e).feasible:
+                lo = mid
+            else:
+                hi = mid
+        out.append(lo)
+    return np.array(out)
+
+
+# ---- dynamics ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Dynamics:
+    """First-order thrust lag and rate limits of the thrusters (module docstring).
+
+    Parameters
+    ----------
+    t_lag : float
+        Thrust time constant [s] (0: no lag).
+    thrust_rate : float
+        Largest |dT/dt| as a fraction of T_max per second [1/s] (inf: none).
+    azimuth_rate : float
+        Largest |da/dt| [rad/s] (inf: the azimuth takes its set-point at once).
+    """
+
+    t_lag: float = 1.0
+    thrust_rate: float = 0.1
+    azimuth_rate: float = 0.2
+
+    def __post_init__(self):
+        for name in ("t_lag", "thrust_rate", "azimuth_rate"):
+            v = getattr(self, name)
+            if not v >= 0 or (name != "t_lag" and v == 0) or (name == "t_lag" and math.isinf(v)):
+                raise ValueError(f"{name} = {v!r}: t_lag must be finite >= 0, rates > 0 (inf: none)")
+
+    @property
+    def instantaneous_thrust(self):
+        return self.t_lag == 0.0 and math.isinf(self.thrust_rate)
+
+    @property
+    def instantaneous_azimuth(self):
+        return math.isinf(self.azimuth_rate)
+
+
+def wrap(a):
+    """Angle(s) wrapped to (-pi, pi] (gnc.ssa for arrays)."""
+    w = np.mod(np.asarray(a, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
+    return np.where(w <= -math.pi, w + 2.0 * math.pi, w)
+
+
+def set_points(f, azimuth):
+    """Signed thrust and azimuth set-points (n,) for forces ``f`` (2n,) [N], turning each thruster
+    by at most 90 deg from its current ``azimuth`` [rad] (astern thrust instead of a longer turn;
+    a thruster with no force to give keeps its azimuth)."""
+    fx, fy = f[0::2], f[1::2]
+    T = np.hypot(fx, fy)
+    a = np.where(T > 0.0, np.arctan2(fy, fx), azimuth)
+    turn = wrap(a - azimuth)
+    back = np.abs(turn) > 0.5 * math.pi
+    a = np.where(back, wrap(a + math.pi), a)
+    return np.where(back, -T, T), a
+
+
+def respond(thrust, azimuth, T_ref, a_ref, dyn):
+    """Thruster state at a communication point after its instantaneous part: the set-points are
+    taken at once where there is no lag / rate limit, else the state is kept (continuous)."""
+    thrust = T_ref.copy() if dyn.instantaneous_thrust else thrust
+    azimuth = a_ref.copy() if dyn.instantaneous_azimuth else azimuth
+    return thrust, azimuth
+
+
+def advance(thrust, azimuth, T_ref, a_ref, t_max, dyn, h):
+    """Thruster state after ``h`` [s] with the set-points held (exact for these dynamics).
+
+    Thrust: dT/dt = clip((T_ref - T) / t_lag, -R, R), R = thrust_rate T_max (a ramp at the rate
+    limit until the lag's own rate falls below it, then the exponential; a pure rate limiter when
+    t_lag = 0). Azimuth: turns at azimuth_rate until it reaches its set-point.
+    """
+    thrust, azimuth = respond(thrust, azimuth, T_ref, a_ref, dyn)
+    if not dyn.instantaneous_azimuth:
+        turn = wrap(a_ref - azimuth)
+        step = np.clip(turn, -dyn.azimuth_rate * h, dyn.azimuth_rate * h)
+        azimuth = wrap(azimuth + step)
+    if not dyn.instantaneous_thrust:
+        R = dyn.thrust_rate * t_max
+        e = T_ref - thrust
+        sign, mag = np.sign(e), np.abs(e)
+        if dyn.t_lag == 0.0:
+            mag = np.maximum(mag - R * h, 0.0)
+        else:
+            knee = R * dyn.t_lag                    # |e| below which the lag is slower than R
+            t_ramp = np.where(mag > knee, (mag - knee) / np.where(R > 0, R, 1.0), 0.0)
+            ramp_only = t_ramp >= h
+            after_ramp = np.minimum(mag, knee) * np.exp(-(h - np.minimum(t_ramp, h)) / dyn.t_lag)
+            mag = np.where(ramp_only, mag - R * h, after_ramp)
+        thrust = T_ref - sign * mag
+    return thrust, azimuth
+
+
+def delivered(thrust, azimuth, layout):
+    """Generalized force [N, N, N m] of signed thrusts at azimuths: B f, f_i = T_i (cos a_i, sin a_i)."""
+    f = np.empty(2 * layout.n)
+    f[0::2] = thrust * np.cos(azimuth)
+    f[1::2] = thrust * np.sin(azimuth)
+    return configuration_matrix(layout) @ f

@@ -1,0 +1,133 @@
+"""Thrusters FMU: thin pythonfmu wrapper of dpcosim.thrusters (layout, allocation, dynamics).
+
+Input: the commanded body-frame generalized force tau_c = [X, Y, N] (``tau_c_x, tau_c_y, tau_c_n``,
+from the controller, over the delayed thrust connection). Outputs at the communication point t_k:
+the force delivered to the hull over [t_k, t_k + h) (``tau_x, tau_y, tau_n``, to the vessel), and
+per thruster its signed thrust, azimuth and brake power, the total power, a saturation flag and the
+layout's pure-axis capacities (for the figures' limit lines).
+
+At t_k the command is allocated (dpcosim.thrusters.Allocator: least W-weighted force error, then
+least normalised thrust) into set-points; each thruster's state (thrust, azimuth) takes its
+set-point at once where it has no lag / rate limit, and otherwise follows it in doStep (first-order
+thrust lag, thrust and azimuth rate limits). The delivered force is that of the thruster state at
+t_k: direct feedthrough from tau_c when the dynamics are instantaneous (declared always).
+
+``limits = 0`` is a pass-through: delivered = commanded, bit for bit (the project without
+thrusters); the per-thruster outputs then show the unconstrained least-norm allocation.
+"""
+
+import math
+
+import numpy as np
+from pythonfmu import Fmi2Causality
+
+from dp_thrusters_lib.dpcosim import thrusters
+from dp_thrusters_lib.dpcosim.variables import THRUST, THRUST_COMMAND
+from dp_thrusters_lib.fmu_base import DPSlave
+
+N_THRUSTERS = thrusters.DRILLSHIP.n
+CAPACITY = ("tau_max_x", "tau_max_y", "tau_max_n")
+
+
+def _per(name):
+    return tuple(f"{name}_{i}" for i in range(1, N_THRUSTERS + 1))
+
+
+class DPThrusters(DPSlave):
+    description = ("Six azimuth thrusters of a 185 m DP ship: constrained thrust allocation (least "
+                   "weighted force error, then least thrust), first-order thrust lag, thrust and "
+                   "azimuth rate limits; commanded -> delivered generalized force")
+    feedthrough = THRUST_COMMAND
+    internal_state = ("_thrust", "_azimuth")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.inputs(*THRUST_COMMAND)
+        self.outputs(*THRUST)
+        layout = thrusters.DRILLSHIP
+        for i, t in enumerate(layout.thrusters, start=1):
+            self.real(f"thrust_{i}", Fmi2Causality.output, unit="N",
+                      description=f"Thrust of thruster {i} ({t.name}, x = {t.x:g} m, y = {t.y:g} m), "
+                                  f"signed (negative astern)")
+        for i in range(1, N_THRUSTERS + 1):
+            self.real(f"azimuth_{i}", Fmi2Causality.output, unit="rad",
+                      description=f"Azimuth of thruster {i}, body frame, 0 = thrust forward, positive "
+                                  f"to starboard")
+        for i in range(1, N_THRUSTERS + 1):
+            self.real(f"power_{i}", Fmi2Causality.output, unit="W",
+                      description=f"Brake power of thruster {i}, P_B (|T| / T_max)^1.5")
+        self.real("power", Fmi2Causality.output, unit="W", description="Total brake power of the thrusters")
+        self.real("saturated", Fmi2Causality.output, unit="1",
+                  description="1 when the command is outside the layout's capability (the allocation "
+                              "delivers the nearest feasible force), else 0")
+        for name, unit, what in zip(CAPACITY, ("N", "N", "N.m"), ("surge force", "sway force", "yaw moment")):
+            self.real(name, Fmi2Causality.output, unit=unit,
+                      description=f"Largest pure {what} the layout delivers (other components zero); "
+                                  f"0 with limits = 0")
+        self.integer_parameter("limits", 1, "1: thrusters with their limits and dynamics; 0: pass-through, "
+                               "delivered = commanded (no thrusters)")
+        self.string_parameter("layout", "drillship", "Thruster layout of dpcosim.thrusters.LAYOUTS")
+        self.parameter("capacity_scale", 1.0, "1", "Factor on every thruster's maximum thrust (0: unlimited)")
+        self.parameter("t_lag", 1.0, "s", "Thrust time constant of the first-order lag (0: none)")
+        self.parameter("thrust_rate", 0.1, "1/s", "Thrust rate limit, fraction of T_max per second (0: none)")
+        self.parameter("azimuth_rate", 0.2, "rad/s", "Azimuth rate limit (0: none, turns at once)")
+        self.parameter("azimuth0", 0.0, "rad", "Initial azimuth of every thruster (thrust at t0 is 0)")
+        self._thrust = np.zeros(N_THRUSTERS)
+        self._azimuth = np.zeros(N_THRUSTERS)
+        self._point = None
+
+    def initialize(self):
+        if self.layout not in thrusters.LAYOUTS:
+            raise ValueError(f"layout = {self.layout!r}: not one of {sorted(thrusters.LAYOUTS)}")
+        layout = thrusters.LAYOUTS[self.layout]
+        if layout.n != N_THRUSTERS:
+            raise ValueError(f"layout {self.layout!r} has {layout.n} thrusters, this FMU {N_THRUSTERS}")
+        for name in ("capacity_scale", "t_lag", "thrust_rate", "azimuth_rate"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: must be >= 0")
+        self._passthrough = not self.limits
+        if self.limits not in (0, 1):
+            raise ValueError(f"limits = {self.limits!r}: must be 0 or 1")
+        scale = math.inf if (self._passthrough or self.capacity_scale == 0) else self.capacity_scale
+        self._alloc = thrusters.Allocator(layout, scale)
+        inf = lambda v: math.inf if v == 0 else v
+        self._dyn = (thrusters.Dynamics(0.0, math.inf, math.inf) if self._passthrough else
+                     thrusters.Dynamics(self.t_lag, inf(self.thrust_rate), inf(self.azimuth_rate)))
+        self._capacity = (np.zeros(3) if self._alloc.unlimited else thrusters.axis_capacity(self._alloc))
+        if not self._initialized:
+            self._thrust = np.zeros(N_THRUSTERS)
+            self._azimuth = np.full(N_THRUSTERS, float(self.azimuth0))
+        self._point = None
+
+    def _set_points(self):
+        """(key, allocation, T_ref, a_ref, thrust, azimuth) at the current inputs and state."""
+        key = (self.tau_c_x, self.tau_c_y, self.tau_c_n)
+        if self._point is not None and self._point[0] == key:
+            return self._point
+        a = self._alloc.allocate(np.array(key))
+        T_ref, a_ref = thrusters.set_points(a.f, self._azimuth)
+        thrust, azimuth = thrusters.respond(self._thrust, self._azimuth, T_ref, a_ref, self._dyn)
+        self._point = (key, a, T_ref, a_ref, thrust, azimuth)
+        return self._point
+
+    def compute_outputs(self):
+        key, a, _, _, thrust, azimuth = self._set_points()
+        if self._passthrough:
+            tau = key                                   # exactly the command
+        else:
+            tau = thrusters.delivered(thrust, azimuth, self._alloc.layout).tolist()
+        power = self._alloc.power(thrust)
+        out = dict(zip(THRUST, (float(v) for v in tau)))
+        out.update(zip(_per("thrust"), thrust.tolist()))
+        out.update(zip(_per("azimuth"), azimuth.tolist()))
+        out.update(zip(_per("power"), power.tolist()))
+        out["power"] = float(power.sum())
+        out["saturated"] = 0.0 if a.feasible else 1.0
+        out.update(zip(CAPACITY, self._capacity.tolist()))
+        return out
+
+    def advance(self, t, h):
+        _, _, T_ref, a_ref, _, _ = self._set_points()
+        self._thrust, self._azimuth = thrusters.advance(self._thrust, self._azimuth, T_ref, a_ref,
+                                                        self._alloc.t_max, self._dyn, h)
+        self._point = None
