@@ -267,7 +267,7 @@ class Allocator:
         g = v / np.maximum(nv, 1.0)[:, None]
         return float(w @ t - 0.5 * self._mu * (w @ w) - phi.sum()), g, v, nv, sat
 
-    def _newton(self, t, tol=1e-13, max_iter=100):
+    def _newton(self, t, tol=1e-10, max_iter=100):
         mu = self._mu
         w = self._AAinv @ t
         Dw, g, v, nv, sat = self._dual(w, t)
@@ -290,9 +290,10 @@ class Allocator:
                 if D2 >= Dw + 1e-4 * a * slope or a < 1e-10:
                     break
                 a *= 0.5
-            if a < 1e-10:               # no ascent left at double precision: optimal
-                return g, iteration
-            w = w + a * dw
+            step = a * dw
+            if a < 1e-10 or math.sqrt(step @ step) <= 1e-14 * math.sqrt(w @ w):
+                return g, iteration     # no ascent left at double precision: optimal
+            w = w + step
             Dw, g, v, nv, sat = D2, g2, v2, nv2, sat2
         raise RuntimeError(f"thrust allocation did not converge in {max_iter} iterations (t = {t})")
 

@@ -6,6 +6,8 @@ Per DOF of e = eta - eta_d (x, y in m; psi in rad, reported also in deg):
 * max_excursion = max |e|; final = |e| at the end
 * settling_time = first time after which |e| stays inside the band (0.5 m, 1 deg by default)
 * overshoot = largest excursion past the set-point, opposite to the initial error, in % of |e0|
+* with a thrusters component (``thruster_metrics``): brake energy [J], mean and peak power, time
+  spent saturated, largest thrust per thruster, azimuth travel
 * per thrust channel (the thrust as delivered to the hull, ``vessel.tau_*``):
   energy = int tau^2 dt [N^2 s, (N m)^2 s] (quadratic effort) and
   wear = int |d tau / dt| dt = total variation of tau [N, N m] (a proxy of thruster wear)
@@ -71,6 +73,7 @@ def compute(results, eta_d=(0.0, 0.0, 0.0), bands=BANDS):
         if col in names:
             tau = results[col]
             metrics[ch] = {"energy": _trapz(tau * tau, t), "wear": float(np.sum(np.abs(np.diff(tau))))}
+    metrics.update(thruster_metrics(results))
     return metrics
 
 
@@ -87,6 +90,62 @@ def table(metrics):
     for ch in THRUST:
         if ch in metrics:
             lines.append(f"{ch:<7}{metrics[ch]['energy']:>14.4g}{metrics[ch]['wear']:>14.4g}")
+    lines += thruster_table(metrics)
     lines.append("units: x, y in m (IAE m s, ISE m^2 s, ITAE m s^2); psi in rad; energy int tau^2 dt; "
                  "wear int |dtau/dt| dt")
     return "\n".join(lines)
+
+
+# ---- thrusters (issue 12): only for results with a thrusters component -------------------------------
+def thruster_columns(names, prefix="thrusters"):
+    """(thrust, azimuth, power) column lists of the thrusters component in ``names`` (empty if none)."""
+    def cols(kind):
+        out, i = [], 1
+        while f"{prefix}.{kind}_{i}" in names:
+            out.append(f"{prefix}.{kind}_{i}")
+            i += 1
+        return out
+    return cols("thrust"), cols("azimuth"), cols("power")
+
+
+def thruster_metrics(results, prefix="thrusters"):
+    """{"thrusters": {...}} for results with a thrusters component (dpcosim.thrusters), else {}.
+
+    * ``energy_J``: int P dt of the total brake power [J] (trapezoidal rule);
+    * ``mean_power_W``, ``peak_power_W``;
+    * ``time_saturated_s``: time during which the command was outside the layout's capability
+      (``saturated`` = 1 held over the step to the next point), ``saturated_fraction`` of the run;
+    * ``max_thrust_N``: per thruster, the largest |T_i| [N];
+    * ``azimuth_travel_rad``: total azimuth turning of all thrusters (a wear proxy) [rad].
+    """
+    names = results.dtype.names
+    if f"{prefix}.power" not in names:
+        return {}
+    t = results["time"]
+    thrust, azimuth, _ = thruster_columns(names, prefix)
+    power = results[f"{prefix}.power"]
+    h = np.diff(t)
+    sat = results[f"{prefix}.saturated"] if f"{prefix}.saturated" in names else np.zeros(len(t))
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    time_sat = float(np.sum(sat[:-1] * h))
+    turn = sum(float(np.sum(np.abs(np.mod(np.diff(results[c]) + math.pi, 2 * math.pi) - math.pi)))
+               for c in azimuth)
+    return {"thrusters": {
+        "energy_J": _trapz(power, t),
+        "mean_power_W": _trapz(power, t) / duration if duration else float(power[0]),
+        "peak_power_W": float(power.max()),
+        "time_saturated_s": time_sat,
+        "saturated_fraction": time_sat / duration if duration else float(sat[0]),
+        "max_thrust_N": [float(np.abs(results[c]).max()) for c in thrust],
+        "azimuth_travel_rad": turn,
+    }}
+
+
+def thruster_table(metrics):
+    """Lines of :func:`table` for the thrusters (none without them)."""
+    m = metrics.get("thrusters")
+    if not m:
+        return []
+    return [f"thrusters: energy {m['energy_J']:.4g} J, mean power {m['mean_power_W'] / 1e6:.3g} MW, peak "
+            f"{m['peak_power_W'] / 1e6:.3g} MW, saturated {m['time_saturated_s']:.1f} s "
+            f"({100 * m['saturated_fraction']:.1f} %), azimuth travel {m['azimuth_travel_rad']:.3g} rad"]

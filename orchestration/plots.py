@@ -4,6 +4,7 @@ import math
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -64,8 +65,51 @@ def plot_runs(runs, out_dir, title=""):
                 ax.plot(res["time"], res[commanded], ls="--", lw=0.8,
                         color=line.get_color() if line else None, label=f"{label} (commanded)")
             ax.set_ylabel(ylabel)
+            _limit_lines(ax, res, ch)
     axes[0].legend(loc="best", fontsize=8)
     files.append(_save(fig, out_dir / "forces.png"))
+    files += plot_thrusters(runs, out_dir)
+    return files
+
+
+# ---- thrusters (issue 12): only for results with a thrusters component -------------------------------
+def _limit_lines(ax, res, ch, prefix="thrusters"):
+    """The layout's pure-axis capacity +-tau_max of channel ``ch`` as lines (if the run has one)."""
+    col = f"{prefix}.tau_max_{ch[-1]}"
+    if col in res.dtype.names and res[col][0] > 0:
+        cap = float(res[col][0])
+        ax.axhline(cap, color="r", lw=0.8, ls=":", label="capacity (pure axis)")
+        ax.axhline(-cap, color="r", lw=0.8, ls=":")
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(min(lo, -1.2 * cap), max(hi, 1.2 * cap))
+
+
+def plot_thrusters(runs, out_dir, prefix="thrusters"):
+    """thrusters.png (one run) or thrusters_<label>.png (each run with thrusters): per-thruster
+    thrust and azimuth over time, total brake power. Returns the files written."""
+    from .metrics import thruster_columns
+
+    with_thrusters = [(label, res) for label, res, _ in runs if f"{prefix}.power" in res.dtype.names]
+    files = []
+    for label, res in with_thrusters:
+        thrust, azimuth, _ = thruster_columns(res.dtype.names, prefix)
+        fig, axes = _figure(f"Thrusters ({label})")
+        t = res["time"]
+        for i, (ct, ca) in enumerate(zip(thrust, azimuth), start=1):
+            axes[0].plot(t, res[ct] / 1e3, lw=0.8, label=f"T{i}")
+            axes[1].plot(t, np.degrees(res[ca]), lw=0.8, label=f"T{i}")
+        axes[0].set_ylabel("thrust [kN]")
+        axes[1].set_ylabel("azimuth [deg]")
+        axes[2].plot(t, res[f"{prefix}.power"] / 1e6, color="k", lw=0.9)
+        axes[2].set_ylabel("total power [MW]")
+        if f"{prefix}.saturated" in res.dtype.names:
+            ax = axes[2].twinx()
+            ax.fill_between(t, 0, res[f"{prefix}.saturated"], color="r", alpha=0.15, step="post")
+            ax.set_ylim(0, 1.05)
+            ax.set_ylabel("saturated", color="r")
+        axes[0].legend(loc="best", fontsize=7, ncol=3)
+        name = "thrusters.png" if len(with_thrusters) == 1 else f"thrusters_{label}.png"
+        files.append(_save(fig, out_dir / name))
     return files
 
 
