@@ -97,9 +97,9 @@ def plot_thrusters(runs, out_dir, prefix="thrusters"):
         t = res["time"]
         for i, (ct, ca) in enumerate(zip(thrust, azimuth), start=1):
             axes[0].plot(t, res[ct] / 1e3, lw=0.8, label=f"T{i}")
-            axes[1].plot(t, np.degrees(res[ca]), lw=0.8, label=f"T{i}")
+            axes[1].plot(t, np.degrees(np.unwrap(res[ca])), lw=0.8, label=f"T{i}")
         axes[0].set_ylabel("thrust [kN]")
-        axes[1].set_ylabel("azimuth [deg]")
+        axes[1].set_ylabel("azimuth, unwrapped [deg]")
         axes[2].plot(t, res[f"{prefix}.power"] / 1e6, color="k", lw=0.9)
         axes[2].set_ylabel("total power [MW]")
         if f"{prefix}.saturated" in res.dtype.names:

@@ -206,6 +206,136 @@ controller can do is the no-delay response shifted by T: hence the ideal bound I
 """
 
 
+# ---- with real thrusters (issue 12) ------------------------------------------------------------------
+PAPER_RUNS = ("bcfaa_svd_nodelay", "pid_svd_nodelay", "bcfaa_sf_nodelay", "pid_sf_nodelay",
+              "bcfaa_svd_uncompensated", "pid_svd_uncompensated", "bcfaa_sf_uncompensated",
+              "pid_sf_uncompensated")
+COMPENSATED = ("bcfaa_svd", "pid_svd", "bcfaa_sf", "pid_sf")
+#: the thrusters' dynamics off (no lag, no rate limits), saturation kept: a diagnosis of what the
+#: dynamics, which the predictor does not model, do to the compensated loops
+SATURATION_ONLY = {"thrusters.t_lag": 0.0, "thrusters.thrust_rate": 0.0, "thrusters.azimuth_rate": 0.0}
+
+
+def _thr(r, key, default=math.nan):
+    return r.metrics.get("thrusters", {}).get(key, default) if r.metrics else default
+
+
+def thrusters_table(runner, labels):
+    lines = ["| run | status | IAE x [m s] | IAE y [m s] | IAE psi [deg s] | final x [m] | final y [m] "
+             "| final psi [deg] | settled? | saturated [s] | energy [J] | mean power [MW] "
+             "| wear X [N] | wear Y [N] | wear N [N m] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    deg = math.degrees
+    for label in labels:
+        r = runner.runs[label]
+        if not r.metrics:
+            lines.append(f"| {label} | {fmt_status(r)} |" + " |" * 13)
+            continue
+        m = r.metrics
+        lines.append(
+            f"| {label} | {'ok' if r.ok else fmt_status(r)} | {m['x']['IAE']:.1f} | {m['y']['IAE']:.1f} "
+            f"| {deg(m['psi']['IAE']):.1f} | {m['x']['final']:.2g} | {m['y']['final']:.2g} "
+            f"| {deg(m['psi']['final']):.2g} | {'yes' if settled(r) else 'no'} "
+            f"| {_thr(r, 'time_saturated_s'):.1f} | {_thr(r, 'energy_J'):.3g} "
+            f"| {_thr(r, 'mean_power_W') / 1e6:.3g} | {m['tau_x']['wear']:.3g} | {m['tau_y']['wear']:.3g} "
+            f"| {m['tau_n']['wear']:.3g} |")
+    return "\n".join(lines)
+
+
+def thrusters_section(runner, out_docs):
+    """The section "With real thrusters" of the report (markdown), running what it needs.
+
+    Runs the eight paper runs and the four compensated headline systems with thrusters
+    (``<name>_thrusters``: systems/base/thrusters.toml, both controllers limited alike, with the
+    gains as printed), and the compensated ones once more with the thrusters' dynamics off
+    (saturation only), and restates the paper's claims with them. Figures go to
+    ``out_docs/figures/thrusters_*``.
+    """
+    labels = [f"{n}_thrusters" for n in PAPER_RUNS + COMPENSATED]
+    for label in labels:
+        runner(label, label)
+    diag = []
+    for n in COMPENSATED:
+        label = f"{n}_thrusters_saturation_only"
+        runner(label, f"{n}_thrusters", SATURATION_ONLY)
+        diag.append(label)
+    r = runner.runs
+    rows = ["| paper's claim (both controllers with the same thrusters) | what we measure | holds? |",
+            "|---|---|---|"]
+
+    def compare(claim, a, b):
+        ra, rb = r[a], r[b]
+        ia, ib = iae(ra), iae(rb)
+        acc = ra.ok and rb.ok and ia[0] < ib[0] and ia[1] < ib[1]
+        wa = [ra.metrics[c]["wear"] if ra.metrics else math.nan for c in ("tau_x", "tau_y", "tau_n")]
+        wb = [rb.metrics[c]["wear"] if rb.metrics else math.nan for c in ("tau_x", "tau_y", "tau_n")]
+        smooth = ra.ok and rb.ok and all(x < y for x, y in zip(wa, wb))
+        rows.append(f"| {claim}: BCFAA more accurate than PID | IAE x, y: BCFAA {ia[0]:.1f}, {ia[1]:.1f} m s "
+                    f"({fmt_status(ra)}); PID {ib[0]:.1f}, {ib[1]:.1f} m s ({fmt_status(rb)}) "
+                    f"| {'yes' if acc else 'no'} |")
+        rows.append(f"| {claim}: BCFAA smoother than PID | wear X, Y, N: BCFAA {wa[0]:.3g}, {wa[1]:.3g}, "
+                    f"{wa[2]:.3g}; PID {wb[0]:.3g}, {wb[1]:.3g}, {wb[2]:.3g} | {'yes' if smooth else 'no'} |")
+
+    for dist in ("svd", "sf"):
+        compare(f"No delay, {dist.upper()}", f"bcfaa_{dist}_nodelay_thrusters", f"pid_{dist}_nodelay_thrusters")
+    for dist in ("svd", "sf"):
+        compare(f"Delay, compensated, {dist.upper()}", f"bcfaa_{dist}_thrusters", f"pid_{dist}_thrusters")
+    unc = [f"{n}_thrusters" for n in PAPER_RUNS if n.endswith("_uncompensated")]
+    rows.append("| With the delay, both designs as printed keep the ship in position | "
+                + "; ".join(f"{n}: {fmt_status(r[n])}" for n in unc) + " | "
+                + ("yes" if all(settled(r[n]) for n in unc) else "no") + " |")
+    comp = [f"{n}_thrusters" for n in COMPENSATED]
+    rows.append("| (ours) Compensated delayed systems with thrusters settle: final abs(e) < 0.5 m, < 1 deg | "
+                + "; ".join(f"{n}: {', '.join(f'{v:.2g}' for v in final(r[n])[:2])} m, "
+                            f"{math.degrees(final(r[n])[2]):.2g} deg" for n in comp)
+                + f" | {'yes' if all(settled(r[n]) for n in comp) else 'no'} |")
+    rows.append("| (diagnosis) The same with saturation only (thruster lag and rate limits off) | "
+                + "; ".join(f"{n}: {', '.join(f'{v:.2g}' for v in final(r[n])[:2])} m, "
+                            f"{math.degrees(final(r[n])[2]):.2g} deg" for n in diag)
+                + f" | {'settle' if all(settled(r[n]) for n in diag) else 'not all settle'} |")
+    groups = {"thrusters_nodelay_svd": ["bcfaa_svd_nodelay_thrusters", "pid_svd_nodelay_thrusters"],
+              "thrusters_delay_svd": ["bcfaa_svd_thrusters", "pid_svd_thrusters"],
+              "thrusters_delay_sf": ["bcfaa_sf_thrusters", "pid_sf_thrusters"]}
+    fig_md = []
+    for key, group in groups.items():
+        runs = [(lab, r[lab].results, (0.0, 0.0, 0.0)) for lab in group
+                if r[lab].results is not None and len(r[lab].results) > 1]
+        files = plot_runs(runs, out_docs / "figures" / key, title=f"({key.replace('_', ' ')})")
+        fig_md.append(f"{key}: " + " ".join(f"![{key} {f.stem}]({f.relative_to(out_docs).as_posix()})"
+                                          for f in files))
+    return f"""## With real thrusters
+
+The paper's ship with six 4.5 MW ducted azimuth thrusters of 785 kN each (DNV-ST-0111 nominal
+thrust; layout, allocation and dynamics in docs/thrusters.md and dpcosim/thrusters.py): capacity
+4.71 MN in surge, 4.60 MN in sway, 3.2e8 N m in yaw, against BCFAA commands of ~1.5e8 N without
+limits. The thrust delay stays on the controller -> thrusters connection. Both controllers know the
+same limits (their command is saturated to the layout's capability, so the predictor's history holds
+what can be delivered) and have anti-windup (PID integral, BCFAA adaptation); gains as printed
+(eq. 42 / 43, K1, K2 of section 4). The thrusters have a 1 s thrust lag and thrust / azimuth rate
+limits of 0.1 T_max/s and 0.2 rad/s, which the predictor does not model. Generated by
+`thrusters_section` in orchestration/report.py.
+
+{chr(10).join(rows)}
+
+{thrusters_table(runner, labels + diag)}
+
+Figures: {chr(10).join(fig_md)}
+"""
+
+
+def write_thrusters_report(out_docs=ROOT / "docs", results=ROOT / "results" / "report", stop_time=None):
+    """Write the section alone to ``out_docs/thrusters_results.md`` (``python -c "from
+    orchestration.report import write_thrusters_report; write_thrusters_report()"``)."""
+    out_docs = Path(out_docs)
+    runner = Runner(results, stop_time)
+    t0 = time.perf_counter()
+    text = thrusters_section(runner, out_docs)
+    path = out_docs / "thrusters_results.md"
+    path.write_text(f"<!-- generated by orchestration/report.py write_thrusters_report "
+                    f"({time.perf_counter() - t0:.0f} s); do not edit -->\n" + text)
+    return path
+
+
 def write_report(out_docs, runner, margins_md, verdict_md, verdicts, figs, ablation_md, wall):
     r = runner.runs
     sysinfo = []
@@ -258,6 +388,7 @@ Co-simulations with `controller.gamma_* = 0` (frozen) and the default Gamma = (1
 
 {ablation_md}
 
+{thrusters_section(runner, out_docs)}
 ## Every run
 
 {metrics_table(runner)}

@@ -1,0 +1,306 @@
+"""Thrusters (issue 12): layout, constrained allocation against scipy, dynamics, anti-windup, FMU.
+
+Independent truths: the DNV-ST-0111 formula and the IMCA rule of thumb computed by hand; scipy's
+SLSQP on the same allocation problem; closed forms of a first-order lag and of a rate limiter; the
+vessel run with and without a pass-through thrusters FMU.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from dpcosim import bcfaa, pid, thrusters as th
+
+RNG = np.random.default_rng(12)
+
+
+@pytest.fixture(scope="module")
+def alloc():
+    return th.Allocator()
+
+
+# ---- layout ------------------------------------------------------------------------------------------
+def test_nominal_thrust_by_hand_and_imca():
+    # 1200 * (4.0 m * 4500 kW * 0.93)^(2/3) = 1200 * 16740^(2/3)
+    assert th.nominal_thrust(4.0, 4500.0) == pytest.approx(1200.0 * 16740.0 ** (2.0 / 3.0), rel=1e-15)
+    assert th.DRILLSHIP.t_max == pytest.approx(np.full(6, 785268.57), rel=1e-8)
+    # IMCA rule of thumb for azimuths, 0.174 kN/kW ahead: 783 kN, within 0.5 %
+    assert th.DRILLSHIP.t_max[0] == pytest.approx(0.174e3 * 4500.0, rel=5e-3)
+
+
+def test_configuration_matrix_moments():
+    B = th.configuration_matrix(th.DRILLSHIP)
+    # a 1 N sway force at the bow centre thruster (x = 72 m) turns the bow to starboard: N = +72 N m
+    assert B[:, 1] == pytest.approx([0.0, 1.0, 72.0])
+    # a 1 N surge force at the stern starboard thruster (y = +11 m): N = -11 N m
+    assert B[:, 8] == pytest.approx([1.0, 0.0, -11.0])
+
+
+def test_axis_capacity(alloc):
+    cap = th.axis_capacity(alloc)
+    # surge: all six thrusters ahead, the layout is symmetric about the centreline (no moment)
+    assert cap[0] == pytest.approx(6 * th.DRILLSHIP.t_max[0], rel=1e-5)
+    # sway and yaw: below the sum of the thrusters (the moment / force must be balanced)
+    assert 0.9 * cap[0] < cap[1] < cap[0]
+    assert cap[2] < 6 * th.DRILLSHIP.t_max[0] * 78.0
+
+
+# ---- allocation ---------------------------------------------------------------------------------------
+def _scipy_least_error(alloc, tau):
+    """min |W (B f - tau)|^2 subject to |F_i| <= T_max,i with scipy's SLSQP (normalised)."""
+    from scipy.optimize import minimize
+
+    A, t = alloc._A, alloc._S * np.asarray(tau, dtype=float)
+    cons = [{"type": "ineq", "fun": lambda g: 1.0 - np.sum(g.reshape(-1, 2) ** 2, axis=1),
+             "jac": lambda g: -2.0 * np.kron(np.eye(6), np.ones((1, 2))) * g[None, :]}]
+    best = None
+    for g0 in (np.zeros(12), alloc._Apinv @ t / max(1.0, np.abs(alloc._Apinv @ t).max())):
+        res = minimize(lambda g: np.sum((A @ g - t) ** 2), g0, jac=lambda g: 2 * A.T @ (A @ g - t),
+                       constraints=cons, method="SLSQP", options={"ftol": 1e-16, "maxiter": 2000})
+        g = res.x / max(1.0, np.hypot(*res.x.reshape(-1, 2).T).max())     # into the discs
+        err = np.linalg.norm(A @ g - t)
+        if best is None or err < best[0]:
+            best = (err, g)
+    return best
+
+
+def test_allocation_matches_scipy_on_random_commands(alloc):
+    """Force error within 1e-6 (in units of T_ref, N m / l_N for the moment) of scipy's optimum,
+    every thruster within its disc, on 60 random commands from well inside to far outside the
+    capability."""
+    worst = 0.0
+    for k in range(60):
+        tau = RNG.normal(size=3) * np.array([2e6, 2e6, 1.5e8]) * (0.5 + 3.0 * k / 60)
+        a = alloc.allocate(tau)
+        err = np.linalg.norm(alloc._S * (a.tau - tau))
+        ref, _ = _scipy_least_error(alloc, tau)
+        worst = max(worst, err - ref)
+        assert err <= ref + 1e-6, (tau, err, ref)
+        T = np.hypot(a.f[0::2], a.f[1::2])
+        assert np.all(T <= alloc.t_max * (1 + 1e-12))
+        assert a.tau == pytest.approx(alloc.B @ a.f, rel=1e-12, abs=1e-6)
+    print(f"largest force error above scipy's optimum: {worst:.2e}")
+
+
+def test_feasible_command_is_met_exactly_with_least_thrust(alloc):
+    from scipy.optimize import minimize
+
+    tau = np.array([1.5e6, -1.0e6, 4.0e7])
+    a = alloc.allocate(tau)
+    assert a.feasible and a.iterations == 0
+    assert a.tau == pytest.approx(tau, rel=1e-12)
+    assert alloc.B @ a.f == pytest.approx(tau, rel=1e-9)
+    # least sum of squared normalised thrusts among the exact solutions (scipy, equality constraint)
+    D = alloc._D
+    res = minimize(lambda f: np.sum((f / D) ** 2), np.zeros(12), method="SLSQP",
+                   constraints=[{"type": "eq", "fun": lambda f: (alloc.B @ f - tau) / 1e6}],
+                   options={"ftol": 1e-14, "maxiter": 500})
+    assert np.sum((a.f / D) ** 2) <= np.sum((res.x / D) ** 2) + 1e-9
+
+
+def test_feasible_command_beyond_the_least_norm_solution(alloc):
+    """A command inside the capability whose least-norm allocation exceeds a thruster's limit is
+    still met (the Newton path), within the mu-induced error."""
+    cap = th.axis_capacity(alloc)
+    tau = np.array([0.0, 0.995 * cap[1], 0.0])
+    g = alloc._Apinv @ (alloc._S * tau)
+    assert np.hypot(*g.reshape(-1, 2).T).max() > 1.0         # the fast path does not apply
+    a = alloc.allocate(tau)
+    assert a.feasible and a.iterations > 0
+    assert np.linalg.norm(alloc._S * (a.tau - tau)) < 1e-6
+
+
+def test_infeasible_command_gets_the_least_error_force(alloc):
+    """Far outside the capability: all six at full thrust, the force error is scipy's optimum, and
+    the result is not a per-axis clip."""
+    tau = np.array([1.5e8, 1.2e8, -3e9])                      # the unlimited BCFAA's first command
+    a = alloc.allocate(tau)
+    assert not a.feasible
+    T = np.hypot(a.f[0::2], a.f[1::2])
+    assert T == pytest.approx(alloc.t_max, rel=1e-9)
+    err = np.linalg.norm(alloc._S * (a.tau - tau))
+    ref, _ = _scipy_least_error(alloc, tau)
+    assert err == pytest.approx(ref, abs=1e-6)
+    clipped = np.clip(tau, -th.axis_capacity(alloc), th.axis_capacity(alloc))
+    assert not np.allclose(a.tau, clipped, rtol=1e-3)
+    # the delivered force cannot be improved in any direction: saturate() is a projection
+    assert alloc.saturate(a.tau) == pytest.approx(a.tau, rel=1e-6)
+
+
+def test_delivered_never_exceeds_capability_per_axis(alloc):
+    cap = th.axis_capacity(alloc)
+    t_sum = alloc.t_max.sum()
+    for _ in range(200):
+        tau = RNG.normal(size=3) * np.array([1e7, 1e7, 1e9])
+        a = alloc.allocate(tau)
+        assert abs(a.tau[0]) <= t_sum * (1 + 1e-12) and abs(a.tau[1]) <= t_sum * (1 + 1e-12)
+        assert abs(a.tau[2]) <= np.sum(alloc.t_max * np.hypot(*th.DRILLSHIP.positions.T)) * (1 + 1e-12)
+        # in the feasible set: allocating the achieved force again meets it (a point on the
+        # boundary only to O(sqrt(mu)): the power term keeps the thrusts a hair inside their discs)
+        again = alloc.allocate(a.tau)
+        assert np.linalg.norm(alloc._S * (again.tau - a.tau)) < 1e-4
+    for axis in range(3):  # the pure-axis capacity is met, 0.1 % more is not (other components 0)
+        e = np.zeros(3)
+        e[axis] = cap[axis]
+        assert alloc.allocate(e).feasible
+        e[axis] = 1.001 * cap[axis]
+        assert not alloc.allocate(e).feasible
+
+
+def test_unlimited_allocator_is_the_least_norm_solution():
+    al = th.Allocator(capacity_scale=math.inf)
+    tau = np.array([1.5e8, 1.2e8, -3e9])
+    a = al.allocate(tau)
+    assert a.feasible and np.array_equal(a.tau, tau)
+    assert al.B @ a.f == pytest.approx(tau, rel=1e-12)
+
+
+def test_bad_capacity_scale_is_refused():
+    with pytest.raises(ValueError, match="capacity_scale"):
+        th.Allocator(capacity_scale=0.0)
+
+
+# ---- dynamics ------------------------------------------------------------------------------------------
+def test_set_points_turn_at_most_90_degrees():
+    f = np.array([-1.0, 0.0] + [0.0, 1.0] * 5)
+    T, a = th.set_points(f, np.zeros(6))
+    assert T[0] == -1.0 and a[0] == 0.0                       # astern instead of a 180 deg turn
+    assert np.all(np.abs(a[1:] - math.pi / 2) < 1e-15) and np.all(T[1:] == 1.0)
+    T, a = th.set_points(np.zeros(12), np.full(6, 0.3))
+    assert np.all(T == 0.0) and np.all(a == 0.3)              # no force: keep the azimuth
+
+
+def test_first_order_lag_closed_form():
+    dyn = th.Dynamics(t_lag=2.0, thrust_rate=math.inf, azimuth_rate=math.inf)
+    tmax = np.full(6, 1e6)
+    T, a = np.zeros(6), np.zeros(6)
+    ref = np.full(6, 5e5)
+    for _ in range(10):
+        T, a = th.advance(T, a, ref, a, tmax, dyn, 0.1)
+    assert T == pytest.approx(5e5 * (1 - math.exp(-1.0 / 2.0)), rel=1e-12)
+
+
+def test_rate_limits_closed_form():
+    dyn = th.Dynamics(t_lag=0.0, thrust_rate=0.1, azimuth_rate=0.2)
+    tmax = np.full(6, 1e6)
+    T, a = th.advance(np.zeros(6), np.zeros(6), np.full(6, 1e6), np.full(6, 1.0), tmax, dyn, 3.0)
+    assert T == pytest.approx(np.full(6, 3e5), rel=1e-12)      # 0.1 T_max/s for 3 s
+    assert a == pytest.approx(np.full(6, 0.6), rel=1e-12)      # 0.2 rad/s for 3 s
+    T, a = th.advance(T, a, np.full(6, 1e6), np.full(6, 1.0), tmax, dyn, 30.0)
+    assert np.all(T == 1e6) and np.all(a == 1.0)               # reached, no overshoot
+
+
+def test_lag_with_rate_limit_ramps_then_decays():
+    dyn = th.Dynamics(t_lag=1.0, thrust_rate=0.1, azimuth_rate=math.inf)
+    tmax = np.full(6, 1e6)
+    # |e| = 1e6 > R t_lag = 1e5: ramp at 1e5 N/s for 9 s, then exponential from |e| = 1e5 for 1 s
+    T, _ = th.advance(np.zeros(6), np.zeros(6), np.full(6, 1e6), np.zeros(6), tmax, dyn, 10.0)
+    assert T == pytest.approx(1e6 - 1e5 * math.exp(-1.0), rel=1e-12)
+    # the same with many small steps (the step-size independence of the exact solution)
+    T2, a2 = np.zeros(6), np.zeros(6)
+    for _ in range(100):
+        T2, a2 = th.advance(T2, a2, np.full(6, 1e6), np.zeros(6), tmax, dyn, 0.1)
+    assert T2 == pytest.approx(T, rel=1e-12)
+
+
+def test_delivered_force_of_thruster_states():
+    T = np.array([1.0, 0, 0, 0, 0, 0])
+    assert th.delivered(T, np.full(6, math.pi / 2), th.DRILLSHIP) == pytest.approx([0.0, 1.0, 72.0], abs=1e-12)
+
+
+def test_power_is_installed_power_at_full_thrust(alloc):
+    P = alloc.power(np.concatenate((th.DRILLSHIP.t_max[:3], -th.DRILLSHIP.t_max[3:] / 4)))
+    assert P[:3] == pytest.approx(4.5e6, rel=1e-12)
+    assert P[3:] == pytest.approx(4.5e6 / 8, rel=1e-12)       # (1/4)^1.5
+
+
+# ---- anti-windup ---------------------------------------------------------------------------------------
+def test_bcfaa_antiwindup_freezes_only_the_winding_channels():
+    # surge saturated high, z2 < 0 (eq. 30 would raise the surge command further): frozen;
+    # sway saturated high with z2 > 0 (adaptation lowers it): adapts; yaw unsaturated: adapts
+    z2 = (-1.0, 0.5, -0.2)
+    out = bcfaa.antiwindup_z2(z2, [5e7, 5e7, 1e6], [4e6, 4e6, 1e6])
+    assert out == (0.0, 0.5, -0.2)
+    assert bcfaa.antiwindup_z2(z2, [1, 2, 3], [1, 2, 3]) == z2
+
+
+def test_theta_does_not_drift_while_saturated():
+    """The uncompensated BCFAA law held at the paper's initial offset with the command saturated:
+    without anti-windup theta grows every step, with it theta stays at 0."""
+    p = bcfaa.BCFAAParams()
+    al = th.Allocator()
+    eta, nu = np.array([-10.0, -5.0, math.radians(-10)]), np.zeros(3)
+    theta_free, theta_aw = bcfaa.initial_theta(p), bcfaa.initial_theta(p)
+    xi = p.basis.xi(np.concatenate((eta, nu)))
+    for _ in range(50):
+        raw = bcfaa.control(eta, nu, theta_aw, np.zeros(3), p, xi=xi)
+        sat = al.saturate(raw)
+        assert not np.allclose(raw, sat)
+        z2 = bcfaa.z2_of(eta, nu, p)
+        bcfaa.theta_step_inplace(theta_free, xi, p, z2, 0.1)
+        bcfaa.theta_step_inplace(theta_aw, xi, p, bcfaa.antiwindup_z2(z2, raw, sat), 0.1)
+    assert np.abs(theta_free).max() > 1e3
+    assert np.abs(theta_aw[:, :2]).max() == 0.0               # surge and sway (saturated) frozen
+
+
+def test_pid_antiwindup_conditional_integration():
+    p = pid.PIDParams()
+    old = np.zeros(3)
+    eta = np.array([-10.0, -5.0, 0.0])
+    new = pid.integral_step(old, eta, p, 0.1)                  # e < 0: the integral goes negative
+    raw = pid.control(eta, np.zeros(3), new, np.zeros(3), p)   # tau = -KP e ... > 0 in x and y
+    sat = raw * np.array([0.1, 0.1, 1.0])                      # saturated in X and Y only
+    out = pid.antiwindup(new, old, 0.0, raw, sat, p)
+    assert out[0] == 0.0 and out[1] == 0.0                     # no integration further into the limit
+    assert out[2] == new[2]
+    # unwinding (the increment lowers the excess) is allowed
+    assert np.array_equal(pid.antiwindup(-new, old, 0.0, raw, sat, p), -new)
+    # no saturation: the plain integral
+    assert np.array_equal(pid.antiwindup(new, old, 0.0, raw, raw, p), new)
+
+
+# ---- the FMU through FMI -------------------------------------------------------------------------------
+def _run_thrusters(slave, commands, start=None, h=0.1):
+    s = slave("thrusters", start or {})
+    rows = []
+    for k, tau in enumerate(commands):
+        s.set(tau_c_x=tau[0], tau_c_y=tau[1], tau_c_n=tau[2])
+        rows.append(s.get("tau_x", "tau_y", "tau_n", *[f"thrust_{i}" for i in range(1, 7)],
+                          *[f"azimuth_{i}" for i in range(1, 7)], "power", "saturated"))
+        s.step(k * h, h)
+    return np.array(rows)
+
+
+def test_fmu_passthrough_is_bit_exact(slave):
+    cmds = RNG.normal(size=(20, 3)) * np.array([1e8, 1e8, 1e10])
+    rows = _run_thrusters(slave, cmds, {"limits": 0})
+    assert np.array_equal(rows[:, :3], cmds)
+
+
+def test_fmu_follows_the_pure_model(slave):
+    """Through FMI the FMU gives what dpcosim.thrusters gives, step by step (allocation, set-points,
+    lag and rate limits), and never more than its capability per thruster."""
+    cmds = np.vstack([np.tile([8e6, 3e6, 2e8], (30, 1)), np.tile([-1e6, 2e6, -5e7], (30, 1))])
+    rows = _run_thrusters(slave, cmds)
+    al, dyn = th.Allocator(), th.Dynamics()
+    T, a = np.zeros(6), np.zeros(6)
+    for k, tau in enumerate(cmds):
+        alloc = al.allocate(tau)
+        T_ref, a_ref = th.set_points(alloc.f, a)
+        assert rows[k, :3] == pytest.approx(th.delivered(T, a, th.DRILLSHIP), rel=1e-12, abs=1e-6)
+        assert rows[k, 3:9] == pytest.approx(T, rel=1e-12, abs=1e-9)
+        assert rows[k, -1] == (0.0 if alloc.feasible else 1.0)
+        T, a = th.advance(T, a, T_ref, a_ref, al.t_max, dyn, 0.1)
+    assert np.all(np.abs(rows[:, 3:9]) <= th.DRILLSHIP.t_max * (1 + 1e-12))
+    assert rows[0, -1] == 1.0 and rows[-1, -1] == 0.0
+
+
+def test_fmu_refuses_bad_parameters(tmp_path):
+    """Through the master: the error names the parameter and the value."""
+    from orchestration.errors import CosimError
+    from orchestration.run import run_system
+
+    with pytest.raises(CosimError, match="layout = 'tanker'"):
+        run_system("pid_svd_nodelay_thrusters", out=tmp_path, stop_time=0.2, plot=False,
+                   start={"thrusters.layout": "tanker"})
