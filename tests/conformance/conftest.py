@@ -29,7 +29,7 @@ import pythonfmu  # noqa: E402,F401  (the installed one first: the FMUs bundle a
 
 from .fmiharness import Instance, Unzipped  # noqa: E402
 
-NAMES = ("vessel", "environment", "controller_bcfaa", "controller_pid")
+NAMES = ("vessel", "environment", "controller_bcfaa", "controller_pid", "thrusters")
 DRIVER = HERE / "driver.py"
 
 

@@ -16,6 +16,7 @@ START = {
     "environment": {"disturbance": "sf"},
     "controller_pid": {"KP_x": 1e6, "KI_y": 20.0, "KD_psi": 5e9, "x_d": 1.0},
     "controller_bcfaa": {"K1_x": 0.2, "K2_v": 2e8, "gamma_x": 2e9, "n_sets": 3, "x_d": 1.0},
+    "thrusters": {"capacity_scale": 0.8, "t_lag": 2.0, "azimuth_rate": 0.1, "azimuth0": 0.2},
 }
 STEPS = [0.1] * 10
 

@@ -15,7 +15,8 @@ from .test_lifecycle import START
 
 K1, K2 = 15, 15  # steps before the snapshot, steps after it
 H = 0.1
-HAS_INTERNAL_STATE = {"vessel": True, "environment": False, "controller_pid": True, "controller_bcfaa": True}
+HAS_INTERNAL_STATE = {"vessel": True, "environment": False, "controller_pid": True, "controller_bcfaa": True,
+                      "thrusters": True}
 
 
 def _reference(fmu, name, instance):

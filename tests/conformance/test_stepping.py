@@ -85,6 +85,36 @@ def expected_run(name, start, steps, u):
         def adv(t, h, uu):
             nonlocal integral
             integral = pid.integral_step(integral, np.array([uu["x"], uu["y"], uu["psi"]]), p, h)
+    elif name == "thrusters":
+        from dpcosim import thrusters as th
+
+        passthrough = not start.get("limits", 1)
+        scale = math.inf if passthrough or start.get("capacity_scale", 1.0) == 0 else start.get("capacity_scale", 1.0)
+        al = th.Allocator(th.DRILLSHIP, scale)
+        none = lambda v: math.inf if v == 0 else v
+        dyn = (th.Dynamics(0.0, math.inf, math.inf) if passthrough else
+               th.Dynamics(start.get("t_lag", 1.0), none(start.get("thrust_rate", 0.1)),
+                           none(start.get("azimuth_rate", 0.2))))
+        cap = np.zeros(3) if al.unlimited else th.axis_capacity(al)
+        T, az = np.zeros(6), np.full(6, float(start.get("azimuth0", 0.0)))
+
+        def point(uu):
+            tau = np.array([uu["tau_c_x"], uu["tau_c_y"], uu["tau_c_n"]])
+            a = al.allocate(tau)
+            T_ref, a_ref = th.set_points(a.f, az)
+            return tau, a, T_ref, a_ref, *th.respond(T, az, T_ref, a_ref, dyn)
+
+        def out(t, uu):
+            tau, a, _, _, thrust, azimuth = point(uu)
+            tau = tau if passthrough else th.delivered(thrust, azimuth, th.DRILLSHIP)
+            power = al.power(thrust)
+            return (tau.tolist() + thrust.tolist() + azimuth.tolist() + power.tolist()
+                    + [float(power.sum()), 0.0 if a.feasible else 1.0] + cap.tolist())
+
+        def adv(t, h, uu):
+            nonlocal T, az
+            _, _, T_ref, a_ref, _, _ = point(uu)
+            T, az = th.advance(T, az, T_ref, a_ref, al.t_max, dyn, h)
     else:
         d = bcfaa.BCFAAParams()
         p = bcfaa.BCFAAParams(K1=vec("K1", ("x", "y", "psi"), d.K1), K2=vec("K2", ("u", "v", "r"), d.K2),
@@ -120,6 +150,7 @@ EXTRA_START = {  # a second set per FMU: other parameters, another mode
                     "current_speed": 1.0, "wave_amplitude": 2.5},
     "controller_pid": {"KP_y": 2e6, "KI_x": 50.0, "KD_x": 1e7, "psi_d": 0.1},
     "controller_bcfaa": {"K1_psi": 0.5, "K2_u": 3e8, "gamma_n": 0.0, "y_d": 2.0},
+    "thrusters": {"limits": 0, "thrust_rate": 0.5},
 }
 
 
