@@ -55,6 +55,9 @@ CASES = {
                          ["tau_x", "tau_y", "tau_n"]),
     "controller_pid": ({"x": -10.0, "y": -5.0, "psi": -0.17, "u": 0.1}, ["tau_x", "tau_y", "tau_n"]),
     "delay_line": ({"in_1": 1.5, "in_2": -2.0, "steps_1": 3, "steps_2": 1}, ["out_1", "out_2", "out_3"]),
+    # a command beyond the thrusters' capability: allocation, lag and rate limits all at work
+    "thrusters": ({"tau_c_x": 6.0e6, "tau_c_y": 1.0e6, "tau_c_n": 5.0e7, "azimuth_rate": 0.1},
+                  ["tau_x", "tau_y", "tau_n", "thrust_1", "azimuth_3", "power", "saturated"]),
 }
 STEPS = 10
 
@@ -251,6 +254,25 @@ def test_our_master_on_the_exported_topology_reproduces_its_own_delays(exported,
     delivered = _columns(pcols, prows, DELIVERED)
     from_line = _columns(cols, rows, ["thrust_delay.out_1", "thrust_delay.out_2", "thrust_delay.out_3"])
     assert np.array_equal(delivered, from_line)
+
+
+def test_exported_system_with_thrusters_in_both_engines(fmus, tmp_path):
+    """pid_svd_thrusters (controller -> delay line -> thrusters -> vessel) exported as SSP runs in
+    libcosim and ecos as SampledJacobiMaster says (issue 12): vessel state to 1e-6 m (measured
+    1.4e-9 m in libcosim, 0 in ecos), the thrusters' outputs to 1e-9 of their range in ecos and 1e-7
+    in libcosim (measured 8e-9: libcosim's state differs from ours by ~1e-9 m already, see above,
+    and the allocation passes it on)."""
+    ssp, _ = export.export_system("pid_svd_thrusters", "ssp", tmp_path, stop_time=STOP)
+    system = system_mod.with_overrides(system_mod.load("pid_svd_thrusters"), stop_time=STOP)
+    cols, rows, _ = export.run_reference(system, fmus, sampled=True)
+    names = STATE + ["thrusters.tau_x", "thrusters.tau_y", "thrusters.tau_n", "thrusters.power"]
+    ref = _columns(cols, rows, names)
+    assert np.abs(ref[:, 6]).max() > 1e6                  # the thrusters do work in these 40 s
+    for engine, series, rtol in (
+            ("libcosim", _libcosim_series(CosimExecution.from_ssp_file(str(ssp)), names, N), 1e-7),
+            ("ecos", _ecos_series(ssp, names, N), 1e-9)):
+        _check_state(series[:, :6], ref[:, :6], f"{engine} with thrusters")
+        _rows_close(series[:, 6:], ref[:, 6:], f"{engine} thrusters outputs", rtol=rtol)
 
 
 # ---- a C host ----------------------------------------------------------------------------------
