@@ -424,6 +424,8 @@ def advance(thrust, azimuth, T_ref, a_ref, t_max, dyn, h):
         sign, mag = np.sign(e), np.abs(e)
         if dyn.t_lag == 0.0:
             mag = np.maximum(mag - R * h, 0.0)
+        elif math.isinf(dyn.thrust_rate):         # the lag alone
+            mag = mag * math.exp(-h / dyn.t_lag)
         else:
             knee = R * dyn.t_lag                    # |e| below which the lag is slower than R
             t_ramp = np.where(mag > knee, (mag - knee) / np.where(R > 0, R, 1.0), 0.0)
