@@ -253,48 +253,96 @@ class Allocator:
         self._AT = np.ascontiguousarray(A.T)
         self._Apinv = A.T @ np.linalg.inv(A @ A.T)            # least-norm solution of A g = t
         self._AAinv = np.linalg.inv(A @ A.T)
-        n = layout.n
-        self._Ai = np.stack([A[:, 2 * i:2 * i + 2] for i in range(n)])          # (n, 3, 2)
-        self._P = np.einsum("iab,icb->iac", self._Ai, self._Ai)                  # A_i A_i^T
         self._mu = float(layout.eps)
+        self._s0, s2 = float(self._S[0]), float(self._S[2])
+        self._geom = tuple((float(T), -t.y * s2, t.x * s2)
+                           for T, t in zip(self._D[0::2], layout.thrusters))
 
-    # the dual and its pieces at w: (D, g (n, 2), v, |v|, saturated)
+    # The dual on Python floats: 3 dual variables and 6 thrusters, where numpy's per-call cost would
+    # dominate (an iteration is ~40 small operations). Thruster i: A_i = T_i [[s0, 0], [0, s0],
+    # [-y_i s2, x_i s2]] (S = diag(s0, s0, s2)), so v_i = A_i^T w and A_i g_i are a few products.
     def _dual(self, w, t):
-        v = (self._AT @ w).reshape(-1, 2)
-        nv = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2)
-        sat = nv > 1.0
-        phi = np.where(sat, nv - 0.5, 0.5 * nv * nv)
-        g = v / np.maximum(nv, 1.0)[:, None]
-        return float(w @ t - 0.5 * self._mu * (w @ w) - phi.sum()), g, v, nv, sat
+        """(D(w), g as a list of (gx, gy), per-thruster (vx, vy, |v|))."""
+        w0, w1, w2 = w
+        D = w0 * t[0] + w1 * t[1] + w2 * t[2] - 0.5 * self._mu * (w0 * w0 + w1 * w1 + w2 * w2)
+        g, pieces = [], []
+        for T, ay, ax in self._geom:                      # ay = -y s2, ax = x s2 (times s0 below)
+            vx = T * (self._s0 * w0 + ay * w2)
+            vy = T * (self._s0 * w1 + ax * w2)
+            nv = math.sqrt(vx * vx + vy * vy)
+            if nv > 1.0:
+                D -= nv - 0.5
+                g.append((vx / nv, vy / nv))
+            else:
+                D -= 0.5 * nv * nv
+                g.append((vx, vy))
+            pieces.append((vx, vy, nv))
+        return D, g, pieces
 
     def _newton(self, t, tol=1e-10, max_iter=100):
-        mu = self._mu
-        w = self._AAinv @ t
-        Dw, g, v, nv, sat = self._dual(w, t)
+        """Maximise the dual D(w) by Newton's method with backtracking (class docstring); returns
+        (g (n, 2) ndarray, iterations)."""
+        mu, s0 = self._mu, self._s0
+        t = [float(v) for v in t]
+        w = (self._AAinv @ np.array(t)).tolist()
+        Dw, g, pieces = self._dual(w, t)
+        scale = tol * (1.0 + math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]))
         for iteration in range(1, max_iter + 1):
-            grad = t - mu * w - self._A @ g.ravel()
-            if math.sqrt(grad @ grad) <= tol * (1.0 + math.sqrt(t @ t)):
-                return g, iteration - 1
-            # -Hessian: mu I + sum_i A_i H_i A_i^T, H_i = I below the limit, (I - v^ v^T) / |v| at it
-            c = np.where(sat, 1.0 / nv, 1.0)
-            K = mu * np.eye(3) + np.tensordot(c, self._P, 1)
-            if sat.any():
-                vh = v[sat] / nv[sat][:, None]
-                q = np.einsum("iab,ib->ia", self._Ai[sat], vh)                  # A_i v^_i
-                K -= (q * c[sat][:, None]).T @ q
-            dw = np.linalg.solve(K, grad)
-            slope = float(grad @ dw)
+            # gradient t - mu w - sum A_i g_i, and K = mu I + sum A_i H_i A_i^T (the -Hessian),
+            # H_i = I below the limit, (I - v^ v^T) / |v| at it
+            r0, r1, r2 = t[0] - mu * w[0], t[1] - mu * w[1], t[2] - mu * w[2]
+            k00 = k11 = k22 = mu
+            k01 = k02 = k12 = 0.0
+            for (T, ay, ax), (gx, gy), (vx, vy, nv) in zip(self._geom, g, pieces):
+                # A_i g = T (s0 gx, s0 gy, ay gx + ax gy)
+                r0 -= T * s0 * gx
+                r1 -= T * s0 * gy
+                r2 -= T * (ay * gx + ax * gy)
+                # A_i A_i^T = T^2 [[s0^2, 0, s0 ay], [0, s0^2, s0 ax], [., ., ay^2 + ax^2]]
+                c = T * T
+                p00, p11, p22 = s0 * s0, s0 * s0, ay * ay + ax * ax
+                p01, p02, p12 = 0.0, s0 * ay, s0 * ax
+                if nv > 1.0:
+                    c /= nv
+                    ux, uy = vx / nv, vy / nv             # q = A_i v^ / T = (s0 ux, s0 uy, ay ux + ax uy)
+                    q0, q1, q2 = s0 * ux, s0 * uy, ay * ux + ax * uy
+                    p00 -= q0 * q0
+                    p11 -= q1 * q1
+                    p22 -= q2 * q2
+                    p01 -= q0 * q1
+                    p02 -= q0 * q2
+                    p12 -= q1 * q2
+                k00 += c * p00
+                k11 += c * p11
+                k22 += c * p22
+                k01 += c * p01
+                k02 += c * p02
+                k12 += c * p12
+            if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) <= scale:
+                return np.array(g), iteration - 1
+            # K dw = r by Cramer's rule (K symmetric positive definite, 3 x 3)
+            c00 = k11 * k22 - k12 * k12
+            c01 = k02 * k12 - k01 * k22
+            c02 = k01 * k12 - k02 * k11
+            det = k00 * c00 + k01 * c01 + k02 * c02
+            c11 = k00 * k22 - k02 * k02
+            c12 = k01 * k02 - k00 * k12
+            c22 = k00 * k11 - k01 * k01
+            d0 = (c00 * r0 + c01 * r1 + c02 * r2) / det
+            d1 = (c01 * r0 + c11 * r1 + c12 * r2) / det
+            d2 = (c02 * r0 + c12 * r1 + c22 * r2) / det
+            slope = r0 * d0 + r1 * d1 + r2 * d2
             a = 1.0
             while True:
-                D2, g2, v2, nv2, sat2 = self._dual(w + a * dw, t)
+                trial = [w[0] + a * d0, w[1] + a * d1, w[2] + a * d2]
+                D2, g2, pieces2 = self._dual(trial, t)
                 if D2 >= Dw + 1e-4 * a * slope or a < 1e-10:
                     break
                 a *= 0.5
-            step = a * dw
-            if a < 1e-10 or math.sqrt(step @ step) <= 1e-14 * math.sqrt(w @ w):
-                return g, iteration     # no ascent left at double precision: optimal
-            w = w + step
-            Dw, g, v, nv, sat = D2, g2, v2, nv2, sat2
+            step = a * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if a < 1e-10 or step <= 1e-14 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]):
+                return np.array(g), iteration     # no ascent left at double precision: optimal
+            w, Dw, g, pieces = trial, D2, g2, pieces2
         raise RuntimeError(f"thrust allocation did not converge in {max_iter} iterations (t = {t})")
 
     def allocate(self, tau):

@@ -304,3 +304,35 @@ def test_fmu_refuses_bad_parameters(tmp_path):
     with pytest.raises(CosimError, match="layout = 'tanker'"):
         run_system("pid_svd_nodelay_thrusters", out=tmp_path, stop_time=0.2, plot=False,
                    start={"thrusters.layout": "tanker"})
+
+
+# ---- systems -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["bcfaa_svd", "pid_sf_nodelay"])
+def test_unlimited_thrusters_reproduce_the_system_bit_for_bit(tmp_path, name):
+    """<name>_thrusters with limits off (pass-through, controller unlimited) gives <name>'s
+    results.csv bit for bit on every common column (60 s here; the 600 s comparison of bcfaa_svd
+    is in docs/thrusters.md)."""
+    from orchestration.run import run_system
+
+    a = run_system(name, out=tmp_path / "a", stop_time=60.0, plot=False).results
+    b = run_system(f"{name}_thrusters", out=tmp_path / "b", stop_time=60.0, plot=False,
+                   start={"thrusters.limits": 0, "controller.thrust_limits": 0}).results
+    common = [c for c in a.dtype.names if c in b.dtype.names]
+    assert len(common) == len(a.dtype.names)                 # vessel.tau_* are recorded in both
+    for c in common:
+        assert np.array_equal(a[c].view(np.int64), b[c].view(np.int64)), c
+
+
+def test_limited_run_respects_capability(tmp_path):
+    """bcfaa_svd_nodelay_thrusters (BCFAA asks for ~1e8 N): every thruster within its maximum
+    thrust at every point, the delivered force within the layout's sums, time saturated > 0."""
+    from orchestration.run import run_system
+
+    r = run_system("bcfaa_svd_nodelay_thrusters", out=tmp_path, stop_time=60.0, plot=False)
+    res, t_max = r.results, th.DRILLSHIP.t_max
+    for i in range(1, 7):
+        assert np.abs(res[f"thrusters.thrust_{i}"]).max() <= t_max[i - 1] * (1 + 1e-12)
+    assert np.abs(res["controller.tau_x"]).max() <= th.axis_capacity(th.Allocator())[0] * 1.0001
+    assert np.abs(res["vessel.tau_x"]).max() <= t_max.sum() * (1 + 1e-12)
+    assert r.metrics["thrusters"]["time_saturated_s"] > 0
+    assert r.metrics["thrusters"]["energy_J"] > 0
