@@ -24,22 +24,19 @@ surge, 4.57 MN sway, 3.0e8 N m yaw.
 Allocation (:class:`Allocator`). Each azimuth produces a horizontal force F_i = T_i (cos a_i,
 sin a_i) (the extended thrust formulation: 2 variables per thruster, linear in them), so the
 generalized force is tau = B f with the 3 x 12 configuration matrix B of
-:func:`configuration_matrix`. The capability of thruster i is the disc |F_i| <= T_max,i; the
-allocation uses the regular polygon of ``n_sides`` sides inscribed in it (vertices on the disc and
-on the body axes), so a delivered force never exceeds the disc, at the price of at most
-1 - cos(pi / n_sides) (1.9 % for 16 sides) between vertices. The allocation solves
+:func:`configuration_matrix`. The capability of thruster i is the disc |F_i| <= T_max,i (exactly,
+no polygon). In normalised thrusts g_i = F_i / T_max,i the allocation solves
 
-    minimise  |W (B f - tau_c)|^2 + eps |f / T_max|^2   subject to  f_i in polygon_i  (all i),
+    minimise  1/2 |g|^2 + 1/(2 mu) |W (B f - tau_c)|^2   subject to  |g_i| <= 1  (all i),
 
 W = diag(1, 1, 1 / l_N) / T_ref (a moment error of l_N times a force error costs the same; l_N =
-L / 2), eps = 1e-8 on the normalised thrusts: a weighted least-squares fit of the commanded force
-(exact whenever tau_c is feasible, up to eps), and among the best fits the one of least sum of
-squared normalised thrusts (a quadratic proxy of power, which grows as T^1.5). When tau_c is
-infeasible the delivered force is therefore the point of the feasible set nearest to tau_c in the W
-norm (unique: the feasible set is convex), not a per-axis clip. The problem is a strictly convex QP
-with 12 variables and 6 n_sides linear constraints; it is solved exactly by the dual active-set
-method of Goldfarb & Idnani (1983), after a fast path: the least-norm solution of B f = tau_c
-(pseudo-inverse) is taken as it is when it satisfies every polygon (then it is the optimum).
+L / 2; T_ref the mean T_max), mu = 1e-8 (``Layout.eps``): the weighted least-squares force error
+first, then the least sum of squared normalised thrusts (a quadratic proxy of power, which grows
+as T^1.5), lexicographic up to mu. A feasible tau_c is met (error O(mu) ~ 1e-8 T_ref; a command on
+the capability boundary to O(sqrt(mu)) ~ 1e-5 T_ref); an infeasible one gets the point of the
+capability set nearest to it in the W norm (unique: the set is convex), every thruster then at
+full thrust; not a per-axis clip. Solved through its concave dual in 3 variables by Newton's method
+(:class:`Allocator`), after a fast path (the least-norm solution when it is inside every disc).
 
 Dynamics (:class:`Dynamics`). Each thruster follows its allocated set-point (T_ref, a_ref) with a
 first-order thrust lag (time constant ``t_lag``), a thrust rate limit (``thrust_rate`` times
@@ -130,16 +127,12 @@ class Layout:
     moment_arm : float
         l_N [m]: the allocation weighs a yaw-moment error of l_N times a force error like that
         force error.
-    n_sides : int
-        Sides of the polygon inscribed in each thruster's capability disc (a multiple of 4, so that
-        the body axes are vertices).
     eps : float
         Weight of the normalised-thrust (power proxy) term against the force error [1].
     """
 
     thrusters: tuple
     moment_arm: float = 92.5
-    n_sides: int = 16
     eps: float = 1e-8
 
     @property
@@ -181,13 +174,6 @@ def configuration_matrix(layout):
         B[:, 2 * i] = (1.0, 0.0, -t.y)
         B[:, 2 * i + 1] = (0.0, 1.0, t.x)
     return B
-
-
-def polygon(n_sides):
-    """Outward unit normals (n_sides, 2) and apothem of the regular polygon inscribed in the unit
-    disc with vertices at angles 2 pi m / n_sides (on the axes when n_sides is a multiple of 4)."""
-    theta = 2.0 * math.pi * (np.arange(n_sides) + 0.5) / n_sides
-    return np.column_stack((np.cos(theta), np.sin(theta))), math.cos(math.pi / n_sides)
 
 
 #: weighted force error (in units of T_ref) below which a command counts as met: the mu term of the

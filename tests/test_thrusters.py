@@ -6,6 +6,7 @@ vessel run with and without a pass-through thrusters FMU.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -336,3 +337,49 @@ def test_limited_run_respects_capability(tmp_path):
     assert np.abs(res["vessel.tau_x"]).max() <= t_max.sum() * (1 + 1e-12)
     assert r.metrics["thrusters"]["time_saturated_s"] > 0
     assert r.metrics["thrusters"]["energy_J"] > 0
+
+
+def _variant(tmp_path, name, base, delay, start):
+    """A system file extending ``base`` with the thrust delay ``delay`` [s] and start values."""
+    lines = [f'extends = ["{(Path(__file__).resolve().parent.parent / "systems" / base).as_posix()}"]',
+             f'description = "test variant {name}"', "[connections.thrust]", f"delay = [{delay}, {delay}, {delay}]"]
+    for comp, values in start.items():
+        lines.append(f"[components.{comp}.start]")
+        lines += [f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"' for k, v in values.items()]
+    path = tmp_path / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_compensation_is_exact_under_saturation_with_known_limits(tmp_path):
+    """Independent truth: with equal delays T on all channels, the nominal vessel in calm water and
+    thrusters without dynamics, the compensated PID whose command history holds the saturated
+    command (known limits) is the undelayed loop shifted by T. The capacity is halved so that the
+    thrusters saturate for tens of seconds. Without known limits (the history holds the raw
+    command) the same comparison is off by metres."""
+    from orchestration.run import run_system
+
+    T, stop = 10.0, 150.0
+    common = {"environment": {"disturbance": "none"},
+              "vessel": {"mass_scale": 1.0, "damping_scale": 1.0, "d_quad_x": 0.0, "d_quad_y": 0.0,
+                         "d_quad_n": 0.0, "bias_x": 0.0, "bias_y": 0.0, "bias_n": 0.0},
+              "thrusters": {"t_lag": 0.0, "thrust_rate": 0.0, "azimuth_rate": 0.0, "capacity_scale": 0.5}}
+    ctl = {"T_x": T, "T_y": T, "T_n": T, "thrust_capacity_scale": 0.5}
+    runs = {}
+    for label, delay, extra in (("nodelay", 0.0, {"predictor": 0, "thrust_capacity_scale": 0.5}),
+                                ("known", T, ctl), ("unknown", T, {**ctl, "thrust_limits": 0})):
+        path = _variant(tmp_path, label, "pid_svd_thrusters.toml", delay, {**common, "controller": extra})
+        r = run_system(path, out=tmp_path / label, stop_time=stop, plot=False)
+        runs[label] = r.results
+    n = int(round(T / 0.1))
+    ref = runs["nodelay"]
+    assert ref["thrusters.saturated"].sum() * 0.1 > 10.0        # saturated for more than 10 s
+    errs = {}
+    for label in ("known", "unknown"):
+        res = runs[label]
+        errs[label] = max(np.abs(res[c][n:] - ref[c][:-n]).max() for c in ("vessel.x", "vessel.y"))
+    print(f"shift error: known limits {errs['known']:.2e} m, unknown {errs['unknown']:.2e} m")
+    # 8.8e-5 m measured: the thrusters re-allocate the saturated command on the capability boundary
+    # only to O(sqrt(mu)) ~ 1e-5 T_ref (docs/thrusters.md); 4 orders of magnitude below the other
+    assert errs["known"] < 5e-4
+    assert errs["unknown"] > 0.1
