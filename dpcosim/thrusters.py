@@ -179,6 +179,8 @@ def configuration_matrix(layout):
 #: weighted force error (in units of T_ref) below which a command counts as met: the mu term of the
 #: allocation leaves an error of order mu |w| ~ 1e-8 on a feasible command
 FEASIBLE_TOL = 1e-6
+#: fraction of its maximum thrust from which a thruster counts as saturated (Allocator.saturated)
+SATURATED_AT = 0.999
 
 
 # ---- allocation -------------------------------------------------------------------------------------
@@ -353,6 +355,15 @@ class Allocator:
         controller that knows its limits takes as its command)."""
         a = self.allocate(tau)
         return np.asarray(tau, dtype=float).copy() if a.feasible else a.tau
+
+    def saturated(self, allocation):
+        """True when ``allocation`` is at the capability: the command was infeasible, or a thruster
+        is set to at least SATURATED_AT of its maximum thrust (a command the controller saturated
+        itself arrives on the boundary and is met, with thrusters at full thrust)."""
+        if not allocation.feasible:
+            return True
+        T = np.hypot(allocation.f[0::2], allocation.f[1::2])
+        return bool(np.max(T / self.t_max) >= SATURATED_AT)
 
     def power(self, thrust):
         """Brake power per thruster [W] for signed thrusts ``thrust`` [N]: P_B (|T| / T_max)^1.5

@@ -113,8 +113,9 @@ def thruster_metrics(results, prefix="thrusters"):
 
     * ``energy_J``: int P dt of the total brake power [J] (trapezoidal rule);
     * ``mean_power_W``, ``peak_power_W``;
-    * ``time_saturated_s``: time during which the command was outside the layout's capability
-      (``saturated`` = 1 held over the step to the next point), ``saturated_fraction`` of the run;
+    * ``time_saturated_s``: time during which the command was at or beyond the layout's capability
+      (the FMU's ``saturated`` = 1, held over the step to the next point: infeasible, or a thruster
+      set to >= 99.9 % of its maximum thrust), ``saturated_fraction`` of the run;
     * ``max_thrust_N``: per thruster, the largest |T_i| [N];
     * ``azimuth_travel_rad``: total azimuth turning of all thrusters (a wear proxy) [rad].
     """

@@ -210,6 +210,14 @@ def test_delivered_force_of_thruster_states():
     assert th.delivered(T, np.full(6, math.pi / 2), th.DRILLSHIP) == pytest.approx([0.0, 1.0, 72.0], abs=1e-12)
 
 
+def test_saturated_flag(alloc):
+    tau = np.array([1.5e8, 1.2e8, -3e9])
+    assert alloc.saturated(alloc.allocate(tau))                       # infeasible
+    on_boundary = alloc.allocate(alloc.saturate(tau))                 # what a limited controller sends
+    assert alloc.saturated(on_boundary)
+    assert not alloc.saturated(alloc.allocate(np.array([1e6, 1e6, 1e7])))
+
+
 def test_power_is_installed_power_at_full_thrust(alloc):
     P = alloc.power(np.concatenate((th.DRILLSHIP.t_max[:3], -th.DRILLSHIP.t_max[3:] / 4)))
     assert P[:3] == pytest.approx(4.5e6, rel=1e-12)
@@ -291,7 +299,7 @@ def test_fmu_follows_the_pure_model(slave):
         T_ref, a_ref = th.set_points(alloc.f, a)
         assert rows[k, :3] == pytest.approx(th.delivered(T, a, th.DRILLSHIP), rel=1e-12, abs=1e-6)
         assert rows[k, 3:9] == pytest.approx(T, rel=1e-12, abs=1e-9)
-        assert rows[k, -1] == (0.0 if alloc.feasible else 1.0)
+        assert rows[k, -1] == (1.0 if al.saturated(alloc) else 0.0)
         T, a = th.advance(T, a, T_ref, a_ref, al.t_max, dyn, 0.1)
     assert np.all(np.abs(rows[:, 3:9]) <= th.DRILLSHIP.t_max * (1 + 1e-12))
     assert rows[0, -1] == 1.0 and rows[-1, -1] == 0.0

@@ -58,8 +58,9 @@ class DPThrusters(DPSlave):
                       description=f"Brake power of thruster {i}, P_B (|T| / T_max)^1.5")
         self.real("power", Fmi2Causality.output, unit="W", description="Total brake power of the thrusters")
         self.real("saturated", Fmi2Causality.output, unit="1",
-                  description="1 when the command is outside the layout's capability (the allocation "
-                              "delivers the nearest feasible force), else 0")
+                  description="1 when the command is at or beyond the layout's capability (infeasible: "
+                              "the nearest feasible force is delivered; or a thruster set to >= 99.9 "
+                              "percent of its maximum thrust), else 0")
         for name, unit, what in zip(CAPACITY, ("N", "N", "N.m"), ("surge force", "sway force", "yaw moment")):
             self.real(name, Fmi2Causality.output, unit=unit,
                       description=f"Largest pure {what} the layout delivers (other components zero); "
@@ -122,7 +123,7 @@ class DPThrusters(DPSlave):
         out.update(zip(_per("azimuth"), azimuth.tolist()))
         out.update(zip(_per("power"), power.tolist()))
         out["power"] = float(power.sum())
-        out["saturated"] = 0.0 if a.feasible else 1.0
+        out["saturated"] = 1.0 if self._alloc.saturated(a) else 0.0
         out.update(zip(CAPACITY, self._capacity.tolist()))
         return out
 

@@ -109,7 +109,7 @@ def expected_run(name, start, steps, u):
             tau = tau if passthrough else th.delivered(thrust, azimuth, th.DRILLSHIP)
             power = al.power(thrust)
             return (tau.tolist() + thrust.tolist() + azimuth.tolist() + power.tolist()
-                    + [float(power.sum()), 0.0 if a.feasible else 1.0] + cap.tolist())
+                    + [float(power.sum()), 1.0 if al.saturated(a) else 0.0] + cap.tolist())
 
         def adv(t, h, uu):
             nonlocal T, az
