@@ -78,11 +78,13 @@ class DPController(DPSlave):
     def init_limits(self):
         """Build the known limits from the parameters (None when off)."""
         self._raw = None
-        if not getattr(self, "thrust_limits", 0):
+        if self.thrust_layout not in thrusters.LAYOUTS:     # refused even when off: a bad value is a bad value
+            raise ValueError(f"thrust_layout = {self.thrust_layout!r}: not one of {sorted(thrusters.LAYOUTS)}")
+        if self.thrust_limits not in (0, 1):
+            raise ValueError(f"thrust_limits = {self.thrust_limits!r}: must be 0 or 1")
+        if not self.thrust_limits:
             self._limits = None
             return
-        if self.thrust_layout not in thrusters.LAYOUTS:
-            raise ValueError(f"thrust_layout = {self.thrust_layout!r}: not one of {sorted(thrusters.LAYOUTS)}")
         self._limits = thrusters.Allocator(thrusters.LAYOUTS[self.thrust_layout], self.thrust_capacity_scale)
 
     # ---- what subclasses implement --------------------------------------------------------------
