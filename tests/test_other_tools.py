@@ -305,14 +305,15 @@ def test_our_master_on_the_exported_topology_reproduces_its_own_delays(exported,
 
 
 def test_exported_system_with_thrusters_in_both_engines(fmus, tmp_path):
-    """pid_svd_thrusters (controller -> delay line -> thrusters -> vessel) exported as SSP runs in
-    libcosim and ecos as SampledJacobiMaster says (issue 12): vessel state to 1e-6 m (measured
+    """pid_svd_thrusters (controller -> delay line -> thrusters -> vessel), exported for the engines
+    (default target), runs in libcosim and ecos as SampledJacobiMaster on the exported topology says
+    (issue 12): vessel state to 1e-6 m (measured
     1.4e-9 m in libcosim, 0 in ecos), the thrusters' outputs to 1e-9 of their range in ecos and 1e-7
     in libcosim (measured 8e-9: libcosim's state differs from ours by ~1e-9 m already, see above,
     and the allocation passes it on)."""
-    ssp, _ = export.export_system("pid_svd_thrusters", "ssp", tmp_path, stop_time=STOP)
-    system = system_mod.with_overrides(system_mod.load("pid_svd_thrusters"), stop_time=STOP)
-    cols, rows, _ = export.run_reference(system, fmus, sampled=True)
+    ssp, p = export.export_system("pid_svd_thrusters", "ssp", tmp_path, stop_time=STOP)
+    # the engines' exact model on the exported topology (default target: the timing-compensated export)
+    cols, rows, _ = export.run_reference(export.exported_system(p), fmus, sampled=True)
     names = STATE + ["thrusters.tau_x", "thrusters.tau_y", "thrusters.tau_n", "thrusters.power"]
     ref = _columns(cols, rows, names)
     assert np.abs(ref[:, 6]).max() > 1e6                  # the thrusters do work in these 40 s
