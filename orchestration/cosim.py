@@ -1,8 +1,9 @@
-"""Run a DP co-simulation system: ``python orchestration/cosim.py --system bcfaa_svd``.
+"""Run a co-simulation system: ``python orchestration/cosim.py --system bcfaa_svd``.
 
 Builds the FMUs when missing or stale, runs the FMPy master with a progress display, prints a
-summary table and writes results.csv, metadata.json, metrics.json and figures to ``--out``
-(default ``results/<system>/``). Exit status: 0 ok, 1 bad input or FMU error, 3 divergence.
+summary (the DP metrics table for a system with a ``[dp]`` table, the final outputs otherwise) and
+writes results.csv, metadata.json, metrics.json and figures to ``--out`` (default
+``results/<system>/``). Exit status: 0 ok, 1 bad input or FMU error, 3 divergence.
 """
 
 import argparse
@@ -17,15 +18,24 @@ from orchestration.errors import CosimError, DivergenceError  # noqa: E402
 from orchestration.metrics import table  # noqa: E402
 
 
+class SetValue(float):
+    """A number given on the command line, keeping its text (a String variable takes the text)."""
+
+    def __new__(cls, text):
+        self = super().__new__(cls, text)
+        self.text = text
+        return self
+
+
 def parse_set(items):
-    """``comp.var=value`` strings -> dict (numbers as float, anything else as a string)."""
+    """``comp.var=value`` strings -> dict (numbers as float, keeping their text; anything else a string)."""
     out = {}
     for item in items or []:
         ref, sep, value = item.partition("=")
         if not sep or "." not in ref:
             raise system_mod.SystemFileError(f"--set {item!r}: expected component.variable=value")
         try:
-            out[ref] = float(value)
+            out[ref] = SetValue(value)
         except ValueError:
             out[ref] = value
     return out
@@ -62,7 +72,7 @@ def list_systems():
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description="Run a DP co-simulation system of the catalogue (systems/).")
+    p = argparse.ArgumentParser(description="Run a co-simulation system of the catalogue (systems/) or a system file.")
     p.add_argument("--system", help="catalogue name or path to a system .toml")
     p.add_argument("--out", help="output folder (default results/<system>)")
     p.add_argument("--stop-time", type=float, help="override the stop time [s]")
@@ -87,13 +97,26 @@ def main(argv=None):
         if args.debug:
             raise
         partial = getattr(exc, "result", None)
-        kept = f" (results up to the failure kept in {partial.out_dir})" if partial else ""
+        kept = ""
+        if partial is not None:
+            rows = partial.metadata.get("rows", 0)
+            kept = (f" (results up to the failure kept in {partial.out_dir}: {rows} rows)" if rows
+                    else f" (no results: the run failed before its first communication point; "
+                         f"metadata.json in {partial.out_dir})")
         print(f"error: {exc}{kept}", file=sys.stderr)
         return 3 if isinstance(exc, DivergenceError) else 1
     md = result.metadata
     print(f"{result.system.name}: {md['rows']} points, wall {md['wall_time_s']:.1f} s, "
           f"real-time factor {md['real_time_factor']:.0f}")
-    print(table(result.metrics))
+    if result.metrics:
+        print(table(result.metrics))
+    else:
+        print("no [dp] table in the system: no DP metrics. Final values:")
+        last = result.results[-1] if result.results is not None and len(result.results) else None
+        if last is not None:
+            for name in result.results.dtype.names[1:]:
+                value = last[name].item() if hasattr(last[name], "item") else last[name]
+                print(f"  {name} = {value:.6g}" if type(value) is float else f"  {name} = {value!r}")
     print(f"results in {result.out_dir}")
     return 0
 

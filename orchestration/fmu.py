@@ -6,17 +6,29 @@ go through FMPy's methods (:meth:`Slave._call`, FMPy raises, ``_check`` reports)
 every step (getReal, setReal, doStep) are raw ctypes calls on value-reference and value arrays built
 once per connection set (:class:`RealPort`): FMPy's methods build both arrays and a result list on
 every call, which is most of their cost beyond the FMU's own (benchmarks/fmi_floor.py).
+
+Components whose connected or recorded variables are not all Real get a :class:`TypedPort`
+instead: one raw typed call per FMI type present (fmi2Get/SetReal, Integer, Boolean, String; an
+Enumeration is exchanged as an Integer, FMI 2.0 section 2.2.7), on arrays built once as well. An
+all-Real component keeps the RealPort path unchanged.
+
+Only FMI 2.0 co-simulation FMUs are run; FMI 1.0 and 3.0 FMUs are refused when the component is
+loaded, with the FMU's path and version (:func:`fmi_version`).
 """
 
 from collections import deque
-from ctypes import byref, c_double, c_int, c_size_t, c_void_p
+from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_void_p
 import hashlib
+import math
+import re
 import shutil
+import zipfile
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference)
+from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2String,
+                       fmi2ValueReference)
 from fmpy import calloc, free
 
 from .errors import FMUError, SystemFileError
@@ -91,6 +103,135 @@ class RealPort:
         return f"RealPort({list(self.refs)})"
 
 
+#: FMI 2.0 type of a variable -> the type its values are exchanged as (an Enumeration is an Integer)
+EXCHANGE = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
+            "String": "String"}
+#: the value of each exchanged type when nothing else is known (a delay line before its first value)
+ZERO = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}
+_CTYPE = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean, "String": fmi2String}
+
+
+class TypedPort:
+    """Value references of variables of several FMI types, in one order, with their ctypes arrays.
+
+    One group per exchanged type (Real, Integer, Boolean, String), each with the positions of its
+    values in the port's value list and the arrays of one raw get/set call, built once.
+    ``Slave.get_typed`` returns the values as Python float, int, bool and str.
+
+    Parameters
+    ----------
+    refs : sequence of int
+        Value references, in the order of the values.
+    kinds : sequence of str
+        The exchanged type of each (``EXCHANGE`` of the variable's FMI type).
+    """
+
+    __slots__ = ("refs", "kinds", "groups", "real_pos")
+
+    def __init__(self, refs, kinds):
+        self.refs = tuple(int(r) for r in refs)
+        self.kinds = tuple(kinds)
+        self.groups = []
+        for kind in ("Real", "Integer", "Boolean", "String"):
+            pos = tuple(i for i, k in enumerate(self.kinds) if k == kind)
+            if pos:
+                n = len(pos)
+                self.groups.append((kind, pos, (fmi2ValueReference * n)(*(self.refs[i] for i in pos)),
+                                    c_size_t(n), (_CTYPE[kind] * n)()))
+        self.real_pos = tuple(i for i, k in enumerate(self.kinds) if k == "Real")
+
+    def __len__(self):
+        return len(self.refs)
+
+    def __iter__(self):
+        return iter(self.refs)
+
+    def __repr__(self):
+        return f"TypedPort({list(zip(self.refs, self.kinds))})"
+
+
+def fmi_version(path):
+    """The ``fmiVersion`` attribute of an FMU's modelDescription.xml (read without FMPy), or None."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            head = z.read("modelDescription.xml")[:4096].decode("utf-8", "replace")
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return None
+    m = re.search(r"<fmiModelDescription\b[^>]*?\bfmiVersion\s*=\s*[\"']([^\"']*)[\"']", head)
+    return m.group(1) if m else None
+
+
+def convert_start(variable, value):
+    """A start value as the Python value of the variable's FMI type, or ValueError saying why.
+
+    Real: a number (not a bool); Integer and Enumeration: an integer (a float with an integral
+    value, as ``--set`` gives, is taken); Boolean: a bool, 0 / 1 or true / false; String: a string
+    (``--set`` numbers keep their text, ``SetValue``). Then the FMI rules of the model description:
+    no start value on a constant, none outside [min, max].
+    """
+    kind = variable.type
+    if variable.variability == "constant":
+        raise ValueError("is a constant (variability 'constant') and takes no start value")
+    if kind == "Real":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"is Real, got {value!r} (not a number)")
+        out = float(value)
+    elif kind in ("Integer", "Enumeration"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                isinstance(value, float) and not (math.isfinite(value) and value == int(value))):
+            raise ValueError(f"is {kind}, got {value!r} (not an integer)")
+        out = int(value)
+        if not -2**31 <= out < 2**31:
+            raise ValueError(f"is {kind}, got {value!r} (outside the 32-bit fmi2Integer)")
+    elif kind == "Boolean":
+        try:
+            out = _as_bool(value)
+        except ValueError:
+            raise ValueError(f"is Boolean, got {value!r} (not true / false / 1 / 0)") from None
+    elif kind == "String":
+        text = getattr(value, "text", value)
+        if not isinstance(text, str):
+            raise ValueError(f"is String, got {value!r} (not a string)")
+        out = text
+    else:
+        raise ValueError(f"has type {kind}, which the master cannot set")
+    if kind in ("Real", "Integer", "Enumeration"):
+        lo = _number(variable.min)
+        hi = _number(variable.max)
+        if lo is not None and out < lo:
+            raise ValueError(f"= {value!r} is below its min {variable.min}")
+        if hi is not None and out > hi:
+            raise ValueError(f"= {value!r} is above its max {variable.max}")
+    return out
+
+
+def _number(text):
+    try:
+        return None if text is None else float(text)
+    except ValueError:
+        return None
+
+
+def model_start(variable):
+    """The model description's start value of a variable as a Python value of its type, or None."""
+    start = variable.start
+    if start is None:
+        return None
+    kind = EXCHANGE.get(variable.type)
+    try:
+        if kind == "Real":
+            return float(start)
+        if kind == "Integer":
+            return int(start)
+        if kind == "Boolean":
+            return _as_bool(start)
+        if kind == "String":
+            return str(start)
+    except ValueError:
+        return None
+    return None
+
+
 class Slave:
     """One FMU instance of a system, known only through FMI.
 
@@ -105,6 +246,11 @@ class Slave:
     def __init__(self, name, path):
         self.name = name
         self.path = str(path)
+        version = fmi_version(self.path)
+        if version is not None and not version.startswith("2."):
+            what = {"1": "FMI 1.0", "3": "FMI 3.0"}.get(version[:1], f"FMI {version}")
+            raise SystemFileError(f"component {name}: {self.path} is an {what} FMU (fmiVersion=\"{version}\"); "
+                                  f"this master runs FMI 2.0 co-simulation FMUs only")
         try:
             self.md = read_model_description(self.path, validate=False)
         except Exception as exc:
@@ -117,6 +263,7 @@ class Slave:
         self._fmu = None
         self._component = None
         self._raw = None
+        self._typed = None
         self._instantiated = False
         self._fatal = False
 
@@ -145,6 +292,36 @@ class Slave:
     def real_port(self, names):
         """A :class:`RealPort` on the Real variables ``names`` (for get_real / set_real)."""
         return RealPort(self.vrs(names))
+
+    def kinds(self, names):
+        """The exchanged type (Real, Integer, Boolean, String) of each variable of ``names``."""
+        return [EXCHANGE[self.variables[n].type] for n in names]
+
+    def port(self, names):
+        """A :class:`RealPort` if every variable of ``names`` is Real, else a :class:`TypedPort`."""
+        kinds = self.kinds(names)
+        if all(k == "Real" for k in kinds):
+            return RealPort(self.vrs(names))
+        return TypedPort(self.vrs(names), kinds)
+
+    def check_start(self, start, where):
+        """``start`` ({variable: value}) converted to the variables' types, or SystemFileError.
+
+        Refuses unknown variables, variables that take no start value (causality and initial, FMI
+        2.0 section 2.2.7), constants, values out of [min, max] and values of the wrong type,
+        naming ``where`` (file and field), the variable and the value.
+        """
+        out = {}
+        for var, value in start.items():
+            v = self.variable(var, where)
+            if v.causality not in ("parameter", "input") and v.initial not in ("exact", "approx"):
+                raise SystemFileError(f"{where}.{var}: {self.name}.{var} has causality '{v.causality}' "
+                                      f"and takes no start value (got {value!r})")
+            try:
+                out[var] = convert_start(v, value)
+            except ValueError as exc:
+                raise SystemFileError(f"{where}.{var}: {self.name}.{var} {exc}") from None
+        return out
 
     # ---- FMI calls ---------------------------------------------------------------------------
     def _check(self, function, status):
@@ -188,24 +365,20 @@ class Slave:
         do_step.argtypes = [c_void_p, c_double, c_double, c_int]
         self._component = c_void_p(self._fmu.component)
         self._raw = (get_real, set_real, do_step)
+        typed = {}
+        for kind in ("Real", "Integer", "Boolean", "String"):
+            get, put = dll[f"fmi2Get{kind}"], dll[f"fmi2Set{kind}"]
+            get.restype = put.restype = c_int
+            typed[kind] = (get, put)
+        self._typed = typed
 
     def set_start(self, start, where):
-        """Apply start values by name, each converted to the variable's type."""
-        for var, value in start.items():
-            v = self.variable(var, where)
-            if v.causality not in ("parameter", "input") and v.initial not in ("exact", "approx"):
-                raise SystemFileError(f"{where}: {self.name}.{var} has causality '{v.causality}' and takes no start value")
-            try:
-                if v.type == "Real":
-                    self._call("setReal", [v.valueReference], [float(value)])
-                elif v.type == "Integer" or v.type == "Enumeration":
-                    self._call("setInteger", [v.valueReference], [int(value)])
-                elif v.type == "Boolean":
-                    self._call("setBoolean", [v.valueReference], [_as_bool(value)])
-                elif v.type == "String":
-                    self._call("setString", [v.valueReference], [str(value)])
-            except (TypeError, ValueError):
-                raise SystemFileError(f"{where}: {self.name}.{var} is {v.type}, got {value!r}") from None
+        """Apply start values by name, each checked and converted to the variable's type (:meth:`check_start`)."""
+        for var, value in self.check_start(start, where).items():
+            v = self.variables[var]
+            kind = EXCHANGE[v.type]
+            call = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}[kind]
+            self._call(call, [v.valueReference], [value])
 
     def initialize(self, start_time, stop_time):
         self._call("setupExperiment", startTime=start_time, stopTime=stop_time)
@@ -223,6 +396,38 @@ class Slave:
         port = vrs if type(vrs) is RealPort else RealPort(vrs)
         port.values[:] = values
         self._check("fmi2SetReal", self._raw[1](self._component, port.array, port.size, port.values))
+
+    def get_typed(self, port):
+        """Values of the variables of a :class:`TypedPort` as a new list (float, int, bool, str)."""
+        out = [None] * len(port.refs)
+        comp = self._component
+        for kind, pos, refs, size, values in port.groups:
+            self._check(f"fmi2Get{kind}", self._typed[kind][0](comp, refs, size, values))
+            if kind == "Boolean":
+                got = [v != 0 for v in values]
+            elif kind == "String":
+                # the FMU owns the strings only until its next call: copy them now
+                got = [b.decode("utf-8") if b is not None else "" for b in values]
+            else:
+                got = values[:]
+            for i, v in zip(pos, got):
+                out[i] = v
+        return out
+
+    def set_typed(self, port, values):
+        """Set the variables of a :class:`TypedPort` to ``values`` (in the port's order)."""
+        comp = self._component
+        for kind, pos, refs, size, array in port.groups:
+            if kind == "Real":
+                array[:] = [float(values[i]) for i in pos]
+            elif kind == "Integer":
+                array[:] = [int(values[i]) for i in pos]
+            elif kind == "Boolean":
+                array[:] = [1 if values[i] else 0 for i in pos]
+            else:
+                # a fresh array of the encoded texts, alive until the call returns (FMI copies them)
+                array = (c_char_p * len(pos))(*(str(values[i]).encode("utf-8") for i in pos))
+            self._check(f"fmi2Set{kind}", self._typed[kind][1](comp, refs, size, array))
 
     def do_step(self, t, h):
         # noSetFMUStatePriorToCurrentPoint = fmi2True, as FMPy's doStep
@@ -243,7 +448,7 @@ class Slave:
             except Exception:
                 pass
         self._instantiated = False
-        self._component = self._raw = None   # the instance is gone: no raw call may reach it
+        self._component = self._raw = self._typed = None   # the instance is gone: no raw call may reach it
         if self._unzipdir:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
@@ -252,6 +457,8 @@ class Slave:
 def _as_bool(value):
     if isinstance(value, bool):
         return value
+    if isinstance(value, (int, float)) and value in (0, 1):
+        return bool(value)
     if str(value).lower() in ("1", "true", "yes", "on"):
         return True
     if str(value).lower() in ("0", "false", "no", "off"):

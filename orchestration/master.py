@@ -14,6 +14,18 @@ Timing contract (SPEC section 6), on the grid ``t_k = t0 + k h`` (computed from 
    dependency order) and, before each step, refreshes the inputs of undelayed connections from
    components already at t_k + h. Delayed inputs are the same in both (their values are history).
 
+Values of every FMI 2.0 type move (Real, Integer, Boolean, String; an Enumeration as an Integer):
+a component whose connected variables are all Real is read and set with one raw getReal / setReal
+(``fmu.RealPort``), any other with one raw typed call per type present (``fmu.TypedPort``). A
+delay line holds any type; before its first value it gives the destination's start value (the
+system file's, else the model description's, else the type's zero: 0.0, 0, false, "").
+
+Recorded columns (``Master.columns``, types in ``Master.column_types``): ``time``, every output of
+every component, then every input of every component: first those fed by a connection that
+declares a delay (the thrust as delivered, ``vessel.tau_x``: the columns of the catalogue before
+issue 15, in the same order), then the other connected inputs, then the unconnected ones (their
+start value, constant). An ``[output]`` selection of the system file records only its columns.
+
 One getReal and one setReal per FMU per step, in both orderings (Gauss-Seidel reuses the outputs it
 read after a step and the inputs it set before it, where they are still those of t_k); value
 references and the ctypes arrays of those calls resolved once (``fmu.RealPort``). Per step the master moves plain Python
@@ -29,7 +41,7 @@ import time
 import numpy as np
 
 from .errors import DivergenceError, SystemFileError
-from .fmu import Slave
+from .fmu import EXCHANGE, ZERO, RealPort, Slave, model_start
 
 
 def _bits(values):
@@ -37,24 +49,47 @@ def _bits(values):
     return array("d", values).tobytes()
 
 
+def _typed_key(values):
+    """An exact identity of a list of mixed values (repr keeps -0.0 apart from 0.0, types apart)."""
+    return repr([(type(v), v) for v in values])
+
+
 class DelayLine:
     """Ring buffer delaying each element of a signal by its own integer number of steps.
 
     ``push(k, values)`` records the values at step k; ``read(k)`` returns, per element i, the value
-    pushed at step ``k - n_i``, or ``initial`` if ``k - n_i < 0``. O(1) per step.
+    pushed at step ``k - n_i``, or ``initial`` (its element i, if a sequence) if ``k - n_i < 0``.
+    O(1) per step. Floats are held in a float64 buffer; ``typed=True`` holds any Python value
+    (Integer, Boolean, String elements) in an object buffer.
     """
 
-    def __init__(self, steps, initial=0.0):
+    def __init__(self, steps, initial=0.0, typed=False):
         self.steps = np.asarray(steps, dtype=int)
         if np.any(self.steps < 0):
             raise ValueError(f"delay steps must be >= 0, got {self.steps}")
         self.length = int(self.steps.max(initial=0)) + 1
-        self.buffer = np.full((self.length, len(self.steps)), float(initial))
-        self.initial = float(initial)
-        self._cols = np.arange(len(self.steps))
+        n = len(self.steps)
+        if typed:
+            init = list(initial) if isinstance(initial, (list, tuple)) else [initial] * n
+            self.initial = np.empty(n, dtype=object)
+            self.initial[:] = init
+            self.buffer = np.empty((self.length, n), dtype=object)
+            self.buffer[:] = self.initial
+        elif isinstance(initial, (list, tuple, np.ndarray)):
+            self.initial = np.asarray(initial, dtype=float)
+            self.buffer = np.tile(self.initial, (self.length, 1))
+        else:
+            self.initial = float(initial)
+            self.buffer = np.full((self.length, n), self.initial)
+        self._cols = np.arange(n)
 
     def push(self, k, values):
-        self.buffer[k % self.length] = values
+        if self.buffer.dtype == object:
+            row = self.buffer[k % self.length]
+            for i, v in enumerate(values):     # element by element: no numpy conversion of strings
+                row[i] = v
+        else:
+            self.buffer[k % self.length] = values
 
     def read(self, k):
         lag = k - self.steps
@@ -125,17 +160,28 @@ class Master:
                 raise SystemFileError(f"{tag}: {c.source} has causality '{sv.causality}', not an output")
             if dv.causality != "input":
                 raise SystemFileError(f"{tag}: {c.destination} has causality '{dv.causality}', not an input")
-            if sv.type != "Real" or dv.type != "Real":
-                raise SystemFileError(f"{tag}: only Real connections are supported "
-                                      f"({c.source} is {sv.type}, {c.destination} is {dv.type})")
+            if EXCHANGE.get(sv.type) is None or EXCHANGE.get(dv.type) is None \
+                    or EXCHANGE[sv.type] != EXCHANGE[dv.type]:
+                raise SystemFileError(f"{tag}: a connection joins variables of one type "
+                                      f"({c.source} is {sv.type}, {c.destination} is {dv.type}; "
+                                      f"an Enumeration connects to an Integer or an Enumeration)")
             if c.destination in seen_dst:
                 raise SystemFileError(f"{tag}: {c.destination} is already driven by {seen_dst[c.destination]}")
             seen_dst[c.destination] = c.source
             inputs[dst].append(dvar)
         self.inputs = inputs
         self.outputs = outputs
-        self._out_vrs = {n: self.slaves[n].real_port(outputs[n]) for n in self.slaves}
-        self._in_vrs = {n: self.slaves[n].real_port(inputs[n]) for n in self.slaves}
+        # start values checked once, here, against the model descriptions (constants, min/max, type)
+        self.start = {n: self.slaves[n].check_start(self.system.components[n].start,
+                                                    f"{where}: components.{n}.start")
+                      for n in self.slaves}
+        # all-Real components: RealPort (raw getReal / setReal); any other: TypedPort
+        self._out_vrs = {n: self.slaves[n].port(outputs[n]) for n in self.slaves}
+        self._in_vrs = {n: self.slaves[n].port(inputs[n]) for n in self.slaves}
+        self._typed_out = {n for n, p in self._out_vrs.items() if type(p) is not RealPort}
+        self._typed_in = {n for n, p in self._in_vrs.items() if type(p) is not RealPort}
+        # the Real outputs of a typed component (the finite-value check looks at those only)
+        self._real_out = {n: self._out_vrs[n].real_pos for n in self._typed_out}
 
         grouped = {}
         for c in self.system.connections:
@@ -145,7 +191,7 @@ class Master:
             g[0].append(outputs[src].index(svar))
             g[1].append(inputs[dst].index(dvar))
             g[2].append(self.system.delay_steps(c, self.h))
-        self.routes = [_Route(s, d, np.array(si), np.array(di), DelayLine(n), bool(min(n) == 0))
+        self.routes = [_Route(s, d, np.array(si), np.array(di), self._line(d, di, n), bool(min(n) == 0))
                        for (s, d), (si, di, n) in grouped.items()]
         self._routes_from = {n: [r for r in self.routes if r.src == n] for n in self.slaves}
         self._routes_to = {n: [r for r in self.routes if r.dst == n] for n in self.slaves}
@@ -176,27 +222,78 @@ class Master:
         self._gs_read_after = {n: (n not in ft) or any(r.direct and r.dst in later[n] for r in self._routes_from[n])
                                for n in self._gs_order}
 
-        # Recorded columns: every output, plus every input fed by a connection that declares a
-        # delay (e.g. the thrust as delivered to the hull, vessel.tau_x).
+        # Recorded columns: every output, then every input: first those fed by a connection that
+        # declares a delay (e.g. the thrust as delivered to the hull, vessel.tau_x; the columns of
+        # the catalogue before issue 15, kept in place), then the other connected inputs, then the
+        # unconnected inputs (constant: their start value).
         self.recorded_inputs = {n: [] for n in self.slaves}
         for c in self.system.connections:
             if c.delay is not None:
                 dst, dvar = c.destination.split(".", 1)
                 self.recorded_inputs[dst].append(dvar)
-        self.columns = ["time"]
+        self.other_inputs = {n: [v for v in inputs[n] if v not in self.recorded_inputs[n]] for n in self.slaves}
+        self.free_inputs = {n: [v.name for v in s.md.modelVariables if v.causality == "input" and v.name not in inputs[n]]
+                            for n, s in self.slaves.items()}
+        columns, types = ["time"], ["Real"]
         for n in self.slaves:
-            self.columns += [f"{n}.{v}" for v in outputs[n]]
+            columns += [f"{n}.{v}" for v in outputs[n]]
+            types += [self.slaves[n].variables[v].type for v in outputs[n]]
+        self._rec_plan = []
+        for block in (self.recorded_inputs, self.other_inputs):
+            for n in self.slaves:
+                if block[n]:
+                    columns += [f"{n}.{v}" for v in block[n]]
+                    types += [self.slaves[n].variables[v].type for v in block[n]]
+                    self._rec_plan.append((n, tuple(inputs[n].index(v) for v in block[n])))
+        self._free_values = []
         for n in self.slaves:
-            self.columns += [f"{n}.{v}" for v in self.recorded_inputs[n]]
+            for v in self.free_inputs[n]:
+                columns.append(f"{n}.{v}")
+                types.append(self.slaves[n].variables[v].type)
+                self._free_values.append(self._initial(n, v))
         self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
-        self._rec_plan = [(n, tuple(self._rec_in_index[n])) for n in self.slaves if self._rec_in_index[n]]
+        # an [output] selection of the system file keeps only its columns, in its order
+        self._select = None
+        selection = getattr(self.system, "output", None)
+        if selection:
+            index = {c: i for i, c in enumerate(columns)}
+            for ref in selection:
+                if ref not in index:
+                    raise SystemFileError(f"{where}: output.variables: {ref!r} is not an output or an input "
+                                          f"of a component of the system")
+            self._select = tuple([0] + [index[ref] for ref in selection])
+            columns = ["time"] + list(selection)
+            types = ["Real"] + [types[index[ref]] for ref in selection]
+        self.columns = columns
+        self.column_types = types
 
         self._div = []
         for ref, limit in self.system.divergence.items():
             comp, _, var = ref.partition(".")
             if comp not in self.slaves or var not in outputs[comp]:
                 raise SystemFileError(f"{where}: divergence.{ref}: not an output of the system")
+            if self.slaves[comp].variables[var].type != "Real":
+                raise SystemFileError(f"{where}: divergence.{ref}: is {self.slaves[comp].variables[var].type}, "
+                                      f"a limit applies to a Real output")
             self._div.append((comp, outputs[comp].index(var), float(limit), ref))
+
+    def _initial(self, comp, var):
+        """What input ``comp.var`` holds before anything is set: the system's start value, else
+        the model description's, else the zero of its type."""
+        if var in self.start[comp]:
+            return self.start[comp][var]
+        v = self.slaves[comp].variables[var]
+        value = model_start(v)
+        return ZERO[EXCHANGE[v.type]] if value is None else value
+
+    def _line(self, dst, dst_index, steps):
+        """The delay line of a route into ``dst``: per element, the destination's initial value."""
+        names = [self.inputs[dst][j] for j in dst_index]
+        initial = [self._initial(dst, v) for v in names]
+        typed = any(EXCHANGE[self.slaves[dst].variables[v].type] != "Real" for v in names)
+        if not typed and all(x == 0.0 and math.copysign(1.0, x) > 0 for x in initial):
+            return DelayLine(steps)          # the usual case: a float line starting at +0.0
+        return DelayLine(steps, initial, typed=typed)
 
     # ---- one communication point ---------------------------------------------------------------
     def _gather(self, name, k, current):
@@ -218,6 +315,8 @@ class Master:
         return u
 
     def _read(self, name, k, current):
+        if name in self._typed_out:
+            return self._take(name, k, current, self.slaves[name].get_typed(self._out_vrs[name]))
         return self._take(name, k, current, self.slaves[name].get_real(self._out_vrs[name]))
 
     def _take(self, name, k, current, y):
@@ -229,7 +328,10 @@ class Master:
 
     def _set(self, name, u):
         if len(u):
-            self.slaves[name].set_real(self._in_vrs[name], u)
+            if name in self._typed_in:
+                self.slaves[name].set_typed(self._in_vrs[name], u)
+            else:
+                self.slaves[name].set_real(self._in_vrs[name], u)
 
     def _communicate(self, k):
         if self.algorithm != "jacobi":
@@ -269,7 +371,7 @@ class Master:
 
     def _hold(self, name, u):
         """Set ``u`` on ``name`` unless it holds exactly these values already; True if it set them."""
-        bits = _bits(u)
+        bits = _typed_key(u) if name in self._typed_in else _bits(u)
         if self._held.get(name) == bits:
             return False
         self._set(name, u)
@@ -298,7 +400,9 @@ class Master:
                 self._hold(n, u)
             self.slaves[n].do_step(t, self.h)
             if self._gs_read_after[n]:
-                fresh[n] = self._post[n] = self.slaves[n].get_real(self._out_vrs[n])
+                slave, port = self.slaves[n], self._out_vrs[n]
+                fresh[n] = self._post[n] = (slave.get_typed(port) if n in self._typed_out
+                                            else slave.get_real(port))
 
     def _row(self, t, current, given):
         row = [t]
@@ -307,11 +411,20 @@ class Master:
         for n, index in self._rec_plan:
             u = given.get(n)
             row += [u[i] for i in index] if u is not None else [0.0] * len(index)
+        if self._free_values:
+            row += self._free_values
+        if self._select is not None:
+            return [row[i] for i in self._select]
         return row
 
     def _check(self, t, current):
         for n, y in current.items():
-            if not all(map(math.isfinite, y)):
+            if n in self._typed_out:
+                pos = self._real_out[n]
+                if not all(math.isfinite(y[i]) for i in pos):
+                    bad = [self.outputs[n][i] for i in pos if not math.isfinite(y[i])]
+                    raise DivergenceError(f"diverged at t = {t:g} s: {n}.{bad[0]} is not finite")
+            elif not all(map(math.isfinite, y)):
                 bad = [self.outputs[n][i] for i, v in enumerate(y) if not math.isfinite(v)]
                 raise DivergenceError(f"diverged at t = {t:g} s: {n}.{bad[0]} is not finite")
         for comp, i, limit, ref in self._div:
@@ -335,8 +448,7 @@ class Master:
         try:
             for name, slave in self.slaves.items():
                 slave.instantiate(logging_on=logging_on)
-                slave.set_start(self.system.components[name].start,
-                                f"{self.system.path}: components.{name}.start")
+                slave.set_start(self.start[name], f"{self.system.path}: components.{name}.start")
             for slave in self.slaves.values():
                 slave.initialize(self.t0, t_stop)
             t_loop = clock()

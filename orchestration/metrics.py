@@ -9,6 +9,9 @@ Per DOF of e = eta - eta_d (x, y in m; psi in rad, reported also in deg):
 * per thrust channel (the thrust as delivered to the hull, ``vessel.tau_*``):
   energy = int tau^2 dt [N^2 s, (N m)^2 s] (quadratic effort) and
   wear = int |d tau / dt| dt = total variation of tau [N, N m] (a proxy of thruster wear)
+
+Which columns are the pose and the thrust comes from the system's ``[dp]`` table
+(:func:`columns_of`); the defaults are the catalogue's names (``vessel.x``, ``vessel.tau_x``, ...).
 """
 
 import math
@@ -17,6 +20,18 @@ import numpy as np
 
 DOFS = (("x", "vessel.x", "x_d"), ("y", "vessel.y", "y_d"), ("psi", "vessel.psi", "psi_d"))
 THRUST = ("tau_x", "tau_y", "tau_n")
+#: the catalogue's DP columns (systems/base/dp.toml), used when no [dp] table is given
+DEFAULT_DP = {"pose": ("vessel.x", "vessel.y", "vessel.psi"),
+              "thrust_commanded": ("controller.tau_x", "controller.tau_y", "controller.tau_n"),
+              "thrust_delivered": ("vessel.tau_x", "vessel.tau_y", "vessel.tau_n")}
+
+
+def columns_of(dp=None):
+    """The DP columns {pose, thrust_commanded, thrust_delivered} of a [dp] table (None: the catalogue's)."""
+    if dp is None:
+        return dict(DEFAULT_DP)
+    return {"pose": tuple(dp["pose"]), "thrust_commanded": tuple(dp.get("thrust_commanded") or ()),
+            "thrust_delivered": tuple(dp.get("thrust_delivered") or ())}
 BANDS = {"x": 0.5, "y": 0.5, "psi": math.radians(1.0)}
 
 
@@ -24,10 +39,11 @@ def _trapz(y, t):
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t))) if len(t) > 1 else 0.0
 
 
-def errors(results, eta_d=(0.0, 0.0, 0.0)):
-    """Dict DOF -> error time series (heading error wrapped to (-pi, pi])."""
+def errors(results, eta_d=(0.0, 0.0, 0.0), dp=None):
+    """Dict DOF -> error time series (heading error wrapped to (-pi, pi]); ``dp``: see columns_of."""
     out = {}
-    for (dof, col, _), ref in zip(DOFS, eta_d):
+    pose = columns_of(dp)["pose"]
+    for (dof, _, _), col, ref in zip(DOFS, pose, eta_d):
         e = results[col] - ref
         if dof == "psi":
             e = np.mod(e + math.pi, 2 * math.pi) - math.pi
@@ -44,11 +60,15 @@ def settling_time(t, e, band):
     return float(t[outside[-1] + 1])
 
 
-def compute(results, eta_d=(0.0, 0.0, 0.0), bands=BANDS):
-    """All metrics as a nested dict {dof: {metric: value}}, plus thrust channels."""
+def compute(results, eta_d=(0.0, 0.0, 0.0), bands=BANDS, dp=None):
+    """All metrics as a nested dict {dof: {metric: value}}, plus thrust channels.
+
+    ``dp``: the system's [dp] table (columns of the pose and thrust), default the catalogue's.
+    """
     t = results["time"]
     metrics = {}
-    for dof, e in errors(results, eta_d).items():
+    cols = columns_of(dp)
+    for dof, e in errors(results, eta_d, dp).items():
         a = np.abs(e)
         e0 = e[0]
         past = -np.sign(e0) * e if e0 != 0 else a
@@ -66,8 +86,10 @@ def compute(results, eta_d=(0.0, 0.0, 0.0), bands=BANDS):
                       if k in ("max_excursion", "final")})
         metrics[dof] = m
     names = results.dtype.names
-    for ch in THRUST:
-        col = f"vessel.{ch}" if f"vessel.{ch}" in names else f"controller.{ch}"
+    delivered = cols["thrust_delivered"] or (None,) * 3
+    commanded = cols["thrust_commanded"] or (None,) * 3
+    for ch, d, c in zip(THRUST, delivered, commanded):
+        col = d if d in names else c
         if col in names:
             tau = results[col]
             metrics[ch] = {"energy": _trapz(tau * tau, t), "wear": float(np.sum(np.abs(np.diff(tau))))}

@@ -5,8 +5,10 @@ Output folder (default ``results/<system>/``):
 
 * ``results.csv``  -- one row per communication point (see results.py)
 * ``metadata.json`` -- system, experiment, start values, FMU SHA-256, versions, wall time, status
-* ``metrics.json`` -- metrics.py, also on a failed run (over the rows it has)
-* ``motion.png``, ``errors.png``, ``forces.png`` -- unless ``plot=False``
+* ``metrics.json`` -- metrics.py, also on a failed run (over the rows it has); only for a system
+  with a ``[dp]`` table (the DP variables), ``{}`` otherwise
+* ``motion.png``, ``errors.png``, ``forces.png`` -- a DP system, unless ``plot=False``
+* ``outputs.png`` -- any other system (every output against time), unless ``plot=False``
 """
 
 from dataclasses import dataclass
@@ -19,8 +21,8 @@ from pathlib import Path
 from . import metrics as metrics_mod
 from . import system as system_mod
 from .build import DEFAULT_OUT, ensure_fmus
-from .errors import CosimError
-from .fmu import sha256
+from .errors import CosimError, SystemFileError
+from .fmu import convert_start, sha256
 from .master import Master
 from .results import CSVSink
 
@@ -52,18 +54,51 @@ def _versions():
             "platform": platform.platform()}
 
 
+def dp_of(master):
+    """The system's [dp] table checked against the wired system, or None (not a DP system).
+
+    Pose and thrust must be recorded Real columns; the set-point elements are numbers or
+    ``component.variable`` whose value is the system's start value or the FMU's default.
+    """
+    dp = master.system.dp
+    if dp is None:
+        return None
+    where = f"{master.system.path}: dp"
+    types = dict(zip(master.columns, master.column_types))
+    for key in ("pose", "thrust_commanded", "thrust_delivered"):
+        for ref in dp.get(key, ()):
+            if ref not in types:
+                raise SystemFileError(f"{where}.{key}: {ref!r} is not a recorded output or input of the system")
+            if types[ref] != "Real":
+                raise SystemFileError(f"{where}.{key}: {ref!r} is {types[ref]}, not Real")
+    for ref in dp.get("setpoint", ()):
+        if isinstance(ref, str):
+            comp, var = ref.split(".", 1)
+            slave = master.slaves[comp]
+            v = slave.variable(var, f"{where}.setpoint")
+            if v.type != "Real":
+                raise SystemFileError(f"{where}.setpoint: {ref!r} is {v.type}, not Real")
+    return dp
+
+
 def eta_d_of(master):
-    """Desired pose from the controller's start values (or its FMU defaults)."""
-    ctrl = master.slaves.get("controller")
-    if ctrl is None:
+    """Desired pose [m, m, rad]: the [dp] set-point (numbers, or the start values / FMU defaults
+    of the variables it names); (0, 0, 0) for a system without one."""
+    dp = master.system.dp
+    if dp is None or "setpoint" not in dp:
         return (0.0, 0.0, 0.0)
-    start = master.system.components["controller"].start
     out = []
-    for var in ("x_d", "y_d", "psi_d"):
+    for ref in dp["setpoint"]:
+        if not isinstance(ref, str):
+            out.append(float(ref))
+            continue
+        comp, var = ref.split(".", 1)
+        start = master.system.components[comp].start
+        v = master.slaves[comp].variables[var]
         if var in start:
-            out.append(float(start[var]))
-        elif var in ctrl.variables and ctrl.variables[var].start is not None:
-            out.append(float(ctrl.variables[var].start))
+            out.append(convert_start(v, start[var]))
+        elif v.start is not None:
+            out.append(float(v.start))
         else:
             out.append(0.0)
     return tuple(out)
@@ -105,13 +140,17 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     out_dir.mkdir(parents=True, exist_ok=True)
 
     master = Master(system, {k: str(v) for k, v in fmus.items()})
-    sink = CSVSink(out_dir / "results.csv", master.columns, keep=keep)
+    dp = dp_of(master)
+    eta_d = eta_d_of(master)
+    sink = CSVSink(out_dir / "results.csv", master.columns, keep=keep, types=master.column_types)
     metadata = {
         "system": system.name, "system_file": str(system.path), "description": system.description,
         "notes": system.notes, "experiment": system.experiment,
         "components": {n: {"fmu": s.path, "sha256": sha256(s.path), "start": system.components[n].start}
                        for n, s in master.slaves.items()},
         "connections": [{"from": c.source, "to": c.destination, "delay": c.delay} for c in system.connections],
+        "dp": None if dp is None else {**dp, "eta_d": list(eta_d)},
+        "column_types": dict(zip(master.columns, master.column_types)),
         "versions": _versions(),
     }
     error = None
@@ -128,13 +167,16 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     metadata.update({"status": "ok" if error is None else type(error).__name__, "error": str(error or ""),
                      "rows": sink.count, "wall_time_s": wall, "timing": getattr(master, "timing", None),
                      "real_time_factor": simulated / wall if sink.count > 1 and wall > 0 else None})
-    eta_d = eta_d_of(master)
-    metrics = metrics_mod.compute(results, eta_d) if keep and sink.count > 1 else {}
+    metrics = metrics_mod.compute(results, eta_d, dp=dp) if dp is not None and keep and sink.count > 1 else {}
     (out_dir / "metadata.json").write_text(json.dumps(metadata, indent=1, default=str))
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     if plot and keep and sink.count > 1:
-        from .plots import plot_runs
-        plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})")
+        from .plots import plot_outputs, plot_runs
+        if dp is not None:
+            plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})", dp=dp)
+        else:
+            outputs = [f"{n}.{v}" for n in master.slaves for v in master.outputs[n]]
+            plot_outputs(results, out_dir, outputs, title=f"({system.name})")
     result = RunResult(system, out_dir, results, metrics, metadata, error)
     if error is not None and raise_errors:
         error.result = result

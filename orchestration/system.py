@@ -15,6 +15,21 @@ scalar or element-wise lists, each element with its own delay in seconds) and it
     to = ["vessel.tau_x", "vessel.tau_y", "vessel.tau_n"]
     delay = [15.0, 10.0, 12.0]         # s, per element; optional (absent = direct)
 
+A DP system declares its DP variables (``systems/base/dp.toml``); the DP metrics, figures and
+desired pose apply only to a system that has this table, whatever its components are called::
+
+    [dp]
+    pose = ["vessel.x", "vessel.y", "vessel.psi"]                   # eta [m, m, rad], recorded columns
+    setpoint = ["controller.x_d", "controller.y_d", "controller.psi_d"]  # eta_d: start values, or numbers
+    thrust_commanded = ["controller.tau_x", "controller.tau_y", "controller.tau_n"]   # optional
+    thrust_delivered = ["vessel.tau_x", "vessel.tau_y", "vessel.tau_n"]               # optional
+
+Any other system gets results.csv, metadata.json and a generic figure of its outputs.
+
+``[output] variables = ["comp.var", ...]`` (optional, as FMPy's ``output=``) records only these
+outputs or inputs (and ``time``); without it every output and every input of every component is
+recorded.
+
 ``extends = "base/bcfaa.toml"`` (relative to the file; or a list, merged in order) reads base
 systems first and merges this file over them table by table, so a variant states only what
 differs (e.g. one connection's delay).
@@ -64,6 +79,8 @@ class System:
     experiment: dict
     divergence: dict = field(default_factory=dict)    # "component.variable" -> |limit|
     notes: dict = field(default_factory=dict)         # free-form documentation fields
+    dp: dict | None = None        # the [dp] table (DP variables), None for a system without it
+    output: tuple | None = None   # the [output] selection of recorded columns, None: record all
 
     def delay_steps(self, connection, step_size=None):
         """Integer number of steps of a connection's delay at ``step_size`` (default: the system's)."""
@@ -143,7 +160,7 @@ def load(name_or_path):
     """Read and check a system file into a :class:`System`."""
     path = resolve_path(name_or_path)
     data = _read(path.resolve())
-    known = {"description", "experiment", "components", "connections", "divergence", "notes"}
+    known = {"description", "experiment", "components", "connections", "divergence", "notes", "dp", "output"}
     for key in data:
         if key not in known:
             raise SystemFileError(f"{path}: unknown field {key!r} (known: {', '.join(sorted(known))})")
@@ -211,11 +228,62 @@ def load(name_or_path):
     for ref, limit in divergence.items():
         if not isinstance(limit, (int, float)) or not limit > 0:
             raise SystemFileError(f"{path}: divergence.{ref}: limit must be a positive number, got {limit!r}")
+    dp = _check_dp(data.get("dp"), path, components)
+    output = _check_output(data.get("output"), path, components)
     system = System(path.stem, path, data["description"], components, tuple(connections), experiment,
-                    dict(divergence), dict(data.get("notes", {})))
+                    dict(divergence), dict(data.get("notes", {})), dp, output)
     for c in system.connections:
         system.delay_steps(c)
     return system
+
+
+DP_FIELDS = {"pose": True, "setpoint": False, "thrust_commanded": False, "thrust_delivered": False}
+
+
+def _ref(value, where, components):
+    if not isinstance(value, str) or "." not in value or value.split(".", 1)[0] not in components:
+        raise SystemFileError(f"{where}: expected 'component.variable' of a component of this system "
+                              f"({', '.join(components)}), got {value!r}")
+    return value
+
+
+def _check_dp(dp, path, components):
+    """The [dp] table checked for form (the variables are checked against the FMUs by run.py)."""
+    if dp is None:
+        return None
+    if not isinstance(dp, dict):
+        raise SystemFileError(f"{path}: 'dp' must be a table ([dp] with pose, setpoint, thrust_*), got {dp!r}")
+    extra = set(dp) - set(DP_FIELDS)
+    if extra:
+        raise SystemFileError(f"{path}: dp: unknown field(s) {sorted(extra)} (known: {', '.join(DP_FIELDS)})")
+    out = {}
+    for key, required in DP_FIELDS.items():
+        where = f"{path}: dp.{key}"
+        if key not in dp:
+            if required:
+                raise SystemFileError(f"{where} is missing (three 'component.variable': x, y, psi)")
+            continue
+        value = dp[key]
+        if not isinstance(value, list) or len(value) != 3:
+            raise SystemFileError(f"{where}: expected a list of three (x, y, psi / X, Y, N), got {value!r}")
+        if key == "setpoint":
+            out[key] = tuple(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
+                             else _ref(v, where, components) for v in value)
+        else:
+            out[key] = tuple(_ref(v, where, components) for v in value)
+    return out
+
+
+def _check_output(output, path, components):
+    if output is None:
+        return None
+    where = f"{path}: output"
+    if not isinstance(output, dict) or set(output) != {"variables"}:
+        raise SystemFileError(f"{where}: expected a table [output] with one field 'variables', got {output!r}")
+    refs = output["variables"]
+    if not isinstance(refs, list) or not refs:
+        raise SystemFileError(f"{where}.variables: expected a non-empty list of 'component.variable', got {refs!r}")
+    return tuple(_ref(r, f"{where}.variables", components) for r in refs)
 
 
 def check_experiment(experiment, where):
@@ -249,7 +317,7 @@ def with_overrides(system, stop_time=None, step_size=None, algorithm=None, start
         c = components[comp]
         components[comp] = Component(c.name, c.fmu, {**c.start, var: value})
     new = System(system.name, system.path, system.description, components, system.connections,
-                 experiment, system.divergence, system.notes)
+                 experiment, system.divergence, system.notes, system.dp, system.output)
     for c in new.connections:
         new.delay_steps(c)
     return new
