@@ -314,6 +314,9 @@ class Slave:
         out = {}
         for var, value in start.items():
             v = self.variable(var, where)
+            if v.variability == "constant":
+                raise SystemFileError(f"{where}.{var}: {self.name}.{var} is a constant (variability "
+                                      f"'constant') and takes no start value (got {value!r})")
             if v.causality not in ("parameter", "input") and v.initial not in ("exact", "approx"):
                 raise SystemFileError(f"{where}.{var}: {self.name}.{var} has causality '{v.causality}' "
                                       f"and takes no start value (got {value!r})")

@@ -72,5 +72,15 @@ def build_all(out):
     return {name: Path(out) / f"{name}.fmu" for name in SCRIPTS}
 
 
+def ensure(out=ROOT / "build" / "test_fmus"):
+    """:func:`build_all` unless every test FMU in ``out`` is newer than its sources; {name: path}."""
+    out = Path(out)
+    newest = max(p.stat().st_mtime for p in [Path(__file__).resolve(), *(HERE / s for s in SCRIPTS.values())])
+    paths = {name: out / f"{name}.fmu" for name in SCRIPTS}
+    if all(p.is_file() and p.stat().st_mtime > newest for p in paths.values()):
+        return paths
+    return build_all(out)
+
+
 if __name__ == "__main__":
     build(sys.argv[1])
