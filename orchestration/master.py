@@ -36,6 +36,7 @@ copying itself (docs/performance.md).
 from array import array
 from dataclasses import dataclass
 import math
+from operator import itemgetter
 import time
 
 import numpy as np
@@ -75,6 +76,7 @@ class DelayLine:
             self.initial[:] = init
             self.buffer = np.empty((self.length, n), dtype=object)
             self.buffer[:] = self.initial
+            self.push = self._push_typed   # the float line's push stays as it was (no test per call)
         elif isinstance(initial, (list, tuple, np.ndarray)):
             self.initial = np.asarray(initial, dtype=float)
             self.buffer = np.tile(self.initial, (self.length, 1))
@@ -84,12 +86,12 @@ class DelayLine:
         self._cols = np.arange(n)
 
     def push(self, k, values):
-        if self.buffer.dtype == object:
-            row = self.buffer[k % self.length]
-            for i, v in enumerate(values):     # element by element: no numpy conversion of strings
-                row[i] = v
-        else:
-            self.buffer[k % self.length] = values
+        self.buffer[k % self.length] = values
+
+    def _push_typed(self, k, values):
+        row = self.buffer[k % self.length]
+        for i, v in enumerate(values):     # element by element: no numpy conversion of strings
+            row[i] = v
 
     def read(self, k):
         lag = k - self.steps
@@ -252,6 +254,9 @@ class Master:
                 types.append(self.slaves[n].variables[v].type)
                 self._free_values.append(self._initial(n, v))
         self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
+        # per block, one C-level itemgetter (a tuple even for one index): the cheapest copy per step
+        self._rec_take = [(n, itemgetter(*index) if len(index) > 1 else (lambda u, i=index[0]: (u[i],)))
+                          for n, index in self._rec_plan]
         # an [output] selection of the system file keeps only its columns, in its order
         self._select = None
         selection = getattr(self.system, "output", None)
@@ -408,9 +413,8 @@ class Master:
         row = [t]
         for n in self.slaves:
             row += current[n]
-        for n, index in self._rec_plan:
-            u = given.get(n)
-            row += [u[i] for i in index] if u is not None else [0.0] * len(index)
+        for n, take in self._rec_take:
+            row += take(given[n])      # every component is given its inputs at every point
         if self._free_values:
             row += self._free_values
         if self._select is not None:
