@@ -141,6 +141,9 @@ def test_fmu_error_names_the_fmu_and_exits_1(tmp_path):
                  "--set", "environment.disturbance=bogus")
     line = assert_one_line_error(proc, 1, "FMU environment", "environment.fmu")
     assert "Initialization" in line
+    # issue 15: no claim of results that were not written (the CSV holds only its header)
+    assert "kept" not in line and "no results: the run failed before its first communication point" in line
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1
     md = json.loads((tmp_path / "metadata.json").read_text())
     assert md["status"] == "FMUError" and md["rows"] == 0
 
@@ -171,6 +174,7 @@ def test_divergence_exits_3_and_keeps_the_results(tmp_path):
     """bcfaa_svd_uncompensated (the paper's design under T = [15, 10, 12] s) runs away."""
     proc = cosim("--system", "bcfaa_svd_uncompensated", "--no-plot", "--out", tmp_path)
     line = assert_one_line_error(proc, 3, "diverged", str(tmp_path))
+    n_rows = int(re.search(r"results up to the failure kept in .*: (\d+) rows", line).group(1))
     t_fail = float(re.search(r"diverged at t = ([0-9.eE+-]+) s", line).group(1))
     assert 15.0 < t_fail < 600.0
     res = read_csv(tmp_path / "results.csv")
@@ -180,7 +184,7 @@ def test_divergence_exits_3_and_keeps_the_results(tmp_path):
     assert np.all(np.abs(res["vessel.y"][:-1]) <= 1000.0) and np.all(np.abs(res["vessel.x"][:-1]) <= 1000.0)
     md = json.loads((tmp_path / "metadata.json").read_text())
     assert md["status"] == "DivergenceError" and "diverged" in md["error"]
-    assert md["rows"] == len(res)
+    assert md["rows"] == len(res) == n_rows
     assert (tmp_path / "metrics.json").exists()
     # the issue's "must show": the delayed thrust in results.csv is the command shifted exactly
     for ch, n in zip(THRUST, (150, 100, 120)):
@@ -308,3 +312,25 @@ def test_system_given_as_a_path(tmp_path):
     md = json.loads((tmp_path / "out" / "metadata.json").read_text())
     assert md["system"] == "mine" and md["description"] == "my variant" and md["rows"] == 21
     assert Path(md["system_file"]) == path
+
+
+def test_set_numbers_keep_their_text_for_string_variables():
+    """``--set comp.s=42`` gives 42.0 to a Real and the text "42" to a String (issue 15)."""
+    from types import SimpleNamespace
+
+    from orchestration.cosim import parse_set
+    from orchestration.fmu import convert_start
+    value = parse_set(["environment.disturbance=42"])["environment.disturbance"]
+    var = dict(variability="fixed", min=None, max=None)
+    assert convert_start(SimpleNamespace(type="String", **var), value) == "42"
+    assert convert_start(SimpleNamespace(type="Real", **var), value) == 42.0
+    assert convert_start(SimpleNamespace(type="Integer", **var), value) == 42
+
+
+def test_start_value_of_the_wrong_type_names_file_field_and_value(tmp_path):
+    proc = cosim("--system", "pid_svd_nodelay", "--stop-time", "1", "--no-plot", "--out", tmp_path,
+                 "--set", "controller.predictor=0.5")
+    line = assert_one_line_error(proc, 1, "pid_svd_nodelay.toml", "components.controller.start.predictor",
+                                 "is Integer", "0.5", "not an integer")
+    assert "kept" not in line
+    assert not (tmp_path / "results.csv").exists()      # refused before anything ran

@@ -377,7 +377,9 @@ def test_recorded_columns(fmu_paths):
               "vessel.tau_y", "vessel.tau_n"):
         assert c in m.columns
     assert len(set(m.columns)) == len(m.columns)
-    assert "vessel.tau_env_x" not in m.columns          # undelayed-connection inputs are not recorded
+    # issue 15: every input is recorded, the undelayed ones after the delayed-connection ones
+    assert m.columns.index("vessel.tau_env_x") > m.columns.index("vessel.tau_n")
+    assert "controller.x" in m.columns and "environment.psi" in m.columns
     assert [r.line.steps.tolist() for r in m.routes if (r.src, r.dst) == ("controller", "vessel")] \
         == [list(PAPER_DELAY_STEPS)]
     assert m.feedthrough_order == ["environment", "controller"] and m.no_feedthrough == ["vessel"]

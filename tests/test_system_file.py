@@ -440,3 +440,15 @@ def test_start_value_of_the_wrong_type(fmu_paths, tmp_path):
         run_system("pid_svd_nodelay", out=tmp_path, stop_time=1.0, plot=False, fmu_dir=FMU_DIR,
                    start={"vessel.x0": "far"})
     assert "vessel.x0" in str(info.value) and "'far'" in str(info.value)
+
+
+@pytest.mark.parametrize("start, fragments", [
+    ('{ disturbance = 3 }', ["components.environment.start.disturbance", "is String", "3", "not a string"]),
+    ('{ disturbance = "none", wind_speed = "fast" }', ["components.environment.start.wind_speed", "is Real", "'fast'"]),
+    ('{ disturbance = "none", tau_env_x = 1.0 }', ["components.environment.start.tau_env_x", "causality 'output'"]),
+])
+def test_start_values_are_checked_against_the_model_description(write, fmu_paths, start, fragments):
+    """Issue 15: wrong-typed start values are refused by the system check, before any FMU runs,
+    naming the file, the field and the value (min/max and constants: tests/test_typed_master.py)."""
+    path = write(replace(VALID, 'start = { disturbance = "none" }', f"start = {start}"))
+    refused(path, str(path), *fragments, fmus=fmu_paths)
