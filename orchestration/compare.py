@@ -3,6 +3,8 @@
 Each argument is a results folder (containing results.csv and metadata.json) or a catalogue
 system name whose results are in ``results/<name>/``. Writes motion.png, errors.png and
 forces.png to ``--out`` (default ``results/compare_<A>_<B>...``) and prints the IAE per DOF.
+The DP columns and the desired pose come from each run's metadata.json (its system's ``[dp]``
+table); runs of systems without one are refused (they have no DP figures).
 """
 
 import argparse
@@ -20,8 +22,8 @@ from orchestration.results import read_csv  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def load_run(ref):
-    """(label, results, eta_d) of a results folder or catalogue name."""
+def load_run(ref, with_dp=False):
+    """(label, results, eta_d) of a results folder or catalogue name (``with_dp``: and its [dp] table)."""
     folder = Path(ref)
     if not (folder / "results.csv").exists():
         folder = ROOT / "results" / ref
@@ -31,13 +33,23 @@ def load_run(ref):
                                 f"`python orchestration/cosim.py --system {ref}` first)")
     label = ref
     eta_d = (0.0, 0.0, 0.0)
+    dp, types = None, None
     meta = folder / "metadata.json"
     if meta.exists():
         md = json.loads(meta.read_text())
         label = md.get("system", label)
-        start = md.get("components", {}).get("controller", {}).get("start", {})
-        eta_d = tuple(float(start.get(v, 0.0)) for v in ("x_d", "y_d", "psi_d"))
-    return label, read_csv(csv), eta_d
+        types = md.get("column_types")
+        if "dp" in md:                      # issue 15 on: the declared DP variables
+            dp = md["dp"]
+            if dp is None:
+                raise ValueError(f"{ref}: system {label} declares no DP variables ([dp] table): "
+                                 f"nothing to compare on the DP figures")
+            eta_d = tuple(float(v) for v in dp["eta_d"])
+        else:                               # older results: the catalogue's names
+            start = md.get("components", {}).get("controller", {}).get("start", {})
+            eta_d = tuple(float(start.get(v, 0.0)) for v in ("x_d", "y_d", "psi_d"))
+    run = (label, read_csv(csv, types), eta_d)
+    return (run, dp) if with_dp else run
 
 
 def main(argv=None):
@@ -47,15 +59,26 @@ def main(argv=None):
     p.add_argument("--title", default="", help="figure title suffix")
     args = p.parse_args(argv)
     try:
-        runs = [load_run(r) for r in args.runs]
+        loaded = [load_run(r, with_dp=True) for r in args.runs]
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    runs = [run for run, _ in loaded]
+    dps = [dp for _, dp in loaded]
+    # one figure set draws one set of columns: those of the first run (all runs must have them)
+    dp = dps[0]
+    for (label, res, _), ref in zip(runs, args.runs):
+        wanted = (dp or {}).get("pose", ("vessel.x", "vessel.y", "vessel.psi"))
+        missing = [c for c in wanted if c not in res.dtype.names]
+        if missing:
+            print(f"error: {ref}: results.csv has no column {missing[0]} (the DP pose of {runs[0][0]})",
+                  file=sys.stderr)
+            return 1
     out = Path(args.out) if args.out else ROOT / "results" / ("compare_" + "_".join(Path(r).name for r in args.runs))
-    files = plot_runs(runs, out, title=args.title)
+    files = plot_runs(runs, out, title=args.title, dp=dp)
     print(f"{'run':<28}{'IAE x [m s]':>14}{'IAE y [m s]':>14}{'IAE psi [rad s]':>17}")
-    for label, res, eta_d in runs:
-        m = compute(res, eta_d)
+    for (label, res, eta_d), run_dp in zip(runs, dps):
+        m = compute(res, eta_d, dp=run_dp)
         print(f"{label:<28}{m['x']['IAE']:>14.4g}{m['y']['IAE']:>14.4g}{m['psi']['IAE']:>17.4g}")
     for f in files:
         print(f)

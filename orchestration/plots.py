@@ -102,6 +102,8 @@ def plot_outputs(results, out_dir, columns, title="", name="outputs.png"):
             ax.step(t, [code[v] for v in y], where="post")
             if len(texts) <= 8:
                 ax.set_yticks(range(len(texts)), [repr(s) for s in texts], fontsize=7)
+            else:
+                col = f"{col}\n(text no.)"
         elif y.dtype.kind in "iub":
             ax.step(t, y.astype(float), where="post")
         else:
