@@ -12,8 +12,12 @@ instead: one raw typed call per FMI type present (fmi2Get/SetReal, Integer, Bool
 Enumeration is exchanged as an Integer, FMI 2.0 section 2.2.7), on arrays built once as well. An
 all-Real component keeps the RealPort path unchanged.
 
-Only FMI 2.0 co-simulation FMUs are run; FMI 1.0 and 3.0 FMUs are refused when the component is
-loaded, with the FMU's path and version (:func:`fmi_version`).
+FMI 3.0 co-simulation FMUs run through FMPy's FMI 3 API (``fmpy.fmi3.FMU3Slave``): their values
+go through FMPy's typed methods (getFloat64, getInt32, ..., one call per type present,
+:class:`FMI3Port`), their scalar variables of the types Float32/64, Int8-64, UInt8-64, Boolean,
+String and Enumeration. FMI 3.0 arrays, Binary and Clock variables, and FMI 1.0 FMUs, are refused
+when the component is loaded or wired, naming the FMU, the variable and what it is
+(:func:`fmi_version`).
 """
 
 from collections import deque
@@ -103,9 +107,24 @@ class RealPort:
         return f"RealPort({list(self.refs)})"
 
 
-#: FMI 2.0 type of a variable -> the type its values are exchanged as (an Enumeration is an Integer)
+#: FMI type of a variable -> the type its values are exchanged as (an Enumeration is an Integer);
+#: FMI 3.0's floats are Real, its integers Integer, so FMI 2.0 and 3.0 variables connect
 EXCHANGE = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
-            "String": "String"}
+            "String": "String",
+            "Float64": "Real", "Float32": "Real", "Int8": "Integer", "UInt8": "Integer", "Int16": "Integer",
+            "UInt16": "Integer", "Int32": "Integer", "UInt32": "Integer", "Int64": "Integer",
+            "UInt64": "Integer"}
+#: FMI type -> the type of its results column (results.DTYPES): FMI 2.0's names, with 64-bit
+#: columns for the FMI 3.0 integers that do not fit an int32
+COLUMN = {"Real": "Real", "Integer": "Integer", "Enumeration": "Enumeration", "Boolean": "Boolean",
+          "String": "String", "Float64": "Real", "Float32": "Real", "Int8": "Integer", "UInt8": "Integer",
+          "Int16": "Integer", "UInt16": "Integer", "Int32": "Integer", "UInt32": "Int64", "Int64": "Int64",
+          "UInt64": "UInt64"}
+#: integer ranges of the FMI integer types (a start value outside is refused)
+_INT_RANGE = {"Integer": (-2**31, 2**31 - 1), "Enumeration": (-2**63, 2**63 - 1),
+              "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1), "Int16": (-2**15, 2**15 - 1),
+              "UInt16": (0, 2**16 - 1), "Int32": (-2**31, 2**31 - 1), "UInt32": (0, 2**32 - 1),
+              "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1)}
 #: the value of each exchanged type when nothing else is known (a delay line before its first value)
 ZERO = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}
 _CTYPE = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean, "String": fmi2String}
@@ -150,6 +169,32 @@ class TypedPort:
         return f"TypedPort({list(zip(self.refs, self.kinds))})"
 
 
+class FMI3Port:
+    """Value references of variables of an FMI 3.0 FMU, grouped by their FMI 3.0 type.
+
+    Each group is one FMPy call (``get<Type>`` / ``set<Type>``, an Enumeration through Int64) with
+    the positions of its values in the port's value list.
+    """
+
+    __slots__ = ("refs", "kinds", "groups", "real_pos")
+
+    def __init__(self, refs, types):
+        self.refs = tuple(int(r) for r in refs)
+        calls = ["Int64" if t == "Enumeration" else t for t in types]
+        self.kinds = tuple(EXCHANGE[t] for t in types)
+        self.groups = []
+        for call in dict.fromkeys(calls):
+            pos = tuple(i for i, c in enumerate(calls) if c == call)
+            self.groups.append((call, pos, [self.refs[i] for i in pos]))
+        self.real_pos = tuple(i for i, k in enumerate(self.kinds) if k == "Real")
+
+    def __len__(self):
+        return len(self.refs)
+
+    def __iter__(self):
+        return iter(self.refs)
+
+
 def fmi_version(path):
     """The ``fmiVersion`` attribute of an FMU's modelDescription.xml (read without FMPy), or None."""
     try:
@@ -172,17 +217,20 @@ def convert_start(variable, value):
     kind = variable.type
     if variable.variability == "constant":
         raise ValueError("is a constant (variability 'constant') and takes no start value")
+    if kind in ("Float64", "Float32"):
+        kind = "Real"
     if kind == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"is Real, got {value!r} (not a number)")
+            raise ValueError(f"is {variable.type}, got {value!r} (not a number)")
         out = float(value)
-    elif kind in ("Integer", "Enumeration"):
+    elif kind in _INT_RANGE:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or (
                 isinstance(value, float) and not (math.isfinite(value) and value == int(value))):
             raise ValueError(f"is {kind}, got {value!r} (not an integer)")
         out = int(value)
-        if not -2**31 <= out < 2**31:
-            raise ValueError(f"is {kind}, got {value!r} (outside the 32-bit fmi2Integer)")
+        lo, hi = _INT_RANGE[kind]
+        if not lo <= out <= hi:
+            raise ValueError(f"is {kind}, got {value!r} (outside its range [{lo}, {hi}])")
     elif kind == "Boolean":
         try:
             out = _as_bool(value)
@@ -195,7 +243,7 @@ def convert_start(variable, value):
         out = text
     else:
         raise ValueError(f"has type {kind}, which the master cannot set")
-    if kind in ("Real", "Integer", "Enumeration"):
+    if kind == "Real" or kind in _INT_RANGE:
         lo = _number(variable.min)
         hi = _number(variable.max)
         if lo is not None and out < lo:
@@ -247,16 +295,19 @@ class Slave:
         self.name = name
         self.path = str(path)
         version = fmi_version(self.path)
-        if version is not None and not version.startswith("2."):
-            what = {"1": "FMI 1.0", "3": "FMI 3.0"}.get(version[:1], f"FMI {version}")
+        if version is not None and not (version.startswith("2.") or version.startswith("3.")):
+            what = "FMI 1.0" if version.startswith("1.") else f"FMI {version}"
             raise SystemFileError(f"component {name}: {self.path} is an {what} FMU (fmiVersion=\"{version}\"); "
-                                  f"this master runs FMI 2.0 co-simulation FMUs only")
+                                  f"this master runs FMI 2.0 and FMI 3.0 co-simulation FMUs only")
+        self.fmi3 = version is not None and version.startswith("3.")
         try:
             self.md = read_model_description(self.path, validate=False)
         except Exception as exc:
             raise SystemFileError(f"component {name}: cannot read FMU {self.path}: {exc}") from None
         if self.md.coSimulation is None:
-            raise SystemFileError(f"component {name}: {self.path} is not a co-simulation FMU")
+            raise SystemFileError(f"component {name}: {self.path} is not a co-simulation FMU"
+                                  + (" (FMI 3.0: no <CoSimulation> element)" if self.fmi3 else ""))
+        self._check_binary(version)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.log = deque(maxlen=20)
         self._unzipdir = None
@@ -266,6 +317,21 @@ class Slave:
         self._typed = None
         self._instantiated = False
         self._fatal = False
+
+    def _check_binary(self, version):
+        """SystemFileError unless the FMU holds a binary for this platform (FMPy would fail later,
+        at instantiation, with a bare "Cannot find shared library")."""
+        from fmpy import platform, platform_tuple, sharedLibraryExtension
+        folder = platform_tuple if self.fmi3 else platform
+        name = f"binaries/{folder}/{self.md.coSimulation.modelIdentifier}{sharedLibraryExtension}"
+        try:
+            with zipfile.ZipFile(self.path) as z:
+                present = name in z.namelist()
+        except (OSError, zipfile.BadZipFile) as exc:
+            raise SystemFileError(f"component {self.name}: cannot read FMU {self.path}: {exc}") from None
+        if not present:
+            raise SystemFileError(f"component {self.name}: {self.path} (FMI {version or '?'}, fmiVersion="
+                                  f"\"{version}\") has no binary for this platform ({name} is missing)")
 
     # ---- model description queries -----------------------------------------------------------
     def variable(self, var, where):
@@ -297,8 +363,24 @@ class Slave:
         """The exchanged type (Real, Integer, Boolean, String) of each variable of ``names``."""
         return [EXCHANGE[self.variables[n].type] for n in names]
 
+    def check_exchangeable(self, names, where):
+        """SystemFileError unless every variable of ``names`` is a scalar of a type the master moves."""
+        for n in names:
+            v = self.variables[n]
+            if v.type not in EXCHANGE:
+                raise SystemFileError(f"{where}: {self.name}.{n} ({self.path}) has type {v.type}, which the "
+                                      f"master cannot exchange (scalar Real, Integer, Boolean, String, "
+                                      f"Enumeration and their FMI 3.0 kinds only)")
+            if getattr(v, "dimensions", None):
+                raise SystemFileError(f"{where}: {self.name}.{n} ({self.path}) is an FMI 3.0 array; the "
+                                      f"master exchanges scalar variables only")
+
     def port(self, names):
-        """A :class:`RealPort` if every variable of ``names`` is Real, else a :class:`TypedPort`."""
+        """A :class:`RealPort` if every variable of ``names`` is an FMI 2.0 Real, else a
+        :class:`TypedPort` (FMI 2.0) or an :class:`FMI3Port` (FMI 3.0)."""
+        self.check_exchangeable(names, f"component {self.name}")
+        if self.fmi3:
+            return FMI3Port(self.vrs(names), [self.variables[n].type for n in names])
         kinds = self.kinds(names)
         if all(k == "Real" for k in kinds):
             return RealPort(self.vrs(names))
@@ -346,13 +428,31 @@ class Slave:
             self._check(exc.function, exc.status)
             raise  # FMPy raises only above fmi2Warning, which _check has raised already
 
+    def _log3(self, env, status, category, message):
+        """FMI 3.0 logger callback (fmi3LogMessageCallback): the message into this slave's log."""
+        label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        self.log.append(f"[{label}] {' '.join(text.split())}")
+
+    def _instantiate3(self, logging_on):
+        from fmpy.fmi3 import FMU3Slave
+        try:
+            self._fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
+                                  modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+            self._fmu.instantiate(loggingOn=logging_on, logMessage=self._log3)
+        except Exception as exc:
+            raise FMUError(f"FMU {self.name} ({self.path}): instantiate (FMI 3.0) failed: {exc}") from None
+        self._instantiated = True
+
     def instantiate(self, logging_on=False):
         self._unzipdir = extract(self.path)
+        if self.fmi3:
+            return self._instantiate3(logging_on)
         _LOGS[self.name] = self.log
-        self._fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
-                              modelIdentifier=self.md.coSimulation.modelIdentifier,
-                              instanceName=self.name)
         try:
+            self._fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
+                                  modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                  instanceName=self.name)
             self._fmu.instantiate(callbacks=_callbacks(), loggingOn=logging_on)
         except Exception as exc:
             raise FMUError(f"FMU {self.name} ({self.path}): instantiate failed: {exc}") from None
@@ -379,11 +479,18 @@ class Slave:
         """Apply start values by name, each checked and converted to the variable's type (:meth:`check_start`)."""
         for var, value in self.check_start(start, where).items():
             v = self.variables[var]
-            kind = EXCHANGE[v.type]
-            call = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}[kind]
+            if self.fmi3:
+                call = "setInt64" if v.type == "Enumeration" else f"set{v.type}"
+            else:
+                kind = EXCHANGE[v.type]
+                call = {"Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString"}[kind]
             self._call(call, [v.valueReference], [value])
 
     def initialize(self, start_time, stop_time):
+        if self.fmi3:
+            self._call("enterInitializationMode", startTime=start_time, stopTime=stop_time)
+            self._call("exitInitializationMode")
+            return
         self._call("setupExperiment", startTime=start_time, stopTime=stop_time)
         self._call("enterInitializationMode")
         self._call("exitInitializationMode")
@@ -401,8 +508,17 @@ class Slave:
         self._check("fmi2SetReal", self._raw[1](self._component, port.array, port.size, port.values))
 
     def get_typed(self, port):
-        """Values of the variables of a :class:`TypedPort` as a new list (float, int, bool, str)."""
+        """Values of the variables of a :class:`TypedPort` (or :class:`FMI3Port`) as a new list
+        (float, int, bool, str)."""
         out = [None] * len(port.refs)
+        if type(port) is FMI3Port:
+            for call, pos, refs in port.groups:
+                got = self._call(f"get{call}", refs)
+                if call == "Boolean":
+                    got = [bool(v) for v in got]
+                for i, v in zip(pos, got):
+                    out[i] = v
+            return out
         comp = self._component
         for kind, pos, refs, size, values in port.groups:
             self._check(f"fmi2Get{kind}", self._typed[kind][0](comp, refs, size, values))
@@ -418,7 +534,11 @@ class Slave:
         return out
 
     def set_typed(self, port, values):
-        """Set the variables of a :class:`TypedPort` to ``values`` (in the port's order)."""
+        """Set the variables of a :class:`TypedPort` (or :class:`FMI3Port`) to ``values`` (in the port's order)."""
+        if type(port) is FMI3Port:
+            for call, pos, refs in port.groups:
+                self._call(f"set{call}", refs, [values[i] for i in pos])
+            return
         comp = self._component
         for kind, pos, refs, size, array in port.groups:
             if kind == "Real":
@@ -433,6 +553,15 @@ class Slave:
             self._check(f"fmi2Set{kind}", self._typed[kind][1](comp, refs, size, array))
 
     def do_step(self, t, h):
+        if self.fmi3:
+            _, terminate, early, last = self._call("doStep", t, h)
+            if terminate:
+                raise FMUError(f"FMU {self.name} ({self.path}): fmi3DoStep at t = {t:g} s asked to terminate "
+                               f"the simulation (terminateSimulation = true)")
+            if early:
+                raise FMUError(f"FMU {self.name} ({self.path}): fmi3DoStep at t = {t:g} s returned early at "
+                               f"{last:g} s (the master does not allow early return)")
+            return
         # noSetFMUStatePriorToCurrentPoint = fmi2True, as FMPy's doStep
         self._check("fmi2DoStep", self._raw[2](self._component, t, h, 1))
 

@@ -42,7 +42,7 @@ import time
 import numpy as np
 
 from .errors import DivergenceError, SystemFileError
-from .fmu import EXCHANGE, ZERO, RealPort, Slave, model_start
+from .fmu import COLUMN, EXCHANGE, ZERO, RealPort, Slave, model_start
 
 
 def _bits(values):
@@ -239,19 +239,20 @@ class Master:
         columns, types = ["time"], ["Real"]
         for n in self.slaves:
             columns += [f"{n}.{v}" for v in outputs[n]]
-            types += [self.slaves[n].variables[v].type for v in outputs[n]]
+            types += [self._column_type(n, v) for v in outputs[n]]
         self._rec_plan = []
         for block in (self.recorded_inputs, self.other_inputs):
             for n in self.slaves:
                 if block[n]:
                     columns += [f"{n}.{v}" for v in block[n]]
-                    types += [self.slaves[n].variables[v].type for v in block[n]]
+                    types += [self._column_type(n, v) for v in block[n]]
                     self._rec_plan.append((n, tuple(inputs[n].index(v) for v in block[n])))
         self._free_values = []
         for n in self.slaves:
+            self.slaves[n].check_exchangeable(self.free_inputs[n], f"{where}: recorded inputs")
             for v in self.free_inputs[n]:
                 columns.append(f"{n}.{v}")
-                types.append(self.slaves[n].variables[v].type)
+                types.append(self._column_type(n, v))
                 self._free_values.append(self._initial(n, v))
         self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
         # per block, one C-level itemgetter (a tuple even for one index): the cheapest copy per step
@@ -277,10 +278,16 @@ class Master:
             comp, _, var = ref.partition(".")
             if comp not in self.slaves or var not in outputs[comp]:
                 raise SystemFileError(f"{where}: divergence.{ref}: not an output of the system")
-            if self.slaves[comp].variables[var].type != "Real":
+            if EXCHANGE.get(self.slaves[comp].variables[var].type) != "Real":
                 raise SystemFileError(f"{where}: divergence.{ref}: is {self.slaves[comp].variables[var].type}, "
                                       f"a limit applies to a Real output")
             self._div.append((comp, outputs[comp].index(var), float(limit), ref))
+
+    def _column_type(self, comp, var):
+        """The results type of ``comp.var`` (results.DTYPES): FMI 2.0's type names, 64-bit for the
+        FMI 3.0 integers that need it (an FMI 3.0 Enumeration is an Int64)."""
+        t = self.slaves[comp].variables[var].type
+        return "Int64" if t == "Enumeration" and self.slaves[comp].fmi3 else COLUMN[t]
 
     def _initial(self, comp, var):
         """What input ``comp.var`` holds before anything is set: the system's start value, else

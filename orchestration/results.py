@@ -5,7 +5,9 @@ communication point, columns ``component.variable``. Rows are flushed as they co
 fails keeps everything up to the failure.
 
 Columns keep their FMI type (as FMPy's results do): Real as float64, Integer and Enumeration as
-int32, Boolean as bool, String as object (Python str). In the CSV a Real is written with ``repr``
+int32, Boolean as bool, String as object (Python str); FMI 3.0's floats as float64, its integers
+as int32 where they fit (Int8-32, UInt8-16), else as ``Int64`` (int64: UInt32, Int64 and the
+64-bit FMI 3.0 Enumeration) or ``UInt64`` (uint64). In the CSV a Real is written with ``repr``
 (round-trips exactly), an Integer in decimal, a Boolean as 1 / 0 and a String in double quotes
 (a quote inside doubled, RFC 4180). The types are in metadata.json (``column_types``);
 :func:`read_csv` takes them to read a typed CSV back.
@@ -17,7 +19,7 @@ import numpy as np
 
 #: FMI type -> numpy dtype of its results column (FMPy's choices)
 DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
-          "String": object}
+          "String": object, "Int64": np.int64, "UInt64": np.uint64}   # the last two: FMI 3.0
 
 
 def _quote(text):
@@ -26,6 +28,7 @@ def _quote(text):
 
 _FORMAT = {"Real": lambda v: repr(float(v)), "Integer": lambda v: str(int(v)),
            "Enumeration": lambda v: str(int(v)), "Boolean": lambda v: "1" if v else "0",
+           "Int64": lambda v: str(int(v)), "UInt64": lambda v: str(int(v)),
            "String": _quote}
 
 

@@ -22,7 +22,7 @@ from . import metrics as metrics_mod
 from . import system as system_mod
 from .build import DEFAULT_OUT, ensure_fmus
 from .errors import CosimError, SystemFileError
-from .fmu import convert_start, sha256
+from .fmu import EXCHANGE, convert_start, sha256
 from .master import Master
 from .results import CSVSink
 
@@ -76,7 +76,7 @@ def dp_of(master):
             comp, var = ref.split(".", 1)
             slave = master.slaves[comp]
             v = slave.variable(var, f"{where}.setpoint")
-            if v.type != "Real":
+            if EXCHANGE.get(v.type) != "Real":
                 raise SystemFileError(f"{where}.setpoint: {ref!r} is {v.type}, not Real")
     return dp
 

@@ -330,20 +330,111 @@ def fake_fmu(path, version):
     return path
 
 
-@pytest.mark.parametrize("version, label", [("3.0", "FMI 3.0"), ("1.0", "FMI 1.0")])
-def test_fmi_1_and_3_fmus_are_refused_by_name_and_version(tmp_path, version, label):
-    fmu = fake_fmu(tmp_path / f"v{version[0]}.fmu", version)
+def _cli(path, out):
+    return subprocess.run([sys.executable, "orchestration/cosim.py", "--system", str(path), "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def _one_error_line(proc):
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, proc.stderr
+    assert "kept" not in lines[0]
+    return lines[0]
+
+
+def test_fmi_1_fmus_are_refused_by_name_and_version(tmp_path):
+    fmu = fake_fmu(tmp_path / "v1.fmu", "1.0")
     path = tmp_path / "s.toml"
     path.write_text(f'description = "x"\n[components.other]\nfmu = "{fmu}"\n')
-    proc = subprocess.run([sys.executable, "orchestration/cosim.py", "--system", str(path), "--out",
-                           str(tmp_path / "out")], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1
-    assert "Traceback" not in proc.stderr
-    line = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
-    assert len(line) == 1
-    for fragment in ("component other", str(fmu), label, f'fmiVersion="{version}"', "FMI 2.0 co-simulation"):
-        assert fragment in line[0], (fragment, line[0])
-    assert "kept" not in line[0]
+    line = _one_error_line(_cli(path, tmp_path / "out"))
+    for fragment in ("component other", str(fmu), "FMI 1.0", 'fmiVersion="1.0"', "FMI 2.0 and FMI 3.0 co-simulation"):
+        assert fragment in line, (fragment, line)
+
+
+def test_an_fmi_3_fmu_without_a_binary_for_this_platform_is_refused_clearly(tmp_path):
+    """The issue's case: "Cannot find shared library" used to end in a traceback."""
+    fmu = fake_fmu(tmp_path / "v3.fmu", "3.0")
+    path = tmp_path / "s.toml"
+    path.write_text(f'description = "x"\n[components.other]\nfmu = "{fmu}"\n')
+    line = _one_error_line(_cli(path, tmp_path / "out"))
+    for fragment in ("component other", str(fmu), 'fmiVersion="3.0"', "no binary for this platform",
+                     "binaries/x86_64-linux/m.so"):
+        assert fragment in line, (fragment, line)
+
+
+# ---- FMI 3.0 through FMPy's FMU3Slave -----------------------------------------------------------------
+K3 = 2.0
+I3_DELAY = 2
+
+
+def mixed_text(fmus):
+    return f"""
+description = "FMI 2.0 counter -> FMI 3.0 gain -> FMI 2.0 feedthrough"
+[experiment]
+stop_time = {STOP}
+step_size = {H}
+[components.counter]
+fmu = "{fmus['types_counter']}"
+[components.gain]
+fmu = "{fmus['fmi3_gain']}"
+start = {{ k = {K3} }}
+[components.echo]
+fmu = "{fmus['types_feedthrough']}"
+[connections.u]
+from = "counter.ramp"
+to = "gain.u"
+[connections.y]
+from = "gain.y"
+to = "echo.r_in"
+[connections.n]
+from = "gain.n"
+to = "echo.i_in"
+delay = {I3_DELAY * H}
+"""
+
+
+@pytest.fixture(scope="module")
+def fmi3(fmus, tmp_path_factory):
+    if "fmi3_gain" not in fmus:
+        pytest.skip("pythonfmu3 is not installed (test extra): no FMI 3.0 test FMU")
+    tmp = tmp_path_factory.mktemp("fmi3")
+    path = tmp / "mixed.toml"
+    path.write_text(mixed_text(fmus))
+    proc = _cli(path, tmp / "out")
+    md = json.loads((tmp / "out" / "metadata.json").read_text())
+    return proc, read_csv(tmp / "out" / "results.csv", md["column_types"]), md
+
+
+def test_fmi3_fmu_runs_with_fmi2_fmus_through_cosim_with_exit_0(fmi3):
+    proc, res, md = fmi3
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert md["column_types"]["gain.y"] == "Real" and md["column_types"]["gain.n"] == "Integer"
+    assert res.dtype["gain.n"] == np.int32 and len(res) == N + 1
+
+
+def test_fmi3_columns_equal_fmpy_simulate_fmu(fmi3, fmus):
+    _, res, _ = fmi3
+    signal = np.zeros(N + 1, dtype=[("time", float), ("u", float)])
+    signal["time"] = res["time"]
+    signal["u"] = res["counter.ramp"]
+    ref = fmpy.simulate_fmu(fmus["fmi3_gain"], stop_time=STOP + H, step_size=H, output_interval=H,
+                            input=signal, start_values={"k": K3}, output=["y", "n"])
+    assert np.array_equal(res["gain.u"], signal["u"])
+    assert np.array_equal(res["gain.y"], ref["y"][1:])        # feedthrough: FMPy's row k + 1
+    assert np.array_equal(res["gain.n"], ref["n"][:-1])       # no input dependence: the same row
+    assert np.array_equal(res["gain.y"], K3 * res["counter.ramp"])
+    # FMI 3.0 Int32 -> FMI 2.0 Integer through a delay, 0 before (echo.i_in starts at 0)
+    assert res["echo.i_in"].tolist() == [0] * I3_DELAY + res["gain.n"].tolist()[:-I3_DELAY]
+    assert np.array_equal(res["echo.r_out"], 2.0 * res["gain.y"])
+
+
+def test_fmi3_start_values_are_checked_too(fmi3, fmus, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(mixed_text(fmus).replace(f"start = {{ k = {K3} }}", 'start = { k = "two" }'))
+    with pytest.raises(SystemFileError, match=r"components\.gain\.start\.k: gain\.k is Float64, got 'two'"):
+        Master(system_mod.load(path), {})
 
 
 # ---- the delay line on its own -----------------------------------------------------------------------

@@ -4,13 +4,16 @@ pythonfmu's builder, then two edits of the model description that pythonfmu 0.7.
 (it writes no min/max and no Enumeration): ``gain`` gets min 0 / max 10, ``offset`` min -5 / max 5,
 and ``mode``, ``e_in``, ``e_out`` become an Enumeration ``Mode`` (items a = 1, b = 2, c = 3). The
 FMU still calls get/setInteger for them (FMI 2.0: an Enumeration is exchanged as an Integer). Then
-the linux64 binary gets the project's exit fix (orchestration/pythonfmu_patch.py). Run it in a
+the linux64 binary gets the project's exit fix (orchestration/pythonfmu_patch.py). The FMI 3.0
+test FMU (``fmi3_gain``) is built with pythonfmu3 when it is installed, as it comes. Run it in a
 subprocess of the test session (``build_all``): building imports the slave modules, which would
 otherwise shadow the FMUs' own copies in the session's ``sys.modules``.
 """
 
 import re
+import shutil
 import subprocess
+import tempfile
 import sys
 import zipfile
 from pathlib import Path
@@ -18,6 +21,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
 SCRIPTS = {"types_counter": "cosim_types_counter.py", "types_feedthrough": "cosim_types_feedthrough.py"}
+#: FMI 3.0 test FMUs, built with pythonfmu3 when it is installed (test extra)
+SCRIPTS3 = {"fmi3_gain": "cosim_fmi3_gain.py"}
 ENUM_TYPE = ('<TypeDefinitions>\n\t\t<SimpleType name="Mode">\n\t\t\t<Enumeration>\n'
              '\t\t\t\t<Item name="a" value="1"/>\n\t\t\t\t<Item name="b" value="2"/>\n'
              '\t\t\t\t<Item name="c" value="3"/>\n\t\t\t</Enumeration>\n\t\t</SimpleType>\n'
@@ -62,6 +67,16 @@ def build(out):
         _rewrite(dest)
         patch_fmu(dest)
         paths[name] = dest
+    try:
+        from pythonfmu3.builder import FmuBuilder as Fmu3Builder
+    except ImportError:
+        return paths
+    for name, script in SCRIPTS3.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            built = Fmu3Builder.build_FMU(HERE / script, dest=tmp)
+            dest = out / f"{name}.fmu"
+            shutil.move(str(built), dest)
+        paths[name] = dest
     return paths
 
 
@@ -69,14 +84,21 @@ def build_all(out):
     """Build every test FMU into ``out`` in a fresh interpreter; return {name: path}."""
     subprocess.run([sys.executable, str(Path(__file__).resolve()), str(out)], check=True,
                    stdout=subprocess.DEVNULL)
-    return {name: Path(out) / f"{name}.fmu" for name in SCRIPTS}
+    return {name: Path(out) / f"{name}.fmu" for name in (*SCRIPTS, *SCRIPTS3)
+            if (Path(out) / f"{name}.fmu").is_file()}
 
 
 def ensure(out=ROOT / "build" / "test_fmus"):
     """:func:`build_all` unless every test FMU in ``out`` is newer than its sources; {name: path}."""
     out = Path(out)
-    newest = max(p.stat().st_mtime for p in [Path(__file__).resolve(), *(HERE / s for s in SCRIPTS.values())])
+    newest = max(p.stat().st_mtime for p in [Path(__file__).resolve(),
+                                             *(HERE / s for s in (*SCRIPTS.values(), *SCRIPTS3.values()))])
     paths = {name: out / f"{name}.fmu" for name in SCRIPTS}
+    try:
+        import pythonfmu3  # noqa: F401
+        paths.update({name: out / f"{name}.fmu" for name in SCRIPTS3})
+    except ImportError:
+        pass
     if all(p.is_file() and p.stat().st_mtime > newest for p in paths.values()):
         return paths
     return build_all(out)
