@@ -273,6 +273,12 @@ class Master:
         self.columns = columns
         self.column_types = types
 
+        # the all-Real DP systems keep the per-step path they had: no type test per call
+        if not self._typed_out:
+            self._read = self._read_real
+        if not self._typed_in:
+            self._set = self._set_real
+
         self._div = []
         for ref, limit in self.system.divergence.items():
             comp, _, var = ref.partition(".")
@@ -331,6 +337,10 @@ class Master:
             return self._take(name, k, current, self.slaves[name].get_typed(self._out_vrs[name]))
         return self._take(name, k, current, self.slaves[name].get_real(self._out_vrs[name]))
 
+    def _read_real(self, name, k, current):
+        """:meth:`_read` of a system whose components are all-Real (bound at wiring: no type test)."""
+        return self._take(name, k, current, self.slaves[name].get_real(self._out_vrs[name]))
+
     def _take(self, name, k, current, y):
         """Record ``y`` as the outputs of ``name`` at t_k and push them into its delay lines."""
         current[name] = y
@@ -344,6 +354,11 @@ class Master:
                 self.slaves[name].set_typed(self._in_vrs[name], u)
             else:
                 self.slaves[name].set_real(self._in_vrs[name], u)
+
+    def _set_real(self, name, u):
+        """:meth:`_set` of a system whose inputs are all Real (bound at wiring: no type test)."""
+        if len(u):
+            self.slaves[name].set_real(self._in_vrs[name], u)
 
     def _communicate(self, k):
         if self.algorithm != "jacobi":
