@@ -151,3 +151,31 @@ def test_table_lists_every_dof_and_channel():
     assert "IAE" in lines[0] and "ITAE" in lines[0] and "settle" in lines[0]
     for name in ("x", "y", "psi", "tau_x", "tau_y", "tau_n"):
         assert any(line.split()[0] == name for line in lines[1:] if line.split())
+
+
+def test_dp_columns_come_from_the_dp_table():
+    """Issue 15: with pose and thrust declared under other names, the metrics are the closed forms
+    of those columns (and a table that names nothing of the catalogue needs no vessel.*)."""
+    t = np.linspace(0.0, 20.0, 2001)
+    e0, a = 4.0, 0.3
+    data = np.column_stack([t, e0 * np.exp(-a * t), 0 * t, 0 * t, 2.0 * np.ones_like(t)])
+    res = as_structured(["time", "ship.north", "ship.east", "ship.heading", "hull.fx"], data.tolist())
+    dp = {"pose": ("ship.north", "ship.east", "ship.heading"), "thrust_delivered": ("hull.fx", "hull.fy", "hull.fn")}
+    m = metrics.compute(res, (0.0, 0.0, 0.0), dp=dp)
+    iae, ise, itae = exp_closed_form(e0, a, 20.0)
+    assert m["x"]["IAE"] == pytest.approx(iae, rel=1e-5)
+    assert m["x"]["ISE"] == pytest.approx(ise, rel=1e-4)
+    assert m["tau_x"]["energy"] == pytest.approx(4.0 * 20.0, rel=1e-12)      # int 2^2 dt
+    assert "tau_y" not in m                                                  # hull.fy is not recorded
+    with pytest.raises(ValueError, match="vessel.x"):
+        metrics.compute(res)                                                 # the catalogue's names are absent
+
+
+def test_generic_figure_draws_every_type(tmp_path):
+    from orchestration.plots import plot_outputs
+    from orchestration.results import as_structured as typed
+    rows = [[0.1 * k, 0.5 * k, k, k % 2 == 0, f"n{k % 3}", 1 + k % 3] for k in range(20)]
+    res = typed(["time", "a.r", "a.i", "a.b", "a.s", "a.e"], rows,
+                ["Real", "Real", "Integer", "Boolean", "String", "Enumeration"])
+    path = plot_outputs(res, tmp_path, ["a.r", "a.i", "a.b", "a.s", "a.e", "a.missing"], title="(t)")
+    assert path.name == "outputs.png" and path.stat().st_size > 10_000
