@@ -16,7 +16,8 @@ Timing contract (SPEC section 6), on the grid ``t_k = t0 + k h`` (computed from 
 
 Values of every FMI 2.0 type move (Real, Integer, Boolean, String; an Enumeration as an Integer):
 a component whose connected variables are all Real is read and set with one raw getReal / setReal
-(``fmu.RealPort``), any other with one raw typed call per type present (``fmu.TypedPort``). A
+(``fmu.RealPort``), any other with one raw typed call per type present (``fmu.TypedPort``); an
+FMI 3.0 component with one FMPy call per FMI 3.0 type present (``fmu.FMI3Port``). A
 delay line holds any type; before its first value it gives the destination's start value (the
 system file's, else the model description's, else the type's zero: 0.0, 0, false, "").
 
