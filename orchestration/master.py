@@ -22,10 +22,11 @@ delay line holds any type; before its first value it gives the destination's sta
 system file's, else the model description's, else the type's zero: 0.0, 0, false, "").
 
 Recorded columns (``Master.columns``, types in ``Master.column_types``): ``time``, every output of
-every component, then every input of every component: first those fed by a connection that
-declares a delay (the thrust as delivered, ``vessel.tau_x``: the columns of the catalogue before
-issue 15, in the same order), then the other connected inputs, then the unconnected ones (their
-start value, constant). An ``[output]`` selection of the system file records only its columns.
+every component, then every input of every component, component by component: first those fed by
+a connection that declares a delay (the thrust as delivered, ``vessel.tau_x``: with the outputs,
+the columns of the catalogue before issue 15, in the same order), then its other connected inputs,
+then its unconnected ones (their start value, constant). An ``[output]`` selection of the system
+file records only its columns.
 
 One getReal and one setReal per FMU per step, in both orderings (Gauss-Seidel reuses the outputs it
 read after a step and the inputs it set before it, where they are still those of t_k); value
@@ -37,7 +38,6 @@ copying itself (docs/performance.md).
 from array import array
 from dataclasses import dataclass
 import math
-from operator import itemgetter
 import time
 
 import numpy as np
@@ -172,6 +172,16 @@ class Master:
                 raise SystemFileError(f"{tag}: {c.destination} is already driven by {seen_dst[c.destination]}")
             seen_dst[c.destination] = c.source
             inputs[dst].append(dvar)
+        # Each component's input vector (one setReal) puts the inputs fed by a connection that
+        # declares a delay first: the vector is then also its block of recorded columns, in the
+        # catalogue's order of before issue 15 (vessel.tau_x, tau_y, tau_n right after the outputs).
+        self.recorded_inputs = {n: [] for n in self.slaves}
+        for c in self.system.connections:
+            if c.delay is not None:
+                dst, dvar = c.destination.split(".", 1)
+                self.recorded_inputs[dst].append(dvar)
+        for n in self.slaves:
+            inputs[n] = self.recorded_inputs[n] + [v for v in inputs[n] if v not in self.recorded_inputs[n]]
         self.inputs = inputs
         self.outputs = outputs
         # start values checked once, here, against the model descriptions (constants, min/max, type)
@@ -225,40 +235,24 @@ class Master:
         self._gs_read_after = {n: (n not in ft) or any(r.direct and r.dst in later[n] for r in self._routes_from[n])
                                for n in self._gs_order}
 
-        # Recorded columns: every output, then every input: first those fed by a connection that
-        # declares a delay (e.g. the thrust as delivered to the hull, vessel.tau_x; the columns of
-        # the catalogue before issue 15, kept in place), then the other connected inputs, then the
-        # unconnected inputs (constant: their start value).
-        self.recorded_inputs = {n: [] for n in self.slaves}
-        for c in self.system.connections:
-            if c.delay is not None:
-                dst, dvar = c.destination.split(".", 1)
-                self.recorded_inputs[dst].append(dvar)
-        self.other_inputs = {n: [v for v in inputs[n] if v not in self.recorded_inputs[n]] for n in self.slaves}
+        # Recorded columns: every output of every component, then every input of every component:
+        # per component its input vector as set (the inputs of delayed connections first, see
+        # above), then its unconnected inputs (constant: their start value).
         self.free_inputs = {n: [v.name for v in s.md.modelVariables if v.causality == "input" and v.name not in inputs[n]]
                             for n, s in self.slaves.items()}
         columns, types = ["time"], ["Real"]
         for n in self.slaves:
             columns += [f"{n}.{v}" for v in outputs[n]]
             types += [self._column_type(n, v) for v in outputs[n]]
-        self._rec_plan = []
-        for block in (self.recorded_inputs, self.other_inputs):
-            for n in self.slaves:
-                if block[n]:
-                    columns += [f"{n}.{v}" for v in block[n]]
-                    types += [self._column_type(n, v) for v in block[n]]
-                    self._rec_plan.append((n, tuple(inputs[n].index(v) for v in block[n])))
-        self._free_values = []
+        self._rec_plan = []      # (component, its unconnected inputs' values) per component with inputs
         for n in self.slaves:
             self.slaves[n].check_exchangeable(self.free_inputs[n], f"{where}: recorded inputs")
-            for v in self.free_inputs[n]:
-                columns.append(f"{n}.{v}")
-                types.append(self._column_type(n, v))
-                self._free_values.append(self._initial(n, v))
+            names = inputs[n] + self.free_inputs[n]
+            columns += [f"{n}.{v}" for v in names]
+            types += [self._column_type(n, v) for v in names]
+            if names:
+                self._rec_plan.append((n, [self._initial(n, v) for v in self.free_inputs[n]]))
         self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
-        # per block, one C-level itemgetter (a tuple even for one index): the cheapest copy per step
-        self._rec_take = [(n, itemgetter(*index) if len(index) > 1 else (lambda u, i=index[0]: (u[i],)))
-                          for n, index in self._rec_plan]
         # an [output] selection of the system file keeps only its columns, in its order
         self._select = None
         selection = getattr(self.system, "output", None)
@@ -436,10 +430,10 @@ class Master:
         row = [t]
         for n in self.slaves:
             row += current[n]
-        for n, take in self._rec_take:
-            row += take(given[n])      # every component is given its inputs at every point
-        if self._free_values:
-            row += self._free_values
+        for n, free in self._rec_plan:
+            row += given[n]            # every component is given its inputs at every point
+            if free:
+                row += free
         if self._select is not None:
             return [row[i] for i in self._select]
         return row
