@@ -17,6 +17,7 @@ direction the medium flows *to* -- a head wind pushes astern, a beam wind pushes
 
 from dataclasses import dataclass
 import csv
+import dataclasses
 import functools
 import math
 from pathlib import Path
@@ -26,6 +27,8 @@ import numpy as np
 from .gnc import ssa
 
 DATA = Path(__file__).parent / "data" / "isherwood1972.csv"
+BEAUFORT_DATA = Path(__file__).parent / "data" / "dnv_st0111_beaufort.csv"
+G = 9.81   # gravity [m/s^2], for the dimensional form of eq. 36 and the deep-water wave length
 
 
 def _load_isherwood(path=DATA):
@@ -88,6 +91,11 @@ class EnvironmentParams:
         Current coefficient amplitudes of eq. 40: C_X = -cx cos(gamma_c), C_Y = -cy sin(gamma_c),
         C_N = -cn sin(2 gamma_c) (paper gives none; typical magnitudes of OCIMF-type data for a
         loaded tanker hull) [1].
+    wave_drift_g : float
+        Form of eq. 36 (docs/notes.md, "Eq. 36 is not dimensionally a force"): 0 (default) = as
+        printed, X, Y = 1/2 rho L a^2 C [kg] and N = 1/2 rho L a^2 C_N [kg]; 1 = the dimensional
+        mean-drift form X, Y = 1/2 rho g L a^2 C [N], N = 1/2 rho g L^2 a^2 C_N [N m] (g = 9.81:
+        X, Y ~9.8 times and N ~1800 times the printed values) [1].
     """
 
     B: float = 39.2
@@ -111,6 +119,7 @@ class EnvironmentParams:
     current_cx: float = 0.6
     current_cy: float = 0.8
     current_cn: float = 0.05
+    wave_drift_g: float = 0.0
 
 
 def relative_angle(direction_from_deg, psi):
@@ -190,7 +199,13 @@ def wave_load(eta, p):
     chi = relative_angle(p.wave_direction_deg, eta[2]) + math.pi
     cx, cy, cn = wave_drift_coefficients(p.wave_length, p.L)
     q = 0.5 * p.rho_water * p.L * p.wave_amplitude**2
-    return np.array([q * cx * math.cos(chi), q * cy * math.sin(chi), q * cn * math.sin(chi)])
+    # As printed, q has units kg (no g) and N the same as X, Y (no second length): wave_drift_g = 1
+    # takes the dimensional form 1/2 rho g L a^2 C (N) and 1/2 rho g L^2 a^2 C_N (N m) (docs/notes.md)
+    qn = q
+    if p.wave_drift_g:
+        q = q * G
+        qn = q * p.L
+    return np.array([q * cx * math.cos(chi), q * cy * math.sin(chi), qn * cn * math.sin(chi)])
 
 
 def current_load(eta, p):
@@ -222,6 +237,106 @@ def sf_load(t):
 DISTURBANCES = ("svd", "sf", "none")
 
 
+# ---- sea states (DNV-ST-0111 Level 1 environments) -------------------------------------------------
+@dataclass(frozen=True)
+class SeaState:
+    """One environment of DNV-ST-0111 Level 1: wind, waves and current, collinear.
+
+    Parameters
+    ----------
+    wind_speed : float
+        Mean wind speed [m/s].
+    hs : float
+        Significant wave height [m].
+    tp : float
+        Peak period [s].
+    current_speed : float
+        Current speed [m/s].
+    """
+
+    wind_speed: float
+    hs: float
+    tp: float
+    current_speed: float
+
+
+def _load_beaufort(path=BEAUFORT_DATA):
+    with open(path, newline="") as f:
+        lines = [line for line in f if not line.startswith("#")]
+    rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(lines)]
+    return {int(r["beaufort"]): SeaState(r["wind_speed_m_s"], r["hs_m"], r["tp_s"], r["current_m_s"])
+            for r in rows}
+
+
+#: DNV-ST-0111 Table 2-1: Beaufort number (1-11) -> :class:`SeaState` (dpcosim/data/dnv_st0111_beaufort.csv)
+BEAUFORT = _load_beaufort()
+BEAUFORT_NUMBERS = tuple(sorted(BEAUFORT))
+
+
+def beaufort_sea_state(number):
+    """The DNV-ST-0111 environment of Beaufort ``number`` (an integer 1-11), a :class:`SeaState`."""
+    n = int(round(number))
+    if n != number or n not in BEAUFORT:
+        raise ValueError(f"Beaufort number must be an integer in {BEAUFORT_NUMBERS[0]}-{BEAUFORT_NUMBERS[-1]} "
+                         f"(DNV-ST-0111 Table 2-1), got {number!r}")
+    return BEAUFORT[n]
+
+
+def sea_state_at_wind(wind_speed):
+    """The sea state "scaled along the table" at mean wind speed ``wind_speed`` [m/s]: Hs, Tp and
+    current interpolated linearly in wind speed between the Beaufort rows of DNV-ST-0111 Table 2-1
+    (exactly a row at a row's wind speed). Below BF 1 (1.5 m/s) Hs and current fall linearly to 0
+    at calm and Tp stays BF 1's; above BF 11 (32.6 m/s) is outside the table: ValueError."""
+    rows = [BEAUFORT[n] for n in BEAUFORT_NUMBERS]
+    v = np.array([r.wind_speed for r in rows])
+    if not (math.isfinite(wind_speed) and 0.0 <= wind_speed <= v[-1]):
+        raise ValueError(f"wind speed must be in [0, {v[-1]:g}] m/s (DNV-ST-0111 Table 2-1, BF 0-11), "
+                         f"got {wind_speed!r}")
+    if wind_speed < v[0]:
+        s = wind_speed / v[0]
+        return SeaState(float(wind_speed), s * rows[0].hs, rows[0].tp, s * rows[0].current_speed)
+    return SeaState(float(wind_speed),
+                    float(np.interp(wind_speed, v, [r.hs for r in rows])),
+                    float(np.interp(wind_speed, v, [r.tp for r in rows])),
+                    float(np.interp(wind_speed, v, [r.current_speed for r in rows])))
+
+
+WAVE_AMPLITUDE_RULES = ("energy", "height")
+
+
+def regular_wave(hs, tp, rule="energy"):
+    """The regular wave (amplitude a [m], length lambda [m]) that stands for a sea state (Hs, Tp) in
+    the regular-wave drift model of eq. 36-37.
+
+    ``rule = "energy"`` (default): the regular wave of the sea state's energy, rho g a^2 / 2 =
+    rho g Hs^2 / 16, i.e. a = Hs / (2 sqrt 2) = 0.354 Hs. It also gives the mean drift of a
+    narrow-band irregular sea: the mean drift force of a spectrum S(w) is 2 int S(w) D(w) dw with
+    D(w) the drift force per unit squared amplitude of regular waves (Faltinsen 1990, ch. 5; Fossen
+    2011, sec. 8.2), and 2 int S dw = 2 m0 = Hs^2 / 8 = a^2 for this a. ``rule = "height"``: a = Hs / 2
+    (the regular wave of height Hs; twice the drift, an upper bound). Wave length: linear deep-water
+    dispersion at the peak period, lambda = g Tp^2 / (2 pi) (Tp = 10 s -> 156 m).
+    """
+    if not (hs >= 0.0 and tp >= 0.0):
+        raise ValueError(f"Hs and Tp must be >= 0, got hs={hs!r}, tp={tp!r}")
+    if rule == "energy":
+        a = hs / (2.0 * math.sqrt(2.0))
+    elif rule == "height":
+        a = hs / 2.0
+    else:
+        raise ValueError(f"wave amplitude rule must be one of {WAVE_AMPLITUDE_RULES}, got {rule!r}")
+    return a, G * tp * tp / (2.0 * math.pi)
+
+
+def with_sea_state(p, state, direction_deg, rule="energy"):
+    """``p`` (an :class:`EnvironmentParams`) with wind, waves and current of ``state`` (a
+    :class:`SeaState`) all coming from ``direction_deg`` (earth-fixed, collinear as in DNV-ST-0111
+    Level 1); the waves by :func:`regular_wave` (``rule``). Ship data and the eq. 36 form are kept."""
+    a, lam = regular_wave(state.hs, state.tp, rule)
+    return dataclasses.replace(p, wind_speed=state.wind_speed, wind_direction_deg=direction_deg,
+                               wave_amplitude=a, wave_length=lam, wave_direction_deg=direction_deg,
+                               current_speed=state.current_speed, current_direction_deg=direction_deg)
+
+
 def load(disturbance, t, eta, nu, p):
     """Body-frame environmental load ``R(psi)^T b`` of the named ``disturbance`` at time ``t``."""
     if disturbance == "svd":
@@ -231,3 +346,36 @@ def load(disturbance, t, eta, nu, p):
     if disturbance == "none":
         return np.zeros(3)
     raise ValueError(f"disturbance must be one of {DISTURBANCES}, got {disturbance!r}")
+
+
+def resolve_sea_state(p, beaufort=0, hs=0.0, tp=0.0, rule="energy", direction_deg=None):
+    """The environment FMU's sea-state inputs applied to ``p`` (an :class:`EnvironmentParams`).
+
+    ``beaufort`` (1-11; 0 = off) sets wind speed, Hs, Tp and current speed from DNV-ST-0111 Table 2-1
+    (:func:`beaufort_sea_state`; ``hs``, ``tp`` must then be 0); else ``hs`` > 0 replaces the wave
+    amplitude and length by the regular wave of (``hs``, ``tp``) (:func:`regular_wave`, ``rule``).
+    ``direction_deg`` (not None): wind, waves and current all come from it (collinear). With the
+    defaults ``p`` is returned unchanged.
+    """
+    if rule not in WAVE_AMPLITUDE_RULES:
+        raise ValueError(f"wave_amplitude_rule must be one of {WAVE_AMPLITUDE_RULES}, got {rule!r}")
+    if beaufort:
+        if hs or tp:
+            raise ValueError(f"give either beaufort ({beaufort!r}) or hs/tp ({hs!r}, {tp!r}), not both")
+        state = beaufort_sea_state(beaufort)
+        a, lam = regular_wave(state.hs, state.tp, rule)
+        p = dataclasses.replace(p, wind_speed=state.wind_speed, wave_amplitude=a, wave_length=lam,
+                                current_speed=state.current_speed)
+    elif hs:
+        if not (hs > 0.0 and tp > 0.0):
+            raise ValueError(f"hs > 0 needs tp > 0 [s], got hs={hs!r}, tp={tp!r}")
+        a, lam = regular_wave(hs, tp, rule)
+        p = dataclasses.replace(p, wave_amplitude=a, wave_length=lam)
+    elif tp:
+        raise ValueError(f"tp = {tp!r} given without hs")
+    if direction_deg is not None:
+        if not math.isfinite(direction_deg):
+            raise ValueError(f"direction_deg must be finite, got {direction_deg!r}")
+        p = dataclasses.replace(p, wind_direction_deg=direction_deg, wave_direction_deg=direction_deg,
+                                current_direction_deg=direction_deg)
+    return p

@@ -2,6 +2,12 @@
 
 Takes the vessel state (loads depend on heading and relative wind), outputs the body-frame load
 R(psi)^T b at the communication point. ``disturbance`` selects ``svd`` | ``sf`` | ``none``.
+
+Sea state (DNV-ST-0111 Level 1, issue 13): ``beaufort`` = 1-11 takes wind speed, Hs, Tp and current
+speed from the standard's table (dpcosim/data/dnv_st0111_beaufort.csv); ``hs`` > 0 (or a Beaufort
+number) replaces ``wave_amplitude`` / ``wave_length`` by the regular wave of (Hs, Tp)
+(``wave_amplitude_rule``, dpcosim.environment.regular_wave); ``collinear`` = 1 makes wind, waves and
+current come from ``direction_deg``. All off by default: the paper's defaults stay the defaults.
 """
 
 import dataclasses
@@ -35,6 +41,8 @@ PARAMETERS = {
     "current_cx": ("1", "Current surge coefficient amplitude (eq. 40)"),
     "current_cy": ("1", "Current sway coefficient amplitude (eq. 40)"),
     "current_cn": ("1", "Current yaw coefficient amplitude (eq. 40)"),
+    "wave_drift_g": ("1", "Form of eq. 36: 0 = as printed (1/2 rho L a^2 C, no g); "
+                     "1 = dimensional (1/2 rho g L a^2 C [N], N with L^2 [N m]; docs/notes.md)"),
 }
 
 
@@ -52,13 +60,27 @@ class DPEnvironment(DPSlave):
         for field in dataclasses.fields(environment.EnvironmentParams):
             unit, text = PARAMETERS[field.name]
             self.parameter(field.name, getattr(defaults, field.name), unit, text)
+        # sea-state inputs (DNV-ST-0111 Level 1); the defaults leave the parameters above as they are
+        self.integer_parameter("beaufort", 0, "Beaufort number 1-11: wind, Hs, Tp, current from "
+                               "DNV-ST-0111 Table 2-1 (0 = off)")
+        self.parameter("hs", 0.0, "m", "Significant wave height; > 0: the waves are the regular wave "
+                       "of (hs, tp) (0 = off: wave_amplitude, wave_length)")
+        self.parameter("tp", 0.0, "s", "Peak period (with hs)")
+        self.string_parameter("wave_amplitude_rule", "energy", "Regular wave of (Hs, Tp): energy "
+                              "(a = Hs / (2 sqrt 2)) | height (a = Hs / 2); lambda = g Tp^2 / (2 pi)")
+        self.integer_parameter("collinear", 0, "1: wind, waves and current all come from direction_deg")
+        self.parameter("direction_deg", 0.0, "deg", "Common direction the environment comes from, "
+                       "earth-fixed (with collinear = 1)")
 
     def initialize(self):
         if self.disturbance not in environment.DISTURBANCES:
             raise ValueError(f"disturbance must be one of {environment.DISTURBANCES}, "
                              f"got {self.disturbance!r}")
-        self._params = environment.EnvironmentParams(
+        params = environment.EnvironmentParams(
             **{f.name: getattr(self, f.name) for f in dataclasses.fields(environment.EnvironmentParams)})
+        self._params = environment.resolve_sea_state(
+            params, beaufort=self.beaufort, hs=self.hs, tp=self.tp, rule=self.wave_amplitude_rule,
+            direction_deg=self.direction_deg if self.collinear else None)
 
     def compute_outputs(self):
         eta = np.array([self.x, self.y, self.psi])
