@@ -1,0 +1,104 @@
+"""DP capability analysis (DNV-ST-0111 Level 3 style on Dask, Level 1 style quasi-static reference).
+
+::
+
+    python orchestration/capability.py --system pid_svd_thrusters --system bcfaa_svd_thrusters \\
+        [--heading-step 10] [--stop-time 300] [--transient 100] [--position 5] [--heading 3] \\
+        [--bisect 2] [--workers N | --scheduler tcp://HOST:8786] --out DIR [--resume | --overwrite]
+
+Per heading of the collinear environment off the bow: the highest Beaufort number of DNV-ST-0111
+Table 2-1 (and, by bisection, the limiting wind speed with the sea state scaled along the table) at
+which each system keeps station in the time domain, and the quasi-static limits. Code and method:
+orchestration/analysis/capability.py; docs/capability.md. Exit status: 0 every search complete,
+2 some runs failed or searches are incomplete, 1 bad input.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):   # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from orchestration.build import DEFAULT_OUT  # noqa: E402
+from orchestration.errors import CosimError, SystemFileError  # noqa: E402
+
+
+def main(argv=None):
+    from orchestration.analysis import capability as cap
+
+    p = argparse.ArgumentParser(description="DP capability per heading: time domain on Dask against the "
+                                "quasi-static balance (docs/capability.md).")
+    p.add_argument("--system", action="append", help="catalogue system with thrusters (repeatable)")
+    p.add_argument("--heading-step", type=float, default=10.0, help="heading grid step [deg] (<= 10)")
+    p.add_argument("--stop-time", type=float, default=300.0, help="length of each run [s] (default 300)")
+    p.add_argument("--step-size", type=float, help="override the communication step [s]")
+    p.add_argument("--transient", type=float, default=cap.Criterion.transient_s,
+                   help="initial transient not judged [s] (default 100)")
+    p.add_argument("--position", type=float, default=cap.Criterion.position_m,
+                   help="allowed distance from the set-point after the transient [m] (default 5)")
+    p.add_argument("--heading", type=float, default=cap.Criterion.heading_deg,
+                   help="allowed heading error after the transient [deg] (default 3)")
+    p.add_argument("--bisect", type=int, default=2, help="bisection steps on the wind speed (default 2)")
+    p.add_argument("--wave-amplitude-rule", choices=("energy", "height"), default="energy",
+                   help="regular wave of (Hs, Tp): energy a = Hs/(2 sqrt 2) (default) | height a = Hs/2")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at this scheduler address")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--resume", action="store_true", help="complete the analysis in DIR, rerunning nothing done")
+    p.add_argument("--overwrite", action="store_true", help="start again even if DIR/runs.csv exists")
+    p.add_argument("--fmu-dir", default=str(DEFAULT_OUT), help="where the client builds the FMUs")
+    p.add_argument("--max-runs", type=int, help="stop submitting after N new runs (an interrupted analysis)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    args = p.parse_args(argv)
+    try:
+        if args.resume and not args.system:
+            spec_path = Path(args.out) / cap.SPEC
+            if not spec_path.exists():
+                raise SystemFileError(f"--resume without --system needs {spec_path}")
+            spec = json.loads(spec_path.read_text())
+            args.system = spec["systems"]
+            c = spec["criterion"]
+            args.transient, args.position, args.heading = c["transient_s"], c["position_m"], c["heading_deg"]
+            args.stop_time, args.step_size = spec["experiment"]["stop_time"], spec["experiment"]["step_size"]
+            args.bisect = spec["bisect"]
+            headings = spec["headings"]
+            args.wave_amplitude_rule = spec["set"]["environment.wave_amplitude_rule"]
+        else:
+            headings = None
+        if not args.system:
+            p.error("--system is required (repeatable)")
+        if args.bisect < 0:
+            p.error("--bisect must be >= 0")
+        criterion = cap.Criterion(position_m=args.position, heading_deg=args.heading, transient_s=args.transient)
+        if headings is None:
+            headings = cap.heading_grid(args.heading_step)
+        a = cap.run_analysis(args.system, args.out, headings=headings, criterion=criterion,
+                             stop_time=args.stop_time, step_size=args.step_size, bisect=args.bisect,
+                             workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                             overwrite=args.overwrite, fmu_dir=args.fmu_dir, rule=args.wave_amplitude_rule,
+                             max_runs=args.max_runs)
+    except (CosimError, ValueError) as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished runs are kept in {Path(args.out) / cap.RUNS_CSV}; "
+              f"--resume --out {args.out} completes the analysis", file=sys.stderr)
+        return 130
+    print(a.table)
+    incomplete = [r for r in a.rows for n in a.systems if r[f"{n}.status"] != "done"]
+    print(f"{len(a.headings)} headings x {len(a.systems)} systems; {len(a.runs)} runs in {a.out_dir / cap.RUNS_CSV} "
+          f"({a.executed} run now); wall time {a.wall_time_s:.1f} s (+ {a.setup_time_s:.1f} s cluster start, FMU "
+          f"broadcast and quasi-static curves); {len(incomplete)} searches incomplete")
+    print(f"results: {a.out_dir / cap.HEADINGS_CSV}, figure {a.figure}")
+    return 2 if incomplete else 0
+
+
+if __name__ == "__main__":
+    # the module's own copy, so that Dask pickles the task functions by reference
+    from orchestration.capability import main as _main
+    sys.exit(_main())
