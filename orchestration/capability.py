@@ -53,6 +53,12 @@ def main(argv=None):
     p.add_argument("--max-runs", type=int, help="stop submitting after N new runs (an interrupted analysis)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     args = p.parse_args(argv)
+    import signal
+
+    def _terminate(signum, frame):        # SIGTERM (kill) ends the analysis like Ctrl-C: runs.csv kept
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         if args.resume and not args.system:
             spec_path = Path(args.out) / cap.SPEC

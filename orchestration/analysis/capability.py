@@ -12,13 +12,13 @@ ship keeps station:
   t = 0, for ``stop_time`` (default 300 s); it **holds** when after ``transient_s`` (default 100 s)
   the horizontal distance from the set-point stays within ``position_m`` (5 m) and the heading
   error within ``heading_deg`` (3 deg) (:class:`Criterion`). Per heading the search is: the
-  Beaufort number by a bracketing search over BF 1-11 (first guess: the quasi-static limit without
-  factors; a failure there is followed by BF 1, so a system that holds nowhere costs two runs), then
+  Beaufort number by a bracketing search: first calm water (one run per system, shared by every
+  heading: a system that does not hold in calm water holds nowhere, and costs one run), then the
+  quasi-static limit without factors as the first guess, then bisection over BF 0-11, then
   ``bisect`` bisection steps on the wind speed between the highest Beaufort number that held and the
   next, with Hs, Tp and current interpolated along the table (:func:`dpcosim.environment.sea_state_at_wind`).
-  When BF 1 fails, one calm-water run (shared by every heading) says whether the system holds at
-  all, and the bisection runs between calm and BF 1. The search assumes that holding is monotone in
-  the wind speed along the table.
+  When BF 1 fails the bisection runs between calm and BF 1. The search assumes that holding is
+  monotone in the wind speed along the table.
 * **Quasi-static** (Level 1 style, no simulation): the mean environmental load at the set-point
   (dpcosim.environment.svd_load at pose 0, at rest) against the allocation's capability
   (dpcosim.thrusters.Allocator: the thrust polygons of the layout): the environment holds when
@@ -206,7 +206,7 @@ class Search:
     """The time-domain search at one heading for one system (module docstring).
 
     ``next_wind()`` is the wind speed to run next (None when done); ``record(wind, holds)`` takes its
-    outcome. Levels are Beaufort numbers; level 0 (calm) is run only when BF 1 fails.
+    outcome. Levels are Beaufort numbers, level 0 = calm water (tried first).
     """
 
     guess: int                      # first Beaufort number to try (1-11)
@@ -224,12 +224,14 @@ class Search:
         self.guess = min(max(int(self.guess), 1), 11)
 
     def _level_next(self):
-        if not self.tried:
+        if 0.0 not in self.tried:
+            return 0                      # calm water first: one run shared by every heading
+        if self.lo == -1:
+            return None                   # not even calm water holds: nowhere
+        if len(self.tried) == 1:
             return self.guess
         if self.hi - self.lo <= 1:
             return None
-        if self.lo == -1:                 # nothing held yet (the guess failed)
-            return 1 if self.hi > 1 else 0    # BF 1, then calm water: a system that holds nowhere is cheap
         if self.hi == 12:                 # held at the guess (the bare static limit): one up
             return self.lo + 1
         return (self.lo + self.hi) // 2
