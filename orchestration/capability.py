@@ -40,7 +40,8 @@ def main(argv=None):
                    help="allowed distance from the set-point after the transient [m] (default 5)")
     p.add_argument("--heading", type=float, default=cap.Criterion.heading_deg,
                    help="allowed heading error after the transient [deg] (default 3)")
-    p.add_argument("--bisect", type=int, default=2, help="bisection steps on the wind speed (default 2)")
+    p.add_argument("--bisect", type=int, help="bisection steps on the wind speed (default 2; with --resume: "
+                   "the recorded one; another value reuses every run and refines or stops the searches)")
     p.add_argument("--wave-amplitude-rule", choices=("energy", "height"), default="energy",
                    help="regular wave of (Hs, Tp): energy a = Hs/(2 sqrt 2) (default) | height a = Hs/2")
     g = p.add_mutually_exclusive_group()
@@ -69,13 +70,16 @@ def main(argv=None):
             c = spec["criterion"]
             args.transient, args.position, args.heading = c["transient_s"], c["position_m"], c["heading_deg"]
             args.stop_time, args.step_size = spec["experiment"]["stop_time"], spec["experiment"]["step_size"]
-            args.bisect = spec["bisect"]
+            if args.bisect is None:
+                args.bisect = spec.get("bisect", 2)
             headings = spec["headings"]
             args.wave_amplitude_rule = spec["set"]["environment.wave_amplitude_rule"]
         else:
             headings = None
         if not args.system:
             p.error("--system is required (repeatable)")
+        if args.bisect is None:
+            args.bisect = 2
         if args.bisect < 0:
             p.error("--bisect must be >= 0")
         criterion = cap.Criterion(position_m=args.position, heading_deg=args.heading, transient_s=args.transient)

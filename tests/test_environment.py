@@ -274,3 +274,123 @@ def test_relative_angle_convention():
     assert env.relative_angle(90.0, math.pi / 2) == pytest.approx(0.0, abs=1e-15)
     assert env.relative_angle(0.0, math.pi / 2) == pytest.approx(-math.pi / 2)
     assert env.relative_angle(180.0, 0.0) == pytest.approx(math.pi)
+
+
+# ---- sea states (issue 13): DNV-ST-0111 Table 2-1, the regular wave of (Hs, Tp), eq. 36's form ----------
+# The standard's table typed in by hand (BF: wind [m/s], Hs [m], Tp [s], current [m/s]).
+DNV_TABLE = {1: (1.5, 0.1, 3.5, 0.25), 2: (3.4, 0.4, 4.5, 0.50), 3: (5.4, 0.8, 5.5, 0.75),
+             4: (7.9, 1.3, 6.5, 0.75), 5: (10.7, 2.1, 7.5, 0.75), 6: (13.8, 3.1, 8.5, 0.75),
+             7: (17.1, 4.2, 9.0, 0.75), 8: (20.7, 5.7, 10.0, 0.75), 9: (24.4, 7.4, 10.5, 0.75),
+             10: (28.4, 9.5, 11.5, 0.75), 11: (32.6, 12.1, 12.0, 0.75)}
+
+
+def test_beaufort_table_carries_the_published_figures():
+    from pathlib import Path
+    import csv
+
+    for n, row in DNV_TABLE.items():
+        s = env.beaufort_sea_state(n)
+        assert (s.wind_speed, s.hs, s.tp, s.current_speed) == row
+    here = Path(__file__).resolve()
+    for shared in (here.parents[2] / "shared", here.parents[3] / "shared" if len(here.parents) > 3 else None):
+        path = shared / "data" / "dnv_st0111_beaufort.csv" if shared else None
+        if path and path.exists():
+            with open(path, newline="") as f:
+                rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+            assert {int(r["beaufort"]): tuple(float(r[k]) for k in ("wind_speed_m_s", "hs_m", "tp_s", "current_m_s"))
+                    for r in rows} == DNV_TABLE
+            return
+    pytest.skip("shared dnv_st0111_beaufort.csv not available")
+
+
+@pytest.mark.parametrize("bad", [0, 12, 5.5, -1])
+def test_beaufort_number_outside_the_table_is_refused(bad):
+    with pytest.raises(ValueError, match="Beaufort number"):
+        env.beaufort_sea_state(bad)
+
+
+def test_sea_state_along_the_table():
+    for n, (v, hs, tp, vc) in DNV_TABLE.items():
+        s = env.sea_state_at_wind(v)
+        assert (s.hs, s.tp, s.current_speed) == pytest.approx((hs, tp, vc), abs=1e-12)
+    # halfway between BF 7 (17.1 m/s) and BF 8 (20.7 m/s): the mean of the two rows
+    s = env.sea_state_at_wind(18.9)
+    assert (s.hs, s.tp, s.current_speed) == pytest.approx((4.95, 9.5, 0.75), abs=1e-12)
+    # below BF 1: Hs and current fall linearly to calm, Tp stays BF 1's
+    s = env.sea_state_at_wind(0.75)
+    assert (s.hs, s.tp, s.current_speed) == pytest.approx((0.05, 3.5, 0.125), abs=1e-12)
+    assert env.sea_state_at_wind(0.0) == env.SeaState(0.0, 0.0, 3.5, 0.0)
+    for bad in (-0.1, 32.7, math.nan):
+        with pytest.raises(ValueError, match="wind speed"):
+            env.sea_state_at_wind(bad)
+
+
+def test_regular_wave_of_equal_energy_and_deep_water_length():
+    a, lam = env.regular_wave(4.0, 10.0)
+    # energy per unit area: rho g a^2 / 2 (regular) = rho g Hs^2 / 16 (irregular, Hs = 4 sqrt(m0))
+    assert a * a / 2 == pytest.approx(4.0**2 / 16, rel=1e-14)
+    assert lam == pytest.approx(9.81 * 100 / (2 * math.pi), rel=1e-14) and lam == pytest.approx(156.131, abs=1e-3)
+    a_h, lam_h = env.regular_wave(4.0, 10.0, rule="height")
+    assert (a_h, lam_h) == (2.0, lam)
+    with pytest.raises(ValueError, match="rule"):
+        env.regular_wave(4.0, 10.0, rule="crest")
+
+
+def test_eq36_dimensional_form_is_g_times_the_print_and_N_carries_L():
+    eta = np.array([0.0, 0.0, 0.3])
+    printed = env.wave_load(eta, EnvironmentParams(wave_direction_deg=70.0))
+    dim = env.wave_load(eta, EnvironmentParams(wave_direction_deg=70.0, wave_drift_g=1.0))
+    np.testing.assert_allclose(dim[:2], 9.81 * printed[:2], rtol=1e-14)
+    np.testing.assert_allclose(dim[2], 9.81 * 185.0 * printed[2], rtol=1e-14)
+    # by hand, beam sea from starboard (chi = -90 deg: waves travel to port), a = 1 m, lambda = 100 m:
+    # Y = -1/2 rho g L a^2 C_Y(100/185); C_Y from eq. 37
+    k = 100 / 185
+    cy = 0.46 + 6.83 * k - 15.65 * k**2 + 8.44 * k**3
+    y = env.wave_load(np.zeros(3), EnvironmentParams(wave_direction_deg=90.0, wave_drift_g=1.0))[1]
+    assert y == pytest.approx(-0.5 * 1024 * 9.81 * 185 * 1.0 * cy, rel=1e-12)
+
+
+def test_defaults_keep_the_printed_eq36():
+    assert EnvironmentParams().wave_drift_g == 0.0
+    p = EnvironmentParams()
+    assert env.resolve_sea_state(p) is p
+
+
+def test_resolve_sea_state():
+    p = EnvironmentParams()
+    q = env.resolve_sea_state(p, beaufort=8, direction_deg=135.0)
+    a, lam = 5.7 / (2 * math.sqrt(2)), 9.81 * 10.0**2 / (2 * math.pi)
+    assert (q.wind_speed, q.current_speed) == (20.7, 0.75)
+    assert (q.wave_amplitude, q.wave_length) == pytest.approx((a, lam), rel=1e-14)
+    assert q.wind_direction_deg == q.wave_direction_deg == q.current_direction_deg == 135.0
+    assert (q.A_L, q.L, q.wave_drift_g) == (p.A_L, p.L, p.wave_drift_g)
+    r = env.resolve_sea_state(p, hs=3.0, tp=8.0, rule="height")
+    assert (r.wave_amplitude, r.wave_length) == pytest.approx((1.5, 9.81 * 64 / (2 * math.pi)), rel=1e-14)
+    assert (r.wind_speed, r.wind_direction_deg, r.current_direction_deg) == (p.wind_speed, 30.0, 60.0)
+    for kwargs, msg in (({"beaufort": 3, "hs": 1.0, "tp": 5.0}, "not both"), ({"hs": 1.0}, "tp > 0"),
+                        ({"tp": 5.0}, "without hs"), ({"rule": "x"}, "rule"), ({"direction_deg": math.inf}, "finite")):
+        with pytest.raises(ValueError, match=msg):
+            env.resolve_sea_state(p, **kwargs)
+
+
+def test_environment_fmu_sea_state_inputs_equal_pure_model(slave):
+    """Through FMI: a Beaufort number, a collinear direction and the dimensional eq. 36 give the loads
+    of dpcosim at every communication point; (hs, tp) likewise."""
+    states = [np.array([1.0, -2.0, psi, 0.1, -0.05, 0.001]) for psi in np.radians([0.0, 40.0, -100.0, 170.0])]
+    cases = [({"beaufort": 6, "collinear": 1, "direction_deg": 120.0, "wave_drift_g": 1.0},
+              env.resolve_sea_state(EnvironmentParams(wave_drift_g=1.0), beaufort=6, direction_deg=120.0)),
+             ({"hs": 2.5, "tp": 8.0, "wave_amplitude_rule": "height"},
+              env.resolve_sea_state(EnvironmentParams(), hs=2.5, tp=8.0, rule="height"))]
+    names = ("x", "y", "psi", "u", "v", "r")
+    for start, p in cases:
+        s = slave("environment", dict(start, disturbance="svd"))
+        for k, x in enumerate(states):
+            s.set(**dict(zip(names, x)))
+            np.testing.assert_allclose(s.get("tau_env_x", "tau_env_y", "tau_env_n"),
+                                       env.svd_load(x[:3], x[3:], p), rtol=1e-12, atol=1e-9)
+            s.step(0.1 * k, 0.1)
+
+
+def test_environment_fmu_refuses_beaufort_and_hs_together(slave):
+    with pytest.raises(Exception):
+        slave("environment", {"beaufort": 4, "hs": 1.0, "tp": 5.0})

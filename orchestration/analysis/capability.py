@@ -14,7 +14,8 @@ ship keeps station:
   error within ``heading_deg`` (3 deg) (:class:`Criterion`). Per heading the search is: the
   Beaufort number by a bracketing search: first calm water (one run per system, shared by every
   heading: a system that does not hold in calm water holds nowhere, and costs one run), then the
-  quasi-static limit without factors as the first guess, then bisection over BF 0-11, then
+  quasi-static limit without factors as the first guess, one Beaufort number up (if it held) or
+  down (if it failed), then bisection over BF 0-11 until two neighbours are bracketed, then
   ``bisect`` bisection steps on the wind speed between the highest Beaufort number that held and the
   next, with Hs, Tp and current interpolated along the table (:func:`dpcosim.environment.sea_state_at_wind`).
   When BF 1 fails the bisection runs between calm and BF 1. The search assumes that holding is
@@ -30,8 +31,10 @@ ship keeps station:
 
 Resumable: every run has a deterministic id (hash over system, experiment, fixed start values,
 criterion and the run's parameters); ``runs.csv`` gets a row as each run completes, and ``--resume``
-replays each heading's search, taking every decided run (status ok, or diverged) from runs.csv and
-running only the rest.
+replays each heading's search, taking every decided run from runs.csv and running only the rest.
+A run is decided when it completed or diverged, or when it failed (an FMU error) after the criterion
+was already violated in the judged window; any other failure is recorded (status, error) and ends
+that heading's search, and --resume runs it again.
 
 Outputs in ``--out``: ``runs.csv`` (every run), ``capability.csv`` (one row per heading),
 ``capability.png`` (polar plot), ``capability.txt`` (the short table), ``capability.json`` (the
@@ -63,7 +66,7 @@ AT_SET_POINT = {"vessel.x0": 0.0, "vessel.y0": 0.0, "vessel.psi0": 0.0,
                 "vessel.u0": 0.0, "vessel.v0": 0.0, "vessel.r0": 0.0}
 DECIDED = ("ok", "DivergenceError")     # run outcomes the search uses (and --resume keeps)
 RUN_COLUMNS = ["run_id", "system", "heading_deg", "stage", "wind_speed", "hs", "tp", "current_speed",
-               "status", "holds", "max_pos_after_m", "max_heading_after_deg", "t_end", "error",
+               "status", "decided", "holds", "max_pos_after_m", "max_heading_after_deg", "t_end", "error",
                "wall_time_s", "worker", "finished_at"]
 
 
@@ -234,6 +237,8 @@ class Search:
             return None
         if self.hi == 12:                 # held at the guess (the bare static limit): one up
             return self.lo + 1
+        if self.lo == 0 and self.hi == self.guess:
+            return self.guess - 1         # failed at the guess: one down (the limit is often near it)
         return (self.lo + self.hi) // 2
 
     def next_wind(self):
@@ -336,10 +341,23 @@ def capability_run(rid, system, params, out_dir, experiment, fmus, fixed, criter
         ev = criterion.evaluate(result.results, sweep._eta_d(result))
         row.update(ev)
         if error is not None:
-            row["holds"] = False      # a diverged run does not keep station
+            row["holds"] = False      # a diverged or failed run does not keep station
     else:
         row["holds"] = False
+    # the outcome is known when the run completed or diverged, and also when it failed (e.g. an
+    # FMU error) after the criterion was already violated in the judged window: holding is "over
+    # the whole run", so what comes after cannot make it hold
+    row["decided"] = is_decided(row, criterion)
     return row
+
+
+def is_decided(row, criterion):
+    """A runs.csv row whose outcome the search can use (and --resume keeps): the run completed or
+    diverged, or it failed after the criterion was already violated in the judged window."""
+    if row.get("status") in DECIDED:
+        return True
+    return (_float(row.get("max_pos_after_m")) > criterion.position_m
+            or _float(row.get("max_heading_after_deg")) > criterion.heading_deg)
 
 
 # ---- the analysis --------------------------------------------------------------------------------
@@ -427,8 +445,10 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
         raise SystemFileError(f"criterion transient {criterion.transient_s:g} s >= stop time "
                               f"{experiment['stop_time']:g} s: nothing left to judge")
     fixed = {**AT_SET_POINT, **ENV_DEFAULTS, "environment.wave_amplitude_rule": rule}
+    # what the run ids depend on (checked by --resume); the number of bisection steps is not: a
+    # resume with another --bisect reuses every run and refines (or stops) the searches
     spec = {"systems": list(sysdefs), "headings": headings, "criterion": asdict(criterion),
-            "experiment": experiment, "bisect": bisect, "set": fixed}
+            "experiment": experiment, "set": fixed}
 
     spec_path, runs_path = out / SPEC, out / RUNS_CSV
     old_runs = {}
@@ -439,10 +459,11 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
         old = json.loads(spec_path.read_text()) if spec_path.exists() else {}
         if {k: old.get(k) for k in spec} != spec:
             raise SystemFileError(f"--resume: {spec_path} records another analysis than this command line")
-        old_runs = {r["run_id"]: r for r in sweep.read_csv(runs_path) if r.get("status") in DECIDED}
+        old_runs = {r["run_id"]: r for r in sweep.read_csv(runs_path) if is_decided(r, criterion)}
     out.mkdir(parents=True, exist_ok=True)
     record = json.loads(spec_path.read_text()) if (resume and spec_path.exists()) else {}
     record.update(spec)
+    record["bisect"] = bisect
     record.setdefault("history", [])
 
     # quasi-static curves (no simulation) and the first guesses of the searches
@@ -474,7 +495,7 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                 rid = run_id(s, experiment, fixed, criterion, params)
                 used.setdefault(key, []).append(rid)
                 row = runs.get(rid)
-                if row is not None and row.get("status") in DECIDED:
+                if row is not None and is_decided(row, criterion):
                     search.record(wind, str(row.get("holds")) in ("True", "true", "1"))
                     continue
                 if row is not None:               # a run error (not a decided outcome) ends this search
@@ -547,7 +568,7 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                 runs[rid] = row
                 writer.append(row)
                 for key, wind in pending.pop(rid, []):
-                    if row["status"] in DECIDED:
+                    if is_decided(row, criterion):
                         searches[key].record(wind, bool(row.get("holds")))
                         nxt = advance(key)
                     else:
