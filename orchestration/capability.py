@@ -32,6 +32,7 @@ def main(argv=None):
                                 "quasi-static balance (docs/capability.md).")
     p.add_argument("--system", action="append", help="catalogue system with thrusters (repeatable)")
     p.add_argument("--heading-step", type=float, default=10.0, help="heading grid step [deg] (<= 10)")
+    p.add_argument("--headings", help="explicit headings [deg off the bow], comma-separated (instead of the grid)")
     p.add_argument("--stop-time", type=float, default=300.0, help="length of each run [s] (default 300)")
     p.add_argument("--step-size", type=float, help="override the communication step [s]")
     p.add_argument("--transient", type=float, default=cap.Criterion.transient_s,
@@ -52,6 +53,8 @@ def main(argv=None):
     p.add_argument("--overwrite", action="store_true", help="start again even if DIR/runs.csv exists")
     p.add_argument("--fmu-dir", default=str(DEFAULT_OUT), help="where the client builds the FMUs")
     p.add_argument("--max-runs", type=int, help="stop submitting after N new runs (an interrupted analysis)")
+    p.add_argument("--report", metavar="FILE.md", help="also write the generated markdown section here")
+    p.add_argument("--figure-copy", metavar="FILE.png", help="copy the polar plot here (linked from --report)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     args = p.parse_args(argv)
     import signal
@@ -83,6 +86,11 @@ def main(argv=None):
         if args.bisect < 0:
             p.error("--bisect must be >= 0")
         criterion = cap.Criterion(position_m=args.position, heading_deg=args.heading, transient_s=args.transient)
+        if headings is None and args.headings:
+            try:
+                headings = [float(h) for h in args.headings.split(",")]
+            except ValueError:
+                raise SystemFileError(f"--headings {args.headings!r}: expected numbers [deg], comma-separated") from None
         if headings is None:
             headings = cap.heading_grid(args.heading_step)
         a = cap.run_analysis(args.system, args.out, headings=headings, criterion=criterion,
@@ -100,6 +108,17 @@ def main(argv=None):
               f"--resume --out {args.out} completes the analysis", file=sys.stderr)
         return 130
     print(a.table)
+    if args.figure_copy:
+        import shutil
+
+        Path(args.figure_copy).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(a.figure, args.figure_copy)
+    if args.report:
+        import os
+
+        link = os.path.relpath(args.figure_copy, Path(args.report).parent) if args.figure_copy else None
+        cmd = "python orchestration/capability.py " + " ".join(sys.argv[1:] if argv is None else argv)
+        Path(args.report).write_text(cap.markdown_report(a, figure_link=link, command=cmd))
     incomplete = [r for r in a.rows for n in a.systems if r[f"{n}.status"] != "done"]
     print(f"{len(a.headings)} headings x {len(a.systems)} systems; {len(a.runs)} runs in {a.out_dir / cap.RUNS_CSV} "
           f"({a.executed} run now); wall time {a.wall_time_s:.1f} s (+ {a.setup_time_s:.1f} s cluster start, FMU "
