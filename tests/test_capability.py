@@ -163,3 +163,21 @@ def test_resume_after_interruption_reruns_nothing_done(tmp_path):
           f"limit {b.rows[0]['pid_svd_thrusters.wind_limit']} m/s (BF {b.rows[0]['pid_svd_thrusters.beaufort']})")
     with pytest.raises(Exception, match="another analysis"):
         cap.run_analysis(["pid_svd_thrusters"], out, resume=True, **{**kw, "criterion": cap.Criterion(transient_s=5.0)})
+
+
+def test_capability_numbers_bow_sector_wraps_round_north():
+    rows = [{"heading_deg": h, "x": v} for h, v in ((0.0, 30.0), (20.0, 25.0), (40.0, 10.0), (90.0, 12.0),
+                                                   (180.0, 8.0), (330.0, 22.0), (340.0, 26.0))]
+    (bow, h_bow), (allround, h_all) = cap.capability_numbers(rows, "x")
+    assert (bow, h_bow) == (22.0, 330.0)        # 330 deg is 30 deg off the bow (to port); 40 deg is not
+    assert (allround, h_all) == (8.0, 180.0)
+
+
+def test_is_decided():
+    c = cap.Criterion()
+    assert cap.is_decided({"status": "ok"}, c) and cap.is_decided({"status": "DivergenceError"}, c)
+    # an FMU error after the ship was already 10.75 m off in the judged window: it cannot hold
+    assert cap.is_decided({"status": "FMUError", "max_pos_after_m": "10.75", "max_heading_after_deg": "1"}, c)
+    assert cap.is_decided({"status": "FMUError", "max_pos_after_m": "1", "max_heading_after_deg": "3.5"}, c)
+    assert not cap.is_decided({"status": "FMUError", "max_pos_after_m": "4.9", "max_heading_after_deg": "1"}, c)
+    assert not cap.is_decided({"status": "KilledWorker", "max_pos_after_m": "", "max_heading_after_deg": ""}, c)

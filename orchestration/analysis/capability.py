@@ -699,7 +699,13 @@ def polar_figure(rows, names, path, title=""):
     curve("qs_level1_wind", "k--", "quasi-static, DNV Level 1 style (x1.25 load, x0.9 thrust)")
     curve("qs_bare_wind", "k:", "quasi-static, bare balance")
     for i, n in enumerate(names):
-        curve(f"{n}.wind_limit", "-o", f"time domain: {n}", ms=3, color=f"C{i}")
+        bfs = [_float(row[f"{n}.beaufort"]) for row in rows]
+        label = f"time domain: {n}"
+        if bfs and all(b == -1 for b in bfs):
+            label += " (does not hold even in calm water)"
+        elif any(not math.isfinite(b) for b in bfs):
+            label += f" ({sum(not math.isfinite(b) for b in bfs)} headings incomplete: 0 drawn)"
+        curve(f"{n}.wind_limit", "-o", label, ms=3, color=f"C{i}")
     ticks = [environment.BEAUFORT[b].wind_speed for b in environment.BEAUFORT_NUMBERS]
     ax.set_rticks(ticks[::2])
     ax.set_yticklabels([f"BF{b}\n{environment.BEAUFORT[b].wind_speed:g}" for b in environment.BEAUFORT_NUMBERS[::2]],
@@ -734,10 +740,12 @@ def markdown_report(analysis, figure_link=None, command=None):
              f"bisection steps on the wind speed: {spec.get('bisect')}.", ""]
     if command:
         lines += ["```sh", command, "```", ""]
-    lines += [f"Runs: {len(a.runs)} in runs.csv ({', '.join(f'{k}: {v}' for k, v in sorted(runs_by_status.items()))}); "
-              f"wall time {wall:.0f} s over {len(segments)} call(s) of the analysis (first submission to last "
-              f"result, per call: {', '.join(f'{h.get('runs_executed')} runs in {h.get('wall_time_s', 0):.0f} s' for h in segments)}) "
-              f"on a LocalCluster of {', '.join(str(n) for n in n_workers) or '?'} worker process(es).", ""]
+    by_status = ", ".join(f"{k}: {v}" for k, v in sorted(runs_by_status.items()))
+    per_call = ", ".join(f"{h.get('runs_executed')} runs in {h.get('wall_time_s', 0):.0f} s" for h in segments)
+    workers = ", ".join(str(n) for n in n_workers) or "?"
+    lines += [f"Runs: {len(a.runs)} in runs.csv ({by_status}); wall time {wall:.0f} s over {len(segments)} "
+              f"call(s) of the analysis (first submission to last result; per call: {per_call}) on a "
+              f"LocalCluster of {workers} worker process(es).", ""]
     lines += ["```", a.table, "```", ""]
     if figure_link:
         lines += [f"![capability plot]({figure_link})", ""]
