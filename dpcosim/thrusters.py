@@ -24,22 +24,19 @@ surge, 4.57 MN sway, 3.0e8 N m yaw.
 Allocation (:class:`Allocator`). Each azimuth produces a horizontal force F_i = T_i (cos a_i,
 sin a_i) (the extended thrust formulation: 2 variables per thruster, linear in them), so the
 generalized force is tau = B f with the 3 x 12 configuration matrix B of
-:func:`configuration_matrix`. The capability of thruster i is the disc |F_i| <= T_max,i; the
-allocation uses the regular polygon of ``n_sides`` sides inscribed in it (vertices on the disc and
-on the body axes), so a delivered force never exceeds the disc, at the price of at most
-1 - cos(pi / n_sides) (1.9 % for 16 sides) between vertices. The allocation solves
+:func:`configuration_matrix`. The capability of thruster i is the disc |F_i| <= T_max,i (exactly,
+no polygon). In normalised thrusts g_i = F_i / T_max,i the allocation solves
 
-    minimise  |W (B f - tau_c)|^2 + eps |f / T_max|^2   subject to  f_i in polygon_i  (all i),
+    minimise  1/2 |g|^2 + 1/(2 mu) |W (B f - tau_c)|^2   subject to  |g_i| <= 1  (all i),
 
 W = diag(1, 1, 1 / l_N) / T_ref (a moment error of l_N times a force error costs the same; l_N =
-L / 2), eps = 1e-8 on the normalised thrusts: a weighted least-squares fit of the commanded force
-(exact whenever tau_c is feasible, up to eps), and among the best fits the one of least sum of
-squared normalised thrusts (a quadratic proxy of power, which grows as T^1.5). When tau_c is
-infeasible the delivered force is therefore the point of the feasible set nearest to tau_c in the W
-norm (unique: the feasible set is convex), not a per-axis clip. The problem is a strictly convex QP
-with 12 variables and 6 n_sides linear constraints; it is solved exactly by the dual active-set
-method of Goldfarb & Idnani (1983), after a fast path: the least-norm solution of B f = tau_c
-(pseudo-inverse) is taken as it is when it satisfies every polygon (then it is the optimum).
+L / 2; T_ref the mean T_max), mu = 1e-8 (``Layout.eps``): the weighted least-squares force error
+first, then the least sum of squared normalised thrusts (a quadratic proxy of power, which grows
+as T^1.5), lexicographic up to mu. A feasible tau_c is met (error O(mu) ~ 1e-8 T_ref; a command on
+the capability boundary to O(sqrt(mu)) ~ 1e-5 T_ref); an infeasible one gets the point of the
+capability set nearest to it in the W norm (unique: the set is convex), every thruster then at
+full thrust; not a per-axis clip. Solved through its concave dual in 3 variables by Newton's method
+(:class:`Allocator`), after a fast path (the least-norm solution when it is inside every disc).
 
 Dynamics (:class:`Dynamics`). Each thruster follows its allocated set-point (T_ref, a_ref) with a
 first-order thrust lag (time constant ``t_lag``), a thrust rate limit (``thrust_rate`` times
@@ -130,16 +127,12 @@ class Layout:
     moment_arm : float
         l_N [m]: the allocation weighs a yaw-moment error of l_N times a force error like that
         force error.
-    n_sides : int
-        Sides of the polygon inscribed in each thruster's capability disc (a multiple of 4, so that
-        the body axes are vertices).
     eps : float
         Weight of the normalised-thrust (power proxy) term against the force error [1].
     """
 
     thrusters: tuple
     moment_arm: float = 92.5
-    n_sides: int = 16
     eps: float = 1e-8
 
     @property
@@ -183,16 +176,11 @@ def configuration_matrix(layout):
     return B
 
 
-def polygon(n_sides):
-    """Outward unit normals (n_sides, 2) and apothem of the regular polygon inscribed in the unit
-    disc with vertices at angles 2 pi m / n_sides (on the axes when n_sides is a multiple of 4)."""
-    theta = 2.0 * math.pi * (np.arange(n_sides) + 0.5) / n_sides
-    return np.column_stack((np.cos(theta), np.sin(theta))), math.cos(math.pi / n_sides)
-
-
 #: weighted force error (in units of T_ref) below which a command counts as met: the mu term of the
 #: allocation leaves an error of order mu |w| ~ 1e-8 on a feasible command
 FEASIBLE_TOL = 1e-6
+#: fraction of its maximum thrust from which a thruster counts as saturated (Allocator.saturated)
+SATURATED_AT = 0.999
 
 
 # ---- allocation -------------------------------------------------------------------------------------
@@ -253,48 +241,96 @@ class Allocator:
         self._AT = np.ascontiguousarray(A.T)
         self._Apinv = A.T @ np.linalg.inv(A @ A.T)            # least-norm solution of A g = t
         self._AAinv = np.linalg.inv(A @ A.T)
-        n = layout.n
-        self._Ai = np.stack([A[:, 2 * i:2 * i + 2] for i in range(n)])          # (n, 3, 2)
-        self._P = np.einsum("iab,icb->iac", self._Ai, self._Ai)                  # A_i A_i^T
         self._mu = float(layout.eps)
+        self._s0, s2 = float(self._S[0]), float(self._S[2])
+        self._geom = tuple((float(T), -t.y * s2, t.x * s2)
+                           for T, t in zip(self._D[0::2], layout.thrusters))
 
-    # the dual and its pieces at w: (D, g (n, 2), v, |v|, saturated)
+    # The dual on Python floats: 3 dual variables and 6 thrusters, where numpy's per-call cost would
+    # dominate (an iteration is ~40 small operations). Thruster i: A_i = T_i [[s0, 0], [0, s0],
+    # [-y_i s2, x_i s2]] (S = diag(s0, s0, s2)), so v_i = A_i^T w and A_i g_i are a few products.
     def _dual(self, w, t):
-        v = (self._AT @ w).reshape(-1, 2)
-        nv = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2)
-        sat = nv > 1.0
-        phi = np.where(sat, nv - 0.5, 0.5 * nv * nv)
-        g = v / np.maximum(nv, 1.0)[:, None]
-        return float(w @ t - 0.5 * self._mu * (w @ w) - phi.sum()), g, v, nv, sat
+        """(D(w), g as a list of (gx, gy), per-thruster (vx, vy, |v|))."""
+        w0, w1, w2 = w
+        D = w0 * t[0] + w1 * t[1] + w2 * t[2] - 0.5 * self._mu * (w0 * w0 + w1 * w1 + w2 * w2)
+        g, pieces = [], []
+        for T, ay, ax in self._geom:                      # ay = -y s2, ax = x s2 (times s0 below)
+            vx = T * (self._s0 * w0 + ay * w2)
+            vy = T * (self._s0 * w1 + ax * w2)
+            nv = math.sqrt(vx * vx + vy * vy)
+            if nv > 1.0:
+                D -= nv - 0.5
+                g.append((vx / nv, vy / nv))
+            else:
+                D -= 0.5 * nv * nv
+                g.append((vx, vy))
+            pieces.append((vx, vy, nv))
+        return D, g, pieces
 
     def _newton(self, t, tol=1e-10, max_iter=100):
-        mu = self._mu
-        w = self._AAinv @ t
-        Dw, g, v, nv, sat = self._dual(w, t)
+        """Maximise the dual D(w) by Newton's method with backtracking (class docstring); returns
+        (g (n, 2) ndarray, iterations)."""
+        mu, s0 = self._mu, self._s0
+        t = [float(v) for v in t]
+        w = (self._AAinv @ np.array(t)).tolist()
+        Dw, g, pieces = self._dual(w, t)
+        scale = tol * (1.0 + math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]))
         for iteration in range(1, max_iter + 1):
-            grad = t - mu * w - self._A @ g.ravel()
-            if math.sqrt(grad @ grad) <= tol * (1.0 + math.sqrt(t @ t)):
-                return g, iteration - 1
-            # -Hessian: mu I + sum_i A_i H_i A_i^T, H_i = I below the limit, (I - v^ v^T) / |v| at it
-            c = np.where(sat, 1.0 / nv, 1.0)
-            K = mu * np.eye(3) + np.tensordot(c, self._P, 1)
-            if sat.any():
-                vh = v[sat] / nv[sat][:, None]
-                q = np.einsum("iab,ib->ia", self._Ai[sat], vh)                  # A_i v^_i
-                K -= (q * c[sat][:, None]).T @ q
-            dw = np.linalg.solve(K, grad)
-            slope = float(grad @ dw)
+            # gradient t - mu w - sum A_i g_i, and K = mu I + sum A_i H_i A_i^T (the -Hessian),
+            # H_i = I below the limit, (I - v^ v^T) / |v| at it
+            r0, r1, r2 = t[0] - mu * w[0], t[1] - mu * w[1], t[2] - mu * w[2]
+            k00 = k11 = k22 = mu
+            k01 = k02 = k12 = 0.0
+            for (T, ay, ax), (gx, gy), (vx, vy, nv) in zip(self._geom, g, pieces):
+                # A_i g = T (s0 gx, s0 gy, ay gx + ax gy)
+                r0 -= T * s0 * gx
+                r1 -= T * s0 * gy
+                r2 -= T * (ay * gx + ax * gy)
+                # A_i A_i^T = T^2 [[s0^2, 0, s0 ay], [0, s0^2, s0 ax], [., ., ay^2 + ax^2]]
+                c = T * T
+                p00, p11, p22 = s0 * s0, s0 * s0, ay * ay + ax * ax
+                p01, p02, p12 = 0.0, s0 * ay, s0 * ax
+                if nv > 1.0:
+                    c /= nv
+                    ux, uy = vx / nv, vy / nv             # q = A_i v^ / T = (s0 ux, s0 uy, ay ux + ax uy)
+                    q0, q1, q2 = s0 * ux, s0 * uy, ay * ux + ax * uy
+                    p00 -= q0 * q0
+                    p11 -= q1 * q1
+                    p22 -= q2 * q2
+                    p01 -= q0 * q1
+                    p02 -= q0 * q2
+                    p12 -= q1 * q2
+                k00 += c * p00
+                k11 += c * p11
+                k22 += c * p22
+                k01 += c * p01
+                k02 += c * p02
+                k12 += c * p12
+            if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) <= scale:
+                return np.array(g), iteration - 1
+            # K dw = r by Cramer's rule (K symmetric positive definite, 3 x 3)
+            c00 = k11 * k22 - k12 * k12
+            c01 = k02 * k12 - k01 * k22
+            c02 = k01 * k12 - k02 * k11
+            det = k00 * c00 + k01 * c01 + k02 * c02
+            c11 = k00 * k22 - k02 * k02
+            c12 = k01 * k02 - k00 * k12
+            c22 = k00 * k11 - k01 * k01
+            d0 = (c00 * r0 + c01 * r1 + c02 * r2) / det
+            d1 = (c01 * r0 + c11 * r1 + c12 * r2) / det
+            d2 = (c02 * r0 + c12 * r1 + c22 * r2) / det
+            slope = r0 * d0 + r1 * d1 + r2 * d2
             a = 1.0
             while True:
-                D2, g2, v2, nv2, sat2 = self._dual(w + a * dw, t)
+                trial = [w[0] + a * d0, w[1] + a * d1, w[2] + a * d2]
+                D2, g2, pieces2 = self._dual(trial, t)
                 if D2 >= Dw + 1e-4 * a * slope or a < 1e-10:
                     break
                 a *= 0.5
-            step = a * dw
-            if a < 1e-10 or math.sqrt(step @ step) <= 1e-14 * math.sqrt(w @ w):
-                return g, iteration     # no ascent left at double precision: optimal
-            w = w + step
-            Dw, g, v, nv, sat = D2, g2, v2, nv2, sat2
+            step = a * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if a < 1e-10 or step <= 1e-14 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]):
+                return np.array(g), iteration     # no ascent left at double precision: optimal
+            w, Dw, g, pieces = trial, D2, g2, pieces2
         raise RuntimeError(f"thrust allocation did not converge in {max_iter} iterations (t = {t})")
 
     def allocate(self, tau):
@@ -319,6 +355,15 @@ class Allocator:
         controller that knows its limits takes as its command)."""
         a = self.allocate(tau)
         return np.asarray(tau, dtype=float).copy() if a.feasible else a.tau
+
+    def saturated(self, allocation):
+        """True when ``allocation`` is at the capability: the command was infeasible, or a thruster
+        is set to at least SATURATED_AT of its maximum thrust (a command the controller saturated
+        itself arrives on the boundary and is met, with thrusters at full thrust)."""
+        if not allocation.feasible:
+            return True
+        T = np.hypot(allocation.f[0::2], allocation.f[1::2])
+        return bool(np.max(T / self.t_max) >= SATURATED_AT)
 
     def power(self, thrust):
         """Brake power per thruster [W] for signed thrusts ``thrust`` [N]: P_B (|T| / T_max)^1.5

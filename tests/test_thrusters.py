@@ -6,6 +6,7 @@ vessel run with and without a pass-through thrusters FMU.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -209,6 +210,14 @@ def test_delivered_force_of_thruster_states():
     assert th.delivered(T, np.full(6, math.pi / 2), th.DRILLSHIP) == pytest.approx([0.0, 1.0, 72.0], abs=1e-12)
 
 
+def test_saturated_flag(alloc):
+    tau = np.array([1.5e8, 1.2e8, -3e9])
+    assert alloc.saturated(alloc.allocate(tau))                       # infeasible
+    on_boundary = alloc.allocate(alloc.saturate(tau))                 # what a limited controller sends
+    assert alloc.saturated(on_boundary)
+    assert not alloc.saturated(alloc.allocate(np.array([1e6, 1e6, 1e7])))
+
+
 def test_power_is_installed_power_at_full_thrust(alloc):
     P = alloc.power(np.concatenate((th.DRILLSHIP.t_max[:3], -th.DRILLSHIP.t_max[3:] / 4)))
     assert P[:3] == pytest.approx(4.5e6, rel=1e-12)
@@ -290,7 +299,7 @@ def test_fmu_follows_the_pure_model(slave):
         T_ref, a_ref = th.set_points(alloc.f, a)
         assert rows[k, :3] == pytest.approx(th.delivered(T, a, th.DRILLSHIP), rel=1e-12, abs=1e-6)
         assert rows[k, 3:9] == pytest.approx(T, rel=1e-12, abs=1e-9)
-        assert rows[k, -1] == (0.0 if alloc.feasible else 1.0)
+        assert rows[k, -1] == (1.0 if al.saturated(alloc) else 0.0)
         T, a = th.advance(T, a, T_ref, a_ref, al.t_max, dyn, 0.1)
     assert np.all(np.abs(rows[:, 3:9]) <= th.DRILLSHIP.t_max * (1 + 1e-12))
     assert rows[0, -1] == 1.0 and rows[-1, -1] == 0.0
@@ -304,3 +313,81 @@ def test_fmu_refuses_bad_parameters(tmp_path):
     with pytest.raises(CosimError, match="layout = 'tanker'"):
         run_system("pid_svd_nodelay_thrusters", out=tmp_path, stop_time=0.2, plot=False,
                    start={"thrusters.layout": "tanker"})
+
+
+# ---- systems -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["bcfaa_svd", "pid_sf_nodelay"])
+def test_unlimited_thrusters_reproduce_the_system_bit_for_bit(tmp_path, name):
+    """<name>_thrusters with limits off (pass-through, controller unlimited) gives <name>'s
+    results.csv bit for bit on every common column (60 s here; the 600 s comparison of bcfaa_svd
+    is in docs/thrusters.md)."""
+    from orchestration.run import run_system
+
+    a = run_system(name, out=tmp_path / "a", stop_time=60.0, plot=False).results
+    b = run_system(f"{name}_thrusters", out=tmp_path / "b", stop_time=60.0, plot=False,
+                   start={"thrusters.limits": 0, "controller.thrust_limits": 0}).results
+    common = [c for c in a.dtype.names if c in b.dtype.names]
+    assert len(common) == len(a.dtype.names)                 # vessel.tau_* are recorded in both
+    for c in common:
+        assert np.array_equal(a[c].view(np.int64), b[c].view(np.int64)), c
+
+
+def test_limited_run_respects_capability(tmp_path):
+    """bcfaa_svd_nodelay_thrusters (BCFAA asks for ~1e8 N): every thruster within its maximum
+    thrust at every point, the delivered force within the layout's sums, time saturated > 0."""
+    from orchestration.run import run_system
+
+    r = run_system("bcfaa_svd_nodelay_thrusters", out=tmp_path, stop_time=60.0, plot=False)
+    res, t_max = r.results, th.DRILLSHIP.t_max
+    for i in range(1, 7):
+        assert np.abs(res[f"thrusters.thrust_{i}"]).max() <= t_max[i - 1] * (1 + 1e-12)
+    assert np.abs(res["controller.tau_x"]).max() <= th.axis_capacity(th.Allocator())[0] * 1.0001
+    assert np.abs(res["vessel.tau_x"]).max() <= t_max.sum() * (1 + 1e-12)
+    assert r.metrics["thrusters"]["time_saturated_s"] > 0
+    assert r.metrics["thrusters"]["energy_J"] > 0
+
+
+def _variant(tmp_path, name, base, delay, start):
+    """A system file extending ``base`` with the thrust delay ``delay`` [s] and start values."""
+    lines = [f'extends = ["{(Path(__file__).resolve().parent.parent / "systems" / base).as_posix()}"]',
+             f'description = "test variant {name}"', "[connections.thrust]", f"delay = [{delay}, {delay}, {delay}]"]
+    for comp, values in start.items():
+        lines.append(f"[components.{comp}.start]")
+        lines += [f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"' for k, v in values.items()]
+    path = tmp_path / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_compensation_is_exact_under_saturation_with_known_limits(tmp_path):
+    """Independent truth: with equal delays T on all channels, the nominal vessel in calm water and
+    thrusters without dynamics, the compensated PID whose command history holds the saturated
+    command (known limits) is the undelayed loop shifted by T. The capacity is halved so that the
+    thrusters saturate for tens of seconds. Without known limits (the history holds the raw
+    command) the same comparison is off by metres."""
+    from orchestration.run import run_system
+
+    T, stop = 10.0, 150.0
+    common = {"environment": {"disturbance": "none"},
+              "vessel": {"mass_scale": 1.0, "damping_scale": 1.0, "d_quad_x": 0.0, "d_quad_y": 0.0,
+                         "d_quad_n": 0.0, "bias_x": 0.0, "bias_y": 0.0, "bias_n": 0.0},
+              "thrusters": {"t_lag": 0.0, "thrust_rate": 0.0, "azimuth_rate": 0.0, "capacity_scale": 0.5}}
+    ctl = {"T_x": T, "T_y": T, "T_n": T, "thrust_capacity_scale": 0.5}
+    runs = {}
+    for label, delay, extra in (("nodelay", 0.0, {"predictor": 0, "thrust_capacity_scale": 0.5}),
+                                ("known", T, ctl), ("unknown", T, {**ctl, "thrust_limits": 0})):
+        path = _variant(tmp_path, label, "pid_svd_thrusters.toml", delay, {**common, "controller": extra})
+        r = run_system(path, out=tmp_path / label, stop_time=stop, plot=False)
+        runs[label] = r.results
+    n = int(round(T / 0.1))
+    ref = runs["nodelay"]
+    assert ref["thrusters.saturated"].sum() * 0.1 > 10.0        # saturated for more than 10 s
+    errs = {}
+    for label in ("known", "unknown"):
+        res = runs[label]
+        errs[label] = max(np.abs(res[c][n:] - ref[c][:-n]).max() for c in ("vessel.x", "vessel.y"))
+    print(f"shift error: known limits {errs['known']:.2e} m, unknown {errs['unknown']:.2e} m")
+    # 8.8e-5 m measured: the thrusters re-allocate the saturated command on the capability boundary
+    # only to O(sqrt(mu)) ~ 1e-5 T_ref (docs/thrusters.md); 4 orders of magnitude below the other
+    assert errs["known"] < 5e-4
+    assert errs["unknown"] > 0.1
