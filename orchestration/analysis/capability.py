@@ -22,7 +22,7 @@ ship keeps station:
   monotone in the wind speed along the table.
 * **Quasi-static** (Level 1 style, no simulation): the mean environmental load at the set-point
   (dpcosim.environment.svd_load at pose 0, at rest) against the allocation's capability
-  (dpcosim.thrusters.Allocator: the thrust polygons of the layout): the environment holds when
+  (dpcosim.thrusters.Allocator: the thrust discs of the layout): the environment holds when
   ``-(load_factor * load + extra_load)`` is feasible for the allocator with every thruster's
   capacity times ``thrust_factor``. Level 1 of DNV-ST-0111: load factor 1.25 (dynamic allowance),
   miscellaneous thrust-loss factor 0.9; also computed bare (1, 1), the physical limit of a static
