@@ -134,7 +134,7 @@ def mean_load(heading_deg, wind_speed, params, rule="energy"):
     from dpcosim import environment
 
     p = environment.with_sea_state(params, environment.sea_state_at_wind(wind_speed), heading_deg, rule)
-    return environment.svd_load(np.zeros(3), np.zeros(3), p)
+    return environment.load("svd", 0.0, np.zeros(3), np.zeros(3), p)      # the FMU's own dispatch
 
 
 def holds_statically(load, allocator, load_factor=1.25, extra_load=None):
