@@ -293,7 +293,7 @@ def sea_state_at_wind(wind_speed):
         raise ValueError(f"wind speed must be in [0, {v[-1]:g}] m/s (DNV-ST-0111 Table 2-1, BF 0-11), "
                          f"got {wind_speed!r}")
     if wind_speed < v[0]:
-        s = wind_speed / v[0]
+        s = float(wind_speed / v[0])
         return SeaState(float(wind_speed), s * rows[0].hs, rows[0].tp, s * rows[0].current_speed)
     return SeaState(float(wind_speed),
                     float(np.interp(wind_speed, v, [r.hs for r in rows])),

@@ -182,7 +182,7 @@ def quasi_static_limit(heading_deg, params, layout, capacity_scale=1.0, factors=
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo, beaufort_below(lo)
+    return float(lo), beaufort_below(lo)
 
 
 def beaufort_below(wind_speed):
@@ -297,10 +297,10 @@ def run_params(heading_deg, wind_speed, rule="energy"):
     state = environment.sea_state_at_wind(wind_speed)
     if wind_speed == 0.0:
         heading_deg = 0.0
-    p = {"environment.direction_deg": float(heading_deg), "environment.wind_speed": state.wind_speed,
-         "environment.current_speed": state.current_speed}
+    p = {"environment.direction_deg": float(heading_deg), "environment.wind_speed": float(state.wind_speed),
+         "environment.current_speed": float(state.current_speed)}
     if state.hs > 0:
-        p.update({"environment.hs": state.hs, "environment.tp": state.tp})
+        p.update({"environment.hs": float(state.hs), "environment.tp": float(state.tp)})
     else:
         p["environment.wave_amplitude"] = 0.0
     return p
@@ -632,7 +632,7 @@ def _write_rows(path, rows):
         w = csv.DictWriter(f, cols)
         w.writeheader()
         for r in rows:
-            w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in r.items()})
+            w.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in r.items()})
     os.replace(tmp, path)
 
 
