@@ -513,6 +513,9 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                             if not c.fmu.endswith(".fmu")})
             pack = sweep.FMUPack.of({n: p for n, p in ensure_fmus(fmu_dir or DEFAULT_OUT, quiet=True).items()
                                      if n in names})
+            if resume and record.get("fmus_sha256") not in (None, pack.sha256):
+                print(f"warning: the FMUs changed since this analysis began (see {spec_path}): the runs "
+                      f"done now use the new ones; --overwrite runs it all again", file=sys.stderr)
             record["fmus_sha256"] = pack.sha256
             if client is None:
                 client, cluster = sweep._client(workers, scheduler)
