@@ -581,6 +581,13 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                         submit(key, nxt)
                     elif bar:
                         bar.update(searches[key].failed is None)
+    except KeyboardInterrupt:
+        # an interrupted call is part of the analysis' history too (runs done, wall time)
+        record["history"].append({"interrupted": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                                  "runs_executed": sum(1 for r in futures if r in runs),
+                                  "wall_time_s": time.perf_counter() - t0 if t0 is not None else 0.0})
+        spec_path.write_text(json.dumps(record, indent=1))
+        raise
     finally:
         t_end = time.perf_counter()
         wall = t_end - t0 if t0 is not None else 0.0
@@ -729,7 +736,7 @@ def markdown_report(analysis, figure_link=None, command=None):
     a = analysis
     spec = json.loads((a.out_dir / SPEC).read_text())
     hist = spec.get("history", [])
-    segments = [h for h in hist if "finished" in h]
+    segments = [h for h in hist if "finished" in h or "interrupted" in h]
     wall = sum(h.get("wall_time_s", 0.0) for h in segments)
     n_workers = [h.get("n_workers") for h in hist if "n_workers" in h]
     runs_by_status = {}
@@ -744,7 +751,8 @@ def markdown_report(analysis, figure_link=None, command=None):
     if command:
         lines += ["```sh", command, "```", ""]
     by_status = ", ".join(f"{k}: {v}" for k, v in sorted(runs_by_status.items()))
-    per_call = ", ".join(f"{h.get('runs_executed')} runs in {h.get('wall_time_s', 0):.0f} s" for h in segments)
+    per_call = ", ".join(f"{h.get('runs_executed')} runs in {h.get('wall_time_s', 0):.0f} s"
+                         + (" (interrupted)" if "interrupted" in h else "") for h in segments)
     workers = ", ".join(str(n) for n in n_workers) or "?"
     lines += [f"Runs: {len(a.runs)} in runs.csv ({by_status}); wall time {wall:.0f} s over {len(segments)} "
               f"call(s) of the analysis (first submission to last result; per call: {per_call}) on a "
