@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from . import kernels as _kernels
 from .fuzzy import FuzzyBasis
 from .gnc import rotation, rotation_dot, ssa
 from .vessel import D_PAPER, M_PAPER
@@ -129,7 +130,8 @@ def control(eta, nu, theta, tau_env_ff, params, xi=None):
     terms, _ = _terms(eta, nu, params)
     if xi is None:
         xi = params.basis.xi(np.concatenate((eta, nu)))
-    fuzzy = (theta.T @ xi).tolist()                                           # eq. 21/25
+    fuzzy = (theta.T @ xi).tolist() if not _kernels.ENABLED else [             # eq. 21/25
+        _kernels.dot(theta[:, j], xi) for j in range(3)]                         # (compiled)
     ff = np.asarray(tau_env_ff, dtype=float).tolist()
     return np.array([known + fz - rtz1 - k2z2 - f
                      for (known, rtz1, k2z2), fz, f in zip(terms, fuzzy, ff)])
@@ -162,8 +164,10 @@ def theta_step_inplace(theta, xi, params, z2, h, tmp=None):
     """theta <- theta + h theta_dot (eq. 30) in place, bit for bit ``theta + h * theta_dot(...)``
     (``theta + h (-(xi g z2)) == theta - h (xi g z2)`` exactly), column by column without the
     (N, 3) temporaries. ``z2`` is the 3-tuple of :func:`z2_of`; ``tmp`` an optional (N,) buffer."""
-    tmp = np.empty(theta.shape[0]) if tmp is None else tmp
     g = params.gamma
+    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference
+        return _kernels.theta_step(theta, (xi, xi, xi), [float(g[j] * z2[j]) for j in range(3)], h)
+    tmp = np.empty(theta.shape[0]) if tmp is None else tmp
     for j in range(3):
         c = float(g[j] * z2[j])
         np.multiply(xi, c, out=tmp)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import kernels as _kernels
 from .gnc import ssa
 
 DATA = Path(__file__).parent / "data" / "isherwood1972.csv"
@@ -211,6 +212,8 @@ def current_load(eta, p):
 
 def svd_load(eta, nu, p):
     """Slowly varying disturbance b = tau_wind + tau_wave + tau_current (eq. 32), body frame."""
+    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference
+        return _kernels.svd_load(eta, nu, p)
     return wind_load(eta, nu, p) + wave_load(eta, p) + current_load(eta, p)
 
 

@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from . import kernels as _kernels
+
 UNIVERSE = 3.0
 # Half-widths of the physical domains of section 4, in the order of eq. 19.
 DOMAIN = np.array([30.0, 30.0, math.pi / 2, 10.0, 10.0, 1.0])
@@ -67,6 +69,8 @@ class FuzzyBasis:
 
     def xi(self, x):
         """Fuzzy basis vector xi(x) of eq. 22/24, shape (N,), as a Kronecker product."""
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference
+            return _kernels.xi(self, x)
         m = self.memberships(x)
         out = m[-1]
         for row in m[-2::-1]:

@@ -1,0 +1,393 @@
+"""numba implementations of the hot kernels, on plain arrays and floats (issue 16).
+
+Loaded only through :mod:`dpcosim.kernels` (never import this module directly): that loader copies
+this file to a content-addressed cache folder and imports it from there, so that numba's on-disk
+cache (``cache=True``, keyed on the source file's path and stamp) hits whichever temporary folder an
+FMU was extracted to. The file therefore imports nothing of dpcosim: math, numpy and numba only.
+
+Every kernel computes an equation whose reference is the numpy code named in its docstring; the
+tests (tests/test_kernels.py) hold each kernel to that reference. Where the reference is written on
+Python floats (vessel RK4, SVD loads, eq. 30), the kernel repeats its operations in the same order,
+so the results are the same bits (numba compiles without fast-math: no reassociation, no fused
+multiply-add; the one exception is :func:`dot`). Where the reference uses BLAS, numpy's SIMD exp
+or a dense precomputed matrix (the dot products of the law, the memberships of eq. 21, the
+predictor horizon) the kernel rounds differently: equal to rounding (~1e-16 relative).
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+UNIVERSE = 3.0
+TWO_PI = 2.0 * math.pi
+RAD2DEG = 180.0 / math.pi      # CPython's math.degrees multiplies by this constant
+
+
+# ---- fuzzy basis, eq. 21-24 (reference: fuzzy.FuzzyBasis.xi) ---------------------------------------
+@njit(cache=True)
+def basis(x, scale, centres, width, out):
+    """xi(x) of eq. 24 into ``out`` (n_sets^d,): normalised Gaussian memberships (eq. 21) of the
+    inputs scaled to [-3, 3] and saturated, and their Kronecker product, taken from the last input
+    backwards (element = m_0 (m_1 (... (m_{d-2} m_{d-1})))), as the reference does."""
+    d = scale.shape[0]
+    ns = centres.shape[0]
+    m = np.empty((d, ns))
+    for i in range(d):
+        s = min(max(x[i] * scale[i], -UNIVERSE), UNIVERSE)
+        tot = 0.0
+        for k in range(ns):
+            a = (s - centres[k]) / width
+            mu = math.exp(-(a * a))                              # eq. 21
+            m[i, k] = mu
+            tot += mu
+        for k in range(ns):
+            m[i, k] = m[i, k] / tot                              # eq. 24's normalisation
+    size = out.shape[0]
+    # levels from the last input backwards in two scratch buffers (no aliasing: vectorisable),
+    # the last level straight into ``out``
+    A = np.empty(max(size // ns, ns))
+    B = np.empty(max(size // ns, ns))
+    for k in range(ns):
+        A[k] = m[d - 1, k]
+    cur = ns
+    for lev in range(d - 2, 0, -1):
+        for i in range(ns):
+            a = m[lev, i]
+            o = i * cur
+            for j in range(cur):
+                B[o + j] = a * A[j]
+        A, B = B, A
+        cur *= ns
+    if d == 1:
+        for k in range(ns):
+            out[k] = A[k]
+        return out
+    for i in range(ns):
+        a = m[0, i]
+        o = i * cur
+        for j in range(cur):
+            out[o + j] = a * A[j]
+    return out
+
+
+@njit(cache=True, fastmath={"reassoc"})
+def dot(a, b):
+    """sum_i a_i b_i (the fuzzy term theta_j^T xi of eq. 21/25). The one kernel compiled with
+    reassociation allowed, so that LLVM vectorises the sum: its order is then fixed by the CPU's
+    vector width, as the reference's BLAS ddot is (both equal the exact sum to ~1e-16 relative)."""
+    s = 0.0
+    for i in range(a.shape[0]):
+        s += a[i] * b[i]
+    return s
+
+
+# ---- eq. 30 (reference: bcfaa.theta_step_inplace, predictor.bcfaa_theta_step) ---------------------
+@njit(cache=True)
+def theta_step(thetaT, xi0, xi1, xi2, c0, c1, c2, h):
+    """theta[:, j] <- theta[:, j] - (xi_j c_j) h in place, c_j = gamma_j z2_j: explicit Euler of
+    eq. 30, the reference's operations (xi c, then * h, then subtracted) element by element.
+    ``thetaT`` is theta.T: theta is column-major, so its transpose is a C-contiguous (3, N)."""
+    n = thetaT.shape[1]
+    t0 = thetaT[0]
+    t1 = thetaT[1]
+    t2 = thetaT[2]
+    for i in range(n):
+        t0[i] = t0[i] - (xi0[i] * c0) * h
+    for i in range(n):
+        t1[i] = t1[i] - (xi1[i] * c1) * h
+    for i in range(n):
+        t2[i] = t2[i] - (xi2[i] * c2) * h
+    return thetaT
+
+
+# ---- vessel, eq. 1 with RK4 (reference: vessel.step) ------------------------------------------------
+@njit(cache=True)
+def vessel_step(x, u, n, dt, Minv, D, q, b):
+    """n classical RK4 substeps of dt [s] of eq. 1 with the input held: the reference's float
+    arithmetic in its order (force = g - D nu - q |nu| nu + b, nu_dot = M_true^-1 force)."""
+    a11, a12, a13 = Minv[0, 0], Minv[0, 1], Minv[0, 2]
+    a21, a22, a23 = Minv[1, 0], Minv[1, 1], Minv[1, 2]
+    a31, a32, a33 = Minv[2, 0], Minv[2, 1], Minv[2, 2]
+    d11, d12, d13 = D[0, 0], D[0, 1], D[0, 2]
+    d21, d22, d23 = D[1, 0], D[1, 1], D[1, 2]
+    d31, d32, d33 = D[2, 0], D[2, 1], D[2, 2]
+    q1, q2, q3 = q[0], q[1], q[2]
+    b1, b2, b3 = b[0], b[1], b[2]
+    X, Y, P, U, V, R = x[0], x[1], x[2], x[3], x[4], x[5]
+    g1, g2, g3 = u[0] + u[3], u[1] + u[4], u[2] + u[5]
+    hd = 0.5 * dt
+    sd = dt / 6.0
+    k = np.empty((4, 6))
+    for _ in range(n):
+        for st in range(4):
+            if st == 0:
+                p, uu, vv, rr = P, U, V, R
+            elif st == 3:
+                p, uu, vv, rr = P + dt * k[2, 2], U + dt * k[2, 3], V + dt * k[2, 4], R + dt * k[2, 5]
+            else:
+                p, uu, vv, rr = (P + hd * k[st - 1, 2], U + hd * k[st - 1, 3], V + hd * k[st - 1, 4],
+                                 R + hd * k[st - 1, 5])
+            c, s = math.cos(p), math.sin(p)
+            f1 = g1 - (d11 * uu + d12 * vv + d13 * rr) - q1 * abs(uu) * uu + b1
+            f2 = g2 - (d21 * uu + d22 * vv + d23 * rr) - q2 * abs(vv) * vv + b2
+            f3 = g3 - (d31 * uu + d32 * vv + d33 * rr) - q3 * abs(rr) * rr + b3
+            k[st, 0] = c * uu - s * vv
+            k[st, 1] = s * uu + c * vv
+            k[st, 2] = rr
+            k[st, 3] = a11 * f1 + a12 * f2 + a13 * f3
+            k[st, 4] = a21 * f1 + a22 * f2 + a23 * f3
+            k[st, 5] = a31 * f1 + a32 * f2 + a33 * f3
+        X = X + sd * (k[0, 0] + 2.0 * k[1, 0] + 2.0 * k[2, 0] + k[3, 0])
+        Y = Y + sd * (k[0, 1] + 2.0 * k[1, 1] + 2.0 * k[2, 1] + k[3, 1])
+        P = P + sd * (k[0, 2] + 2.0 * k[1, 2] + 2.0 * k[2, 2] + k[3, 2])
+        U = U + sd * (k[0, 3] + 2.0 * k[1, 3] + 2.0 * k[2, 3] + k[3, 3])
+        V = V + sd * (k[0, 4] + 2.0 * k[1, 4] + 2.0 * k[2, 4] + k[3, 4])
+        R = R + sd * (k[0, 5] + 2.0 * k[1, 5] + 2.0 * k[2, 5] + k[3, 5])
+    out = np.empty(6)
+    out[0], out[1], out[2], out[3], out[4], out[5] = X, Y, P, U, V, R
+    return out
+
+
+# ---- SVD loads, eq. 32-40 (reference: environment.svd_load) ------------------------------------------
+@njit(cache=True)
+def _mod(a, b):
+    """numpy's float mod (sign of the divisor), as gnc.ssa uses it."""
+    m = np.fmod(a, b)
+    if m != 0.0:
+        if (b < 0.0) != (m < 0.0):
+            m += b
+    else:
+        m = math.copysign(0.0, b)
+    return m
+
+
+@njit(cache=True)
+def _ssa(a):
+    """gnc.ssa on a float: wrap to (-pi, pi]."""
+    w = _mod(a + math.pi, TWO_PI) - math.pi
+    if w <= -math.pi:
+        w = w + TWO_PI
+    return w
+
+
+@njit(cache=True)
+def _interp(x, xp, fp):
+    """numpy.interp at one point (numpy's formula: slope (x - xp_j) + fp_j, its edge rules)."""
+    n = xp.shape[0]
+    if x < xp[0]:
+        return fp[0]
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x == xp[n - 1]:
+        return fp[n - 1]
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:                  # xp[lo] <= x < xp[hi]
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    r = slope * (x - xp[lo]) + fp[lo]
+    if math.isnan(r):
+        r = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if math.isnan(r) and fp[lo] == fp[lo + 1]:
+            r = fp[lo]
+    return r
+
+
+@njit(cache=True)
+def svd_load(eta, nu, c, gtab, cxt, cyt, cnt):
+    """b = tau_wind + tau_wave + tau_current (eq. 32) in the body frame, the reference's float
+    arithmetic. ``c`` holds the parameter-only numbers the wrapper computes with the reference's
+    own expressions (kernels._svd_constants); ``gtab``, ``cxt``, ``cyt``, ``cnt`` the Isherwood table."""
+    psi = eta[2]
+    # wind, eq. 33-35: the air velocity relative to the moving ship, from angle gamma
+    vn, ve, half_rho_air, A_T, A_L, L = c[0], c[1], c[2], c[3], c[4], c[5]
+    co, si = math.cos(psi), math.sin(psi)
+    uw, vw = co * vn + si * ve, -si * vn + co * ve
+    urw, vrw = nu[0] - uw, nu[1] - vw
+    VR2 = urw * urw + vrw * vrw
+    wx = 0.0
+    wy = 0.0
+    wn = 0.0
+    if VR2 != 0.0:
+        gamma = math.atan2(vrw, urw)
+        a = abs(gamma * RAD2DEG)
+        sign = 1.0 if gamma >= 0 else -1.0
+        cx = _interp(a, gtab, cxt)
+        cy = -sign * _interp(a, gtab, cyt)
+        cn = -sign * _interp(a, gtab, cnt)
+        q = half_rho_air * VR2
+        wx, wy, wn = q * cx * A_T, q * cy * A_L, q * cn * A_L * L
+    # waves, eq. 36-37: chi from the direction the waves travel to
+    wave_dir, qx, qy, qn = c[6], c[7], c[8], c[9]
+    chi = _ssa(wave_dir - psi) + math.pi
+    vx, vy, vn_ = qx * math.cos(chi), qy * math.sin(chi), qn * math.sin(chi)
+    # current, eq. 40
+    cur_dir, px, py, pn = c[10], c[11], c[12], c[13]
+    g = _ssa(cur_dir - psi)
+    cu, cv, cr = px * math.cos(g), py * math.sin(g), pn * math.sin(2.0 * g)
+    out = np.empty(3)
+    out[0] = (wx + vx) + cu
+    out[1] = (wy + vy) + cv
+    out[2] = (wn + vn_) + cr
+    return out
+
+
+# ---- predictor horizon (reference: predictor.Predictor._end_state) ---------------------------------------
+@njit(cache=True)
+def end_state(Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w, U):
+    """State at the end of a horizon of U.shape[0] steps: z = [psi, u, v, r] by the exact ZOH
+    recursion z_{l+1} = Phi z_l + Gamma (U_l + w), z at the three Gauss nodes of each step
+    (row 3 q + c of PhiC / GammaC: variable q of (psi, u, v) at node c), and x, y by 3-point
+    Gauss-Legendre quadrature of R(psi) [u, v]. The reference evaluates the same samples from the
+    dense kernel [Phi^m | K_w | K]; equal to rounding. Returns (eta_end, nu_end)."""
+    m = U.shape[0]
+    z = np.empty(4)
+    zn = np.empty(4)
+    v = np.empty(3)
+    z[0], z[1], z[2], z[3] = eta[2], nu[0], nu[1], nu[2]
+    sx = np.zeros(3)
+    sy = np.zeros(3)
+    for l in range(m):
+        for j in range(3):
+            v[j] = U[l, j] + w[j]
+        for c in range(3):
+            p = 0.0
+            uu = 0.0
+            vv = 0.0
+            for a in range(4):
+                p += PhiC[c, a] * z[a]
+                uu += PhiC[3 + c, a] * z[a]
+                vv += PhiC[6 + c, a] * z[a]
+            for a in range(3):
+                p += GammaC[c, a] * v[a]
+                uu += GammaC[3 + c, a] * v[a]
+                vv += GammaC[6 + c, a] * v[a]
+            co, si = math.cos(p), math.sin(p)
+            sx[c] += co * uu - si * vv
+            sy[c] += si * uu + co * vv
+        for i in range(4):
+            acc = 0.0
+            for a in range(4):
+                acc += Phi[i, a] * z[a]
+            for a in range(3):
+                acc += Gamma[i, a] * v[a]
+            zn[i] = acc
+        for i in range(4):
+            z[i] = zn[i]
+    dx = gw[0] * sx[0] + gw[1] * sx[1] + gw[2] * sx[2]
+    dy = gw[0] * sy[0] + gw[1] * sy[1] + gw[2] * sy[2]
+    eta_end = np.empty(3)
+    nu_end = np.empty(3)
+    eta_end[0] = eta[0] + h * dx
+    eta_end[1] = eta[1] + h * dy
+    eta_end[2] = z[0]
+    nu_end[0], nu_end[1], nu_end[2] = z[1], z[2], z[3]
+    return eta_end, nu_end
+
+
+@njit(cache=True)
+def inputs_range(history, head, lag, current):
+    """Rows of Predictor._inputs_range: u_i[k - lag] from the ring buffer (slot head - lag + 1,
+    mod L) where lag >= 1, else the current command of channel i."""
+    L = history.shape[0]
+    m = lag.shape[0]
+    U = np.empty((m, 3))
+    for r in range(m):
+        for i in range(3):
+            g = lag[r, i]
+            if g <= 0:
+                U[r, i] = current[i]
+            else:
+                U[r, i] = history[(head - g + 1) % L, i]
+    return U
+
+
+# ---- predictor update (reference: predictor.Predictor.update, observe) --------------------------------
+@njit(cache=True)
+def one_step_nu(Phi_nu, Gamma_nu, nu, delivered, w):
+    """nu predicted one step ahead: Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w)."""
+    out = np.empty(3)
+    for i in range(3):
+        a = 0.0
+        for k in range(3):
+            a += Phi_nu[i, k] * nu[k]
+        b = 0.0
+        for k in range(3):
+            b += Gamma_nu[i, k] * (delivered[k] + w[k])
+        out[i] = a + b
+    return out
+
+
+# ---- the compensated BCFAA command (reference: predictor.bcfaa_compensated with future="hold") -------
+@njit(cache=True)
+def bcfaa_terms(eta, nu, K1, K2, eta_d, M, D, out):
+    """The non-fuzzy part of eq. 16/27 at (eta, nu): out[0, i] = known_i (M alpha1_dot + D nu),
+    out[1, i] = (R^T z1)_i, out[2, i] = K2_i z2_i, out[3, i] = z2_i (eq. 7-8); bcfaa._terms's
+    float arithmetic in its order."""
+    k11, k12, k13 = K1[0], K1[1], K1[2]
+    x, y, psi = eta[0], eta[1], eta[2]
+    u, v, r = nu[0], nu[1], nu[2]
+    z1x, z1y, z1n = x - eta_d[0], y - eta_d[1], _ssa(psi - eta_d[2])
+    c, s = math.cos(psi), math.sin(psi)
+    a0, a1, a2 = -k11 * z1x, -k12 * z1y, -k13 * z1n
+    al0, al1, al2 = c * a0 + s * a1, -s * a0 + c * a1, a2
+    out[3, 0], out[3, 1], out[3, 2] = u - al0, v - al1, r - al2
+    e0, e1 = c * u - s * v, s * u + c * v
+    b0, b1, b2 = -k11 * e0, -k12 * e1, -k13 * r
+    ad0 = (r * -s) * a0 + (r * c) * a1 + (c * b0 + s * b1)
+    ad1 = (r * -c) * a0 + (r * -s) * a1 + (-s * b0 + c * b1)
+    ad2 = b2
+    out[1, 0], out[1, 1], out[1, 2] = c * z1x + s * z1y, -s * z1x + c * z1y, z1n
+    for i in range(3):
+        out[0, i] = (M[i, 0] * ad0 + M[i, 1] * ad1 + M[i, 2] * ad2) + (D[i, 0] * u + D[i, 1] * v + D[i, 2] * r)
+        out[2, i] = K2[i] * out[3, i]
+    return out
+
+
+@njit(cache=True)
+def bcfaa_command(history, head, lag, n, levels, Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w,
+                  thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, tau, eta_p, nu_p, xi_p, z2_p):
+    """Compensated BCFAA command at t_k (Predictor.command with BCFAALaw, future "hold"): the
+    distinct delays ``levels`` in ascending order; for each, the horizon continued from the previous
+    level (inputs from the history ring buffer or the commands just computed, end_state), then the
+    law of eq. 16/27 at the predicted state for the channels of that delay. Fills ``tau`` (3,),
+    ``eta_p``, ``nu_p`` (3, 3) (row j: channel j's predicted state), ``xi_p`` (3, N) (row j: the
+    basis there) and ``z2_p`` (3, 3) (row j: z2 there), what eq. 30 needs next."""
+    e = eta.copy()
+    v = nu.copy()
+    n_prev = 0
+    terms = np.empty((4, 3))
+    x6 = np.empty(6)
+    for i in range(3):
+        tau[i] = 0.0
+    for li in range(levels.shape[0]):
+        nl = levels[li]
+        if nl > n_prev:
+            U = inputs_range(history, head, lag[n_prev:nl], tau)
+            e, v = end_state(Phi, Gamma, PhiC, GammaC, gw, h, e, v, w, U)
+            n_prev = nl
+        bcfaa_terms(e, v, K1, K2, eta_d, M, D, terms)
+        first = -1
+        for j in range(3):
+            if n[j] != nl:
+                continue
+            if first < 0:
+                for i in range(3):
+                    x6[i] = e[i]
+                    x6[3 + i] = v[i]
+                basis(x6, scale, centres, width, xi_p[j])
+                first = j
+            else:
+                xi_p[j, :] = xi_p[first, :]
+            fz = dot(thetaT[j], xi_p[j])
+            tau[j] = terms[0, j] + fz - terms[1, j] - terms[2, j] - ff[j]
+            for i in range(3):
+                eta_p[j, i] = e[i]
+                nu_p[j, i] = v[i]
+                z2_p[j, i] = terms[3, i]
+    return tau

@@ -1,0 +1,273 @@
+"""Compiled (numba) kernels for the hot loops, with the numpy code as reference and fallback (issue 16).
+
+The numpy functions of dpcosim (fuzzy.FuzzyBasis.xi, bcfaa.theta_step_inplace,
+predictor.Predictor._end_state / _inputs_range / update, predictor.bcfaa_theta_step and BCFAALaw,
+vessel.step, environment.svd_load) are the reference. Each starts with a two-line hook::
+
+    if _kernels.ENABLED:
+        return _kernels.<name>(...)
+
+that hands the same arguments to a wrapper here, which calls the compiled kernel of
+``_kernels_jit.py`` on plain arrays. With the kernels off, the numpy code runs as before.
+tests/test_kernels.py holds every kernel to its reference (and the closed loops of the catalogue
+systems compiled against numpy).
+
+Switches
+--------
+``DPCOSIM_NUMBA=0`` (also ``false``, ``no``, ``off``) in the environment before dpcosim is imported:
+numpy only. Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
+numpy code runs too. ``ENABLED`` says which; ``REASON`` why not. ``ENABLED`` is read on every call,
+so a test may switch it at run time.
+
+Start-up and numba's on-disk cache
+----------------------------------
+numba compiles a kernel on its first call (~1-2 s each, several seconds in all) and caches the
+machine code on disk, keyed on the source file's *path* and modification time. An FMU's copy of
+dpcosim lives wherever the host extracted the FMU (FMPy: a new temporary folder per instance), so
+a cache next to it would never be found again. This loader therefore copies ``_kernels_jit.py``
+once to a content-addressed folder, ``<root>/dpcosim-kernels/<sha256[:16]>/``, with a fixed
+modification time, and imports it from there: every FMU, every host and every process with the
+same kernel source finds the same compiled code. ``<root>`` is ``$NUMBA_CACHE_DIR`` when set (numba
+then also keeps its cache files there), else ``$XDG_CACHE_HOME`` or ``~/.cache``, else the temporary
+folder. All FMUs of one process share the one imported module (same content, same name).
+"""
+
+import hashlib
+import importlib.util
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ENABLED = False
+REASON = ""
+_jit = None
+_SOURCE = Path(__file__).with_name("_kernels_jit.py")
+_STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
+
+
+def cache_roots():
+    """Candidate folders for the kernel copy, in order of preference."""
+    roots = []
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        roots.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    roots.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"))
+    roots.append(Path(tempfile.gettempdir()) / f"dpcosim-{os.getuid() if hasattr(os, 'getuid') else 'user'}")
+    return roots
+
+
+def _install(source):
+    """Path of the content-addressed copy of the kernel source (written once, atomically)."""
+    digest = hashlib.sha256(source).hexdigest()[:16]
+    last = None
+    for root in cache_roots():
+        folder = root / "dpcosim-kernels" / digest
+        path = folder / f"dpcosim_kernels_{digest}.py"
+        try:
+            if not (path.is_file() and path.read_bytes() == source):
+                folder.mkdir(parents=True, exist_ok=True)
+                tmp = folder / f".{os.getpid()}.tmp"
+                tmp.write_bytes(source)
+                os.utime(tmp, (_STAMP, _STAMP))
+                os.replace(tmp, path)
+            return path, f"dpcosim_kernels_{digest}"
+        except OSError as exc:
+            last = exc
+    raise OSError(f"no writable folder for the kernel cache ({last})")
+
+
+def _load():
+    source = _SOURCE.read_bytes()
+    path, name = _install(source)
+    mod = sys.modules.get(name)
+    if mod is None:
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    return mod
+
+
+def _wanted():
+    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+if _wanted():
+    try:
+        _jit = _load()
+        ENABLED = True
+    except ImportError as exc:
+        REASON = f"numba is not importable ({exc}): numpy fallback"
+    except Exception as exc:       # an unusable cache folder, a broken numba: never fatal
+        REASON = f"compiled kernels unavailable ({type(exc).__name__}: {exc}): numpy fallback"
+else:
+    REASON = "disabled by DPCOSIM_NUMBA"
+
+
+def status():
+    """One line saying which implementation runs (for logs and benchmarks)."""
+    if ENABLED:
+        import numba
+        return f"compiled kernels (numba {numba.__version__}, {_jit.__file__})"
+    return f"numpy ({REASON})"
+
+
+# ---- wrappers: the reference's arguments in, the kernel's plain arrays out ------------------------
+def xi(basis, x):
+    """fuzzy.FuzzyBasis.xi."""
+    out = np.empty(basis.size)
+    _jit.basis(np.asarray(x, dtype=float), basis._scale, basis.centres, float(basis.width), out)
+    return out
+
+
+def dot(a, b):
+    """theta[:, j] . xi."""
+    return _jit.dot(a, b)
+
+
+def theta_step(theta, xis, coefs, h):
+    """eq. 30 in place: theta[:, j] -= (xis[j] coefs[j]) h, coefs[j] = gamma_j z2_j (floats)."""
+    # theta is column-major (bcfaa.initial_theta): theta.T is the C-contiguous (3, N) the kernel wants
+    _jit.theta_step(theta.T, xis[0], xis[1], xis[2], coefs[0], coefs[1], coefs[2], float(h))
+    return theta
+
+
+def _vessel_arrays(params):
+    got = params.__dict__.get("_kernel_arrays")
+    if got is None:
+        got = (np.ascontiguousarray(params._Minv, dtype=float), np.ascontiguousarray(params._D, dtype=float),
+               np.array(params._d_quad_list), np.array(params._bias_list))
+        object.__setattr__(params, "_kernel_arrays", got)
+    return got
+
+
+def vessel_step(x, u, n, dt, params):
+    """vessel.step's RK4 (n substeps of dt)."""
+    Minv, D, q, b = _vessel_arrays(params)
+    return _jit.vessel_step(np.asarray(x, dtype=float), np.asarray(u, dtype=float), n, dt, Minv, D, q, b)
+
+
+_SVD = {}
+
+
+def _svd_constants(p):
+    """The parameter-only numbers of environment.wind_load / wave_load / current_load, each computed
+    by the reference's own expression (same operations, same order), and the Isherwood table."""
+    try:
+        got = _SVD.get(p)
+        hashable = True
+    except TypeError:
+        got, hashable = None, False
+    if got is not None:
+        return got
+    from . import environment as env
+
+    beta = math.radians(p.wind_direction_deg)
+    vn, ve = -p.wind_speed * math.cos(beta), -p.wind_speed * math.sin(beta)
+    cxw, cyw, cnw = env.wave_drift_coefficients(p.wave_length, p.L)
+    qw = 0.5 * p.rho_water * p.L * p.wave_amplitude**2
+    qc = 0.5 * p.rho_water * p.current_speed**2
+    A_Tc, A_S = p.B * p.draft, p.L * p.draft
+    c = np.array([
+        vn, ve, 0.5 * p.rho_air, p.A_T, p.A_L, p.L,
+        math.radians(p.wave_direction_deg), qw * cxw, qw * cyw, qw * cnw,
+        math.radians(p.current_direction_deg),
+        -qc * A_Tc * p.current_cx, -qc * A_S * p.current_cy, -qc * A_Tc * p.L * p.current_cn,
+    ])
+    try:
+        cx_tab, cy_tab, cn_tab = env._isherwood_tables(p)
+    except TypeError:
+        cx_tab, cy_tab, cn_tab = env._isherwood_tables.__wrapped__(p)
+    got = (c, np.ascontiguousarray(env.ISHERWOOD_GAMMA_DEG, dtype=float), np.ascontiguousarray(cx_tab),
+           np.ascontiguousarray(cy_tab), np.ascontiguousarray(cn_tab))
+    if hashable:
+        if len(_SVD) > 64:
+            _SVD.clear()
+        _SVD[p] = got
+    return got
+
+
+def svd_load(eta, nu, p):
+    """environment.svd_load."""
+    c, g, cx, cy, cn = _svd_constants(p)
+    return _jit.svd_load(np.asarray(eta, dtype=float), np.asarray(nu, dtype=float), c, g, cx, cy, cn)
+
+
+def _predictor_arrays(pred):
+    got = pred.__dict__.get("_kernel_arrays")
+    if got is None:
+        from .predictor import GAUSS_WEIGHTS
+
+        got = (np.ascontiguousarray(pred.Phi), np.ascontiguousarray(pred.Gamma),
+               np.ascontiguousarray(pred._PhiC), np.ascontiguousarray(pred._GammaC),
+               np.ascontiguousarray(GAUSS_WEIGHTS, dtype=float),
+               np.ascontiguousarray(pred.Phi[1:, 1:]), np.ascontiguousarray(pred.Gamma[1:, :]),
+               np.ascontiguousarray(pred.lag, dtype=np.int64), np.ascontiguousarray(pred.n, dtype=np.int64),
+               np.ascontiguousarray(pred.levels, dtype=np.int64))
+        pred.__dict__["_kernel_arrays"] = got
+    return got
+
+
+def end_state(pred, eta, nu, U, w):
+    """Predictor._end_state."""
+    Phi, Gamma, PhiC, GammaC, gw = _predictor_arrays(pred)[:5]
+    return _jit.end_state(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
+                          np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
+                          np.ascontiguousarray(U, dtype=float))
+
+
+def inputs_range(pred, state, current, m0, m1):
+    """Predictor._inputs_range."""
+    lag = _predictor_arrays(pred)[7][m0:m1]
+    return _jit.inputs_range(state.history, int(state.head), lag, np.asarray(current, dtype=float))
+
+
+def one_step_nu(pred, nu, delivered, w):
+    """Predictor.update's nu_pred = Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w)."""
+    arrays = _predictor_arrays(pred)
+    return _jit.one_step_nu(arrays[5], arrays[6], nu, np.asarray(delivered, dtype=float),
+                            np.broadcast_to(np.asarray(w, dtype=float), (3,)).copy())
+
+
+def _law_arrays(params):
+    got = params.__dict__.get("_kernel_arrays")
+    if got is None:
+        f = lambda a: np.ascontiguousarray(a, dtype=float)
+        b = params.basis
+        got = (f(params.K1), f(params.K2), f(params.eta_d), f(params.M), f(params.D),
+               f(b._scale), f(b.centres), float(b.width))
+        object.__setattr__(params, "_kernel_arrays", got)
+    return got
+
+
+def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
+    """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``. The
+    known load w (observer, measured load) is the predictor's own Python code; the horizons, the
+    basis and the law run in one kernel."""
+    eta = np.asarray(eta, dtype=float)
+    nu = np.asarray(nu, dtype=float)
+    ff = np.asarray(ff, dtype=float)
+    w = np.asarray(pred._known_load(state, nu, ff if load is None else load), dtype=float)
+    arrays = _predictor_arrays(pred)
+    Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
+    lag, n, levels = arrays[7:10]
+    K1, K2, eta_d, M, D, scale, centres, width = _law_arrays(params)
+    tau = np.empty(3)
+    eta_p = np.empty((3, 3))
+    nu_p = np.empty((3, 3))
+    xi_p = np.empty((3, params.basis.size))
+    z2_p = np.empty((3, 3))
+    thetaT = theta.T if theta.flags.f_contiguous else np.ascontiguousarray(theta.T)
+    _jit.bcfaa_command(state.history, int(state.head), lag, n, levels, Phi, Gamma, PhiC, GammaC, gw,
+                       pred.h, eta, nu, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
+                       tau, eta_p, nu_p, xi_p, z2_p)
+    z2 = z2_p.tolist()
+    aux = {"xi": [xi_p[0], xi_p[1], xi_p[2]], "z2": [tuple(r) for r in z2]}
+    return tau, eta_p, nu_p, aux
