@@ -111,6 +111,19 @@ else:
     REASON = "disabled by DPCOSIM_NUMBA"
 
 
+def set_enabled(flag):
+    """Switch the compiled kernels on or off at run time in this copy of dpcosim *and* in every
+    FMU's private copy loaded in this process (``dp_<fmu>_lib.dpcosim.kernels``); a copy whose
+    kernels could not be loaded stays off. Returns the previous state of this copy. Used by the
+    tests and benchmarks/run.py to run both implementations side by side in one process."""
+    previous = ENABLED
+    for name, mod in list(sys.modules.items()):
+        if name == __name__ or name == "dpcosim.kernels" or name.endswith(".dpcosim.kernels"):
+            if hasattr(mod, "_jit"):
+                mod.ENABLED = bool(flag) and mod._jit is not None
+    return previous
+
+
 def status():
     """One line saying which implementation runs (for logs and benchmarks)."""
     if ENABLED:

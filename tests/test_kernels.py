@@ -1,0 +1,259 @@
+"""The compiled kernels (dpcosim/kernels.py, numba) against their numpy reference (issue 16).
+
+Every public function with a kernel hook is called twice on the same inputs, with the kernels off
+(the numpy code: the reference) and on, through ``kernels.set_enabled``. Where the reference is
+float arithmetic the kernel repeats in the same order (vessel RK4, SVD loads, eq. 30, the
+ring-buffer inputs) the results must be the same bits; where the reference rounds differently
+(BLAS dot products, numpy's SIMD exp, the dense horizon kernel) they must agree to 1e-13 relative.
+Then whole co-simulations of every catalogue system, compiled against numpy, to 1e-12 relative.
+
+Without numba (or with DPCOSIM_NUMBA=0) only the switch tests run; the others are skipped.
+"""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dpcosim import bcfaa, closed_loop, environment, fuzzy, kernels, predictor, vessel
+
+ROOT = Path(__file__).resolve().parent.parent
+compiled = pytest.mark.skipif(kernels._jit is None, reason=f"no compiled kernels: {kernels.REASON}")
+
+
+@pytest.fixture
+def both():
+    """``both(f) -> (numpy result, compiled result)``; the switch is restored afterwards."""
+    before = kernels.ENABLED
+
+    def run(f):
+        kernels.set_enabled(False)
+        ref = f()
+        kernels.set_enabled(True)
+        got = f()
+        return ref, got
+    yield run
+    kernels.set_enabled(before)
+
+
+def rel(ref, got):
+    """max |got - ref| / max |ref| (scale-relative, so components crossing zero do not blow up)."""
+    ref, got = np.asarray(ref, dtype=float), np.asarray(got, dtype=float)
+    assert ref.shape == got.shape
+    scale = np.max(np.abs(ref))
+    return float(np.max(np.abs(got - ref)) / scale) if scale > 0 else float(np.max(np.abs(got)))
+
+
+# ---- the switch -----------------------------------------------------------------------------------------
+def test_disabled_by_environment_variable_runs_numpy():
+    code = ("import dpcosim.kernels as k, dpcosim.fuzzy as f, numpy as np; "
+            "x = f.FuzzyBasis().xi(np.zeros(6)); print(k.ENABLED, '|', k.status(), '|', x.sum())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT),
+                         env={**os.environ, "DPCOSIM_NUMBA": "0"}, check=True).stdout
+    enabled, status, total = (s.strip() for s in out.split("|"))
+    assert enabled == "False" and "disabled by DPCOSIM_NUMBA" in status
+    assert abs(float(total) - 1.0) < 1e-12
+
+
+def test_without_numba_the_numpy_code_runs():
+    # numba made unimportable (a None entry in sys.modules makes ``import numba`` raise ImportError)
+    code = ("import sys; sys.modules['numba'] = None; import dpcosim.kernels as k, dpcosim.vessel as v; "
+            "import numpy as np; x = v.step(np.zeros(6), np.ones(6), 0.1, v.VesselParams()); "
+            "print(k.ENABLED, '|', k.REASON, '|', x[3])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT),
+                         env={k: v for k, v in os.environ.items() if k != "DPCOSIM_NUMBA"}, check=True).stdout
+    enabled, reason, u = (s.strip() for s in out.split("|"))
+    assert enabled == "False" and "numba is not importable" in reason
+    assert float(u) > 0   # pushed forward by the unit surge thrust
+
+
+@compiled
+def test_kernel_copy_is_content_addressed_with_a_fixed_stamp(tmp_path):
+    # two "FMU extractions" of the same source at different paths load the one cached copy
+    code = ("import dpcosim.kernels as k, os; p = k._jit.__file__; print(p, os.stat(p).st_mtime)")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    outs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT),
+                           env=env, check=True).stdout.split() for _ in range(2)]
+    path, stamp = outs[0]
+    assert outs[1] == outs[0]
+    assert Path(path).is_relative_to(tmp_path / "dpcosim-kernels")
+    assert Path(path).read_bytes() == (ROOT / "dpcosim" / "_kernels_jit.py").read_bytes()
+    assert float(stamp) == kernels._STAMP
+
+
+# ---- one kernel at a time -----------------------------------------------------------------------------
+@compiled
+@pytest.mark.parametrize("n_sets", [2, 3, 5, 7])
+def test_fuzzy_basis(both, n_sets):
+    basis = fuzzy.FuzzyBasis(n_sets=n_sets)
+    rng = np.random.default_rng(n_sets)
+    # inside the domain, on its edges and beyond (saturated)
+    xs = [np.zeros(6), np.array(fuzzy.DOMAIN), -2.0 * np.array(fuzzy.DOMAIN)]
+    xs += [rng.uniform(-1.2, 1.2, 6) * fuzzy.DOMAIN for _ in range(20)]
+    for x in xs:
+        ref, got = both(lambda: basis.xi(x))
+        assert got.shape == (basis.size,)
+        assert rel(ref, got) < 1e-13
+        assert abs(got.sum() - 1.0) < 1e-12
+
+
+@compiled
+def test_vessel_step_same_bits(both):
+    rng = np.random.default_rng(1)
+    for vp in (vessel.VesselParams(), vessel.VesselParams(**closed_loop.MISMATCH_DEMO),
+               vessel.VesselParams(max_substep=0.03)):
+        for h in (0.1, 0.05, 0.25):
+            x = rng.normal(size=6) * [10, 10, 1, 1, 1, 0.05]
+            u = np.concatenate((rng.normal(size=3) * [1e6, 1e6, 1e8], rng.normal(size=3) * [1e5, 1e5, 1e7]))
+            ref, got = both(lambda: vessel.step(x, u, h, vp))
+            assert np.array_equal(ref, got), (ref, got)
+
+
+@compiled
+def test_svd_load_same_bits(both):
+    rng = np.random.default_rng(2)
+    params = [environment.EnvironmentParams(),
+              environment.EnvironmentParams(wind_speed=20.0, wind_direction_deg=270.0, wave_direction_deg=-30.0,
+                                            current_direction_deg=180.0, wave_length=150.0)]
+    cases = [(np.zeros(3), np.zeros(3)), (np.array([0.0, 0.0, math.pi]), np.zeros(3))]
+    cases += [(rng.normal(size=3) * [20, 20, 3], rng.normal(size=3) * [2, 2, 0.1]) for _ in range(30)]
+    for p in params:
+        # a ship moving with the wind: relative wind 0 (VR2 = 0 branch)
+        beta = math.radians(p.wind_direction_deg)
+        still = (np.zeros(3), np.array([-p.wind_speed * math.cos(beta), -p.wind_speed * math.sin(beta), 0.0]))
+        for eta, nu in cases + [still]:
+            ref, got = both(lambda: environment.svd_load(eta, nu, p))
+            assert np.array_equal(ref, got), (eta, nu, ref, got)
+
+
+@compiled
+def test_theta_step_same_bits(both):
+    params = bcfaa.BCFAAParams()
+    rng = np.random.default_rng(3)
+    theta0 = np.asfortranarray(rng.normal(size=(params.basis.size, 3)) * 1e5)
+    xs = [rng.normal(size=6) for _ in range(3)]
+    xi = [params.basis.xi(x) for x in xs]
+    z2 = [tuple(rng.normal(size=3) * 0.1) for _ in range(3)]
+    ref, got = both(lambda: bcfaa.theta_step_inplace(theta0.copy(order="F"), xi[0], params, z2[0], 0.1))
+    assert np.array_equal(ref, got)
+    eta_p = np.array([x[:3] for x in xs])
+    nu_p = np.array([x[3:] for x in xs])
+    ref, got = both(lambda: predictor.bcfaa_theta_step(theta0, eta_p, nu_p, params, 0.1, xi=xi, z2=z2))
+    assert np.array_equal(ref, got)
+    assert not np.shares_memory(got, theta0)
+    inplace = theta0.copy(order="F")
+    ref, got = both(lambda: predictor.bcfaa_theta_step(inplace.copy(order="F"), eta_p, nu_p, params, 0.1,
+                                                        xi=xi, z2=z2))
+    assert np.array_equal(ref, got)
+
+
+@compiled
+def test_law(both):
+    params = bcfaa.BCFAAParams(eta_d=np.array([1.0, -2.0, 0.3]))
+    rng = np.random.default_rng(4)
+    theta = np.asfortranarray(rng.normal(size=(params.basis.size, 3)) * 1e6)
+    for _ in range(10):
+        eta, nu, ff = rng.normal(size=3) * [10, 10, 2], rng.normal(size=3), rng.normal(size=3) * 1e5
+        ref, got = both(lambda: bcfaa.control(eta, nu, theta, ff, params))
+        assert rel(ref, got) < 1e-13
+
+
+def _predictor_state(pred, rng):
+    return predictor.PredictorState(history=rng.normal(size=(pred.L, 3)) * [1e6, 1e6, 1e8],
+                                    head=int(rng.integers(pred.L)), w_hat=rng.normal(size=3) * 1e4,
+                                    nu_pred=rng.normal(size=3) * 0.1, primed=True)
+
+
+@compiled
+@pytest.mark.parametrize("delays", [(15.0, 10.0, 12.0), (5.0, 5.0, 5.0), (0.0, 2.0, 1.0), (0.0, 0.0, 0.0)])
+def test_predictor_horizon_inputs_and_update(both, delays):
+    rng = np.random.default_rng(5)
+    pred = predictor.Predictor(delays, 0.1, use_measured_load=True)
+    state = _predictor_state(pred, rng)
+    eta, nu = np.array([-10.0, -5.0, -0.17]), np.array([0.3, -0.2, 0.01])
+    current = rng.normal(size=3) * 1e6
+    for m0, m1 in ((0, pred.N), (0, pred.N // 2), (pred.N // 2, pred.N)):
+        ref, got = both(lambda: pred._inputs_range(state, current, m0, m1))
+        assert np.array_equal(ref, got)
+        U = ref
+        w = rng.normal(size=3) * 1e5
+        (re_, rn), (ge, gn) = both(lambda: pred._end_state(eta, nu, U, w))
+        assert rel(re_, ge) < 1e-13 and rel(rn, gn) < 1e-13, (rel(re_, ge), rel(rn, gn))
+    load = rng.normal(size=3) * 1e5
+    ref, got = both(lambda: pred.update(state, eta, nu, current, load=load))
+    for f in predictor.PredictorState.FIELDS:
+        if f == "nu_pred":     # the reference's 3 x 3 products go through BLAS (fused multiply-adds)
+            assert rel(ref.nu_pred, got.nu_pred) < 1e-14
+        else:
+            assert np.array_equal(getattr(ref, f), getattr(got, f)), f
+
+
+@compiled
+@pytest.mark.parametrize("delays", [(15.0, 10.0, 12.0), (10.0, 10.0, 12.0), (0.0, 3.0, 3.0)])
+def test_compensated_bcfaa_command(both, delays):
+    rng = np.random.default_rng(6)
+    params = bcfaa.BCFAAParams()
+    pred = predictor.Predictor(delays, 0.1)
+    state = _predictor_state(pred, rng)
+    theta = np.asfortranarray(rng.normal(size=(params.basis.size, 3)) * 1e6)
+    for _ in range(5):
+        eta, nu, ff = rng.normal(size=3) * [10, 10, 1], rng.normal(size=3) * 0.5, rng.normal(size=3) * 1e5
+        ref, got = both(lambda: predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, params))
+        for a, b in zip(ref[:3], got[:3]):       # tau, eta_p, nu_p
+            assert rel(a, b) < 1e-12
+        for j in range(3):
+            assert rel(ref[3]["xi"][j], got[3]["xi"][j]) < 1e-12
+            assert rel(ref[3]["z2"][j], got[3]["z2"][j]) < 1e-12
+
+
+@compiled
+def test_closed_loop_in_process(both):
+    """The pure closed loop of bcfaa_svd (compensated, mismatch, SVD with feedforward), 60 s."""
+    def run():
+        return closed_loop.simulate(closed_loop.BCFAAController(), "svd", (15.0, 10.0, 12.0), compensate=True,
+                                    vessel_params=vessel.VesselParams(**closed_loop.MISMATCH_DEMO),
+                                    stop_time=60.0, feedforward=True)
+    ref, got = both(run)
+    for key in ("x", "tau_cmd", "w_hat"):
+        r, g = ref[key][np.isfinite(ref[key][:, 0])], got[key][np.isfinite(got[key][:, 0])]
+        assert rel(r, g) < 1e-12, key
+    assert rel(ref["controller_state"], got["controller_state"]) < 1e-12
+
+
+# ---- every catalogue system, co-simulated (the FMUs' private kernels switched in this process) ----------
+def _cosim(name, fmus, stop):
+    from orchestration import system as system_mod
+    from orchestration.errors import CosimError
+    from orchestration.master import Master
+
+    system = system_mod.with_overrides(system_mod.load(name), stop_time=stop)
+    master = Master(system, {k: str(v) for k, v in fmus.items()})
+    rows = []
+    try:
+        master.run(rows.append, logging_on=False)
+        error = None
+    except CosimError as exc:
+        error = type(exc).__name__
+    return np.array(rows), master.columns, error
+
+
+@compiled
+@pytest.mark.parametrize("name", __import__("orchestration.system", fromlist=["x"]).catalogue_names())
+def test_catalogue_cosimulation_compiled_equals_numpy(name, fmus):
+    """30 s of each catalogue system (the benchmark does 600 s): every recorded signal compiled equals
+    numpy to 1e-12 relative (scale: the signal's largest magnitude over the run)."""
+    before = kernels.ENABLED
+    try:
+        kernels.set_enabled(True)          # compiled first: it loads the FMUs' modules, then both switch
+        got, cols, err_got = _cosim(name, fmus, 30.0)
+        kernels.set_enabled(False)
+        ref, cols_ref, err_ref = _cosim(name, fmus, 30.0)
+    finally:
+        kernels.set_enabled(before)
+    assert cols == cols_ref and err_got == err_ref and got.shape == ref.shape
+    worst = max((rel(ref[:, i], got[:, i]), c) for i, c in enumerate(cols))
+    assert worst[0] < 1e-12, worst
