@@ -26,6 +26,7 @@ Options: ``--reps N`` (default 3), ``--stop S`` (default 600), ``--no-24h``, ``-
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -40,6 +41,7 @@ import orchestration  # noqa: E402,F401  (first: single-threaded BLAS, see orche
 import numpy as np  # noqa: E402
 
 from dpcosim import closed_loop as cl  # noqa: E402
+from dpcosim import kernels  # noqa: E402
 from dpcosim.environment import EnvironmentParams  # noqa: E402
 from dpcosim.vessel import VesselParams  # noqa: E402
 from orchestration import system as system_mod  # noqa: E402
@@ -187,13 +189,108 @@ def long_run(stop, out):
     return res
 
 
+# ---- 6. start-up: fresh processes --------------------------------------------------------------------
+STARTUP_CHILD = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import orchestration
+from dpcosim import kernels
+from orchestration import system as system_mod
+from orchestration.master import Master
+fmus = json.loads(sys.argv[2])
+m = Master(system_mod.with_overrides(system_mod.load("bcfaa_svd"), stop_time=0.1, step_size=0.1), fmus)
+m.run(lambda row: None, logging_on=False)
+print(json.dumps({"enabled": kernels.ENABLED, "timing": m.timing}))
+"""
+
+
+def startup(fmus, cache_dir, compiled):
+    """Wall time of a fresh process that imports, instantiates bcfaa_svd's FMUs, initialises and
+    makes the first communication step (where numba compiles or loads from its cache), and exits."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir), "DPCOSIM_NUMBA": "1" if compiled else "0"}
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", STARTUP_CHILD, str(ROOT),
+                           json.dumps({k: str(v) for k, v in fmus.items()})],
+                          capture_output=True, text=True, check=True, env=env)
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["enabled"] == compiled, res
+    # CPU time (user + system) of the child: what the start-up costs, less the waits of a shared machine
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+# ---- 7. every catalogue system, compiled against numpy ------------------------------------------------------
+def catalogue_equality(fmus, stop):
+    """Each catalogue system co-simulated compiled, then numpy (the FMUs' kernels switched in this
+    process); per system the largest scale-relative difference over all recorded signals."""
+    from orchestration.errors import CosimError
+
+    out = []
+    for name in system_mod.catalogue_names():
+        runs = []
+        for enabled in (True, False):      # compiled first: it loads the FMUs' modules
+            kernels.set_enabled(enabled)
+            system = system_mod.with_overrides(system_mod.load(name), stop_time=stop)
+            master = Master(system, {k: str(v) for k, v in fmus.items()})
+            rows, err = [], None
+            try:
+                master.run(rows.append, logging_on=False)
+            except CosimError as exc:
+                err = type(exc).__name__
+            runs.append((np.array(rows), master.columns, err))
+        kernels.set_enabled(True)
+        (got, cols, e1), (ref, _, e2) = runs
+        n = min(len(got), len(ref))
+        worst, where = 0.0, ""
+        for i, c in enumerate(cols[1:], start=1):
+            scale = np.max(np.abs(ref[:n, i]))
+            d = float(np.max(np.abs(got[:n, i] - ref[:n, i])) / scale) if scale > 0 else float(np.max(np.abs(got[:n, i])))
+            if d > worst:
+                worst, where = d, c
+        out.append({"system": name, "rows": [len(got), len(ref)], "status": [e1 or "ok", e2 or "ok"],
+                    "max_rel_diff": worst, "signal": where})
+    return out
+
+
+# ---- 8. sweep throughput ----------------------------------------------------------------------------------------
+def sweep_throughput(stop, compiled, out):
+    """16 runs of bcfaa_svd (wind from 16 directions) on a LocalCluster of the machine's cores;
+    co-simulated seconds per wall second. The workers inherit DPCOSIM_NUMBA when spawned."""
+    from orchestration.sweep import run_sweep
+
+    old = os.environ.get("DPCOSIM_NUMBA")
+    os.environ["DPCOSIM_NUMBA"] = "1" if compiled else "0"
+    try:
+        dirs = ",".join(f"{22.5 * i:g}" for i in range(16))
+        res = run_sweep(SYSTEM, [f"environment.wind_direction_deg={dirs}"], out, stop_time=stop,
+                        overwrite=True, progress=False, figure=False)
+    finally:
+        if old is None:
+            del os.environ["DPCOSIM_NUMBA"]
+        else:
+            os.environ["DPCOSIM_NUMBA"] = old
+    ok = sum(1 for r in res.rows if r.get("status") == "ok")
+    return {"runs": len(res.rows), "ok": ok, "wall_s": res.wall_time_s,
+            "sim_s_per_wall_s": len(res.rows) * stop / res.wall_time_s}
+
+
 # ---- report -----------------------------------------------------------------------------------------
+def _max_rel(a, b):
+    return float((np.abs(a - b).max(axis=0) / np.maximum(np.abs(b).max(axis=0), 1e-300)).max())
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--stop", type=float, default=600.0)
     ap.add_argument("--no-24h", action="store_true")
     ap.add_argument("--no-libcosim", action="store_true")
+    ap.add_argument("--no-startup", action="store_true")
+    ap.add_argument("--no-catalogue", action="store_true")
+    ap.add_argument("--no-sweep", action="store_true")
+    ap.add_argument("--sweep-stop", type=float, help="stop time of each sweep run [s] (default --stop)")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
     stop, n_steps = args.stop, int(round(args.stop / H))
@@ -202,70 +299,108 @@ def main(argv=None):
           f"{os.cpu_count()} CPUs")
     print("BLAS threads: " + ", ".join(f"{v}={os.environ.get(v)}" for v in orchestration.BLAS_THREAD_VARIABLES)
           + "  (orchestration/__init__.py; set them before running to compare)")
+    print(f"kernels: {kernels.status()}")
+    have_jit = kernels.ENABLED
+    modes = (True, False) if have_jit else (False,)
+    label = {True: "compiled", False: "numpy fallback"}
 
-    loops, setups, inproc = [], [], []
-    rows = run = None
-    for _ in range(args.reps):     # interleaved, so that both see the same machine load
-        timing, rows, columns, _ = cosim(fmus, stop)
-        loops.append(timing["loop_s"])
-        setups.append(timing["setup_s"])
-        wall, run, _ = in_process(stop)
-        inproc.append(wall)
-    loop, wall_ip = statistics.median(loops), statistics.median(inproc)
-
-    # the same computation: vessel state and commands of the two runs
+    # warm-up: loads the FMUs' modules (so that set_enabled reaches them) and numba's cache
+    cosim(fmus, 1.0)
+    in_process(1.0)
+    loops = {m: [] for m in modes}
+    setups = {m: [] for m in modes}
+    inproc = {m: [] for m in modes}
+    last = {}
+    for _ in range(args.reps):     # interleaved, so that all four see the same machine load
+        for mode in modes:
+            kernels.set_enabled(mode)
+            timing, rows, columns, _ = cosim(fmus, stop)
+            loops[mode].append(timing["loop_s"])
+            setups[mode].append(timing["setup_s"])
+            wall, run, _ = in_process(stop)
+            inproc[mode].append(wall)
+            last[mode] = (rows, run)
+    kernels.set_enabled(have_jit)
     idx = {c: i for i, c in enumerate(columns)}
-    x_cosim = rows[:, [idx[f"vessel.{s}"] for s in STATE]]
-    cmd_cosim = rows[:, [idx[f"controller.tau_{a}"] for a in "xyn"]]
-    dx = np.abs(x_cosim - run["x"]).max()
-    dcmd = (np.abs(cmd_cosim - run["tau_cmd"]).max(axis=0) / np.abs(run["tau_cmd"]).max(axis=0)).max()
+    xcols = [idx[f"vessel.{s}"] for s in STATE]
+    ccols = [idx[f"controller.tau_{a}"] for a in "xyn"]
 
-    figures = {"steps": n_steps, "cosim_loop_s": loops, "cosim_setup_s": setups, "inprocess_s": inproc,
-               "loop_rtf": stop / loop, "inprocess_rtf": stop / wall_ip, "overhead_ratio": loop / wall_ip,
-               "max_state_difference": float(dx), "max_command_difference_rel": float(dcmd)}
+    figures = {"steps": n_steps, "kernels": kernels.status()}
     print()
-    print(f"co-simulation loop (median of {args.reps}): {loop:.3f} s  "
-          f"(runs {', '.join(f'{v:.3f}' for v in loops)}; setup {statistics.median(setups):.3f} s apart)")
-    print(f"loop real-time factor: {stop / loop:.0f}")
-    print(f"in-process closed loop, no FMI (median of {args.reps}): {wall_ip:.3f} s  "
-          f"(real-time factor {stop / wall_ip:.0f})")
-    print(f"overhead ratio cosim/in-process: {loop / wall_ip:.2f}")
-    print(f"same computation: max |vessel state cosim - in-process| = {dx:.3g}, "
-          f"max relative command difference = {dcmd:.3g}")
+    for mode in modes:
+        loop, wall_ip = statistics.median(loops[mode]), statistics.median(inproc[mode])
+        rows, run = last[mode]
+        dx = np.abs(rows[:, xcols] - run["x"]).max()
+        dcmd = (np.abs(rows[:, ccols] - run["tau_cmd"]).max(axis=0) / np.abs(run["tau_cmd"]).max(axis=0)).max()
+        tag = "" if mode == modes[0] else ", numpy fallback"
+        print(f"[{label[mode]}]")
+        print(f"co-simulation loop (median of {args.reps}): {loop:.3f} s  "
+              f"(runs {', '.join(f'{v:.3f}' for v in loops[mode])}; setup {statistics.median(setups[mode]):.3f} s apart)")
+        print(f"loop real-time factor{tag}: {stop / loop:.0f}")
+        print(f"in-process closed loop, no FMI (median of {args.reps}): {wall_ip:.3f} s  "
+              f"(runs {', '.join(f'{v:.3f}' for v in inproc[mode])}; real-time factor {stop / wall_ip:.0f})")
+        print(f"overhead ratio cosim/in-process{tag}: {loop / wall_ip:.2f}")
+        print(f"same computation: max |vessel state cosim - in-process| = {dx:.3g}, "
+              f"max relative command difference = {dcmd:.3g}")
+        figures[label[mode]] = {"cosim_loop_s": loops[mode], "cosim_setup_s": setups[mode],
+                                "inprocess_s": inproc[mode], "loop_rtf": stop / loop,
+                                "inprocess_rtf": stop / wall_ip, "overhead_ratio": loop / wall_ip,
+                                "max_state_difference": float(dx), "max_command_difference_rel": float(dcmd)}
+    # the issue-6 keys, for the compiled (or the only) mode
+    figures.update({k: figures[label[modes[0]]][k] for k in ("loop_rtf", "overhead_ratio")})
+    if have_jit:
+        sp_loop = statistics.median(loops[False]) / statistics.median(loops[True])
+        sp_ip = statistics.median(inproc[False]) / statistics.median(inproc[True])
+        pair = statistics.median(f / c for f, c in zip(loops[False], loops[True]))
+        (rc, _), (rf, _) = last[True], last[False]
+        d_state, d_cmd = _max_rel(rc[:, xcols], rf[:, xcols]), _max_rel(rc[:, ccols], rf[:, ccols])
+        d_all = _max_rel(rc[:, 1:], rf[:, 1:])
+        print()
+        print(f"speed-up compiled / numpy fallback: co-simulation loop {sp_loop:.2f}x (medians; "
+              f"median of the per-repetition ratios {pair:.2f}x), in-process loop {sp_ip:.2f}x")
+        print(f"compiled vs numpy fallback over {stop:g} s: max relative difference vessel state {d_state:.2g}, "
+              f"commands {d_cmd:.2g}, all recorded signals {d_all:.2g} (scale: each signal's largest magnitude)")
+        figures.update({"speedup_cosim": sp_loop, "speedup_cosim_pairwise": pair, "speedup_inprocess": sp_ip,
+                        "compiled_vs_numpy_rel": {"state": d_state, "commands": d_cmd, "all": d_all}})
 
     # ---- 3. per-step breakdown
-    timing_i, _, _, calls = cosim(fmus, stop, instrument=True)
-    _, _, costs = in_process(stop, instrument=True)
-    print()
-    print(f"per-step cost breakdown [us per communication step] ({n_steps} steps, one instrumented run each)")
-    print("  FMI calls of the co-simulation (each includes the FMU's work behind it):")
-    fmi_total = 0.0
-    for (name, meth), (tot, cnt) in sorted(calls.items(), key=lambda kv: -kv[1][0]):
-        if cnt:
-            print(f"    {name + '.' + meth:32s} {tot / n_steps * 1e6:9.1f}   ({cnt} calls, {tot / cnt * 1e6:.1f} us each)")
-            fmi_total += tot
-    master_own = timing_i["loop_s"] - fmi_total
-    print(f"    {'all FMI calls':32s} {fmi_total / n_steps * 1e6:9.1f}")
-    print(f"    {'master (routing, rows, checks)':32s} {master_own / n_steps * 1e6:9.1f}")
-    print(f"    {'loop (instrumented)':32s} {timing_i['loop_s'] / n_steps * 1e6:9.1f}")
-    print("  each component's own compute (pure functions, in-process):")
-    comp_total = 0.0
-    for label, (tot, cnt) in costs.items():
-        print(f"    {label:52s} {tot / n_steps * 1e6:9.1f}")
-        comp_total += tot
-    print(f"    {'sum of components':52s} {comp_total / n_steps * 1e6:9.1f}")
-    print(f"  FMI + master overhead per step (cosim loop - in-process loop, medians): "
-          f"{(loop - wall_ip) / n_steps * 1e6:.1f} us")
-    figures["breakdown_us"] = {f"{n}.{m}": tot / n_steps * 1e6 for (n, m), (tot, _) in calls.items()}
-    figures["breakdown_us"]["master"] = master_own / n_steps * 1e6
-    figures["components_us"] = {k: v[0] / n_steps * 1e6 for k, v in costs.items()}
+    for mode in modes:
+        kernels.set_enabled(mode)
+        timing_i, _, _, calls = cosim(fmus, stop, instrument=True)
+        _, _, costs = in_process(stop, instrument=True)
+        print()
+        print(f"per-step cost breakdown, {label[mode]} [us per communication step] ({n_steps} steps, "
+              f"one instrumented run each)")
+        print("  FMI calls of the co-simulation (each includes the FMU's work behind it):")
+        fmi_total = 0.0
+        for (name, meth), (tot, cnt) in sorted(calls.items(), key=lambda kv: -kv[1][0]):
+            if cnt:
+                print(f"    {name + '.' + meth:32s} {tot / n_steps * 1e6:9.1f}   ({cnt} calls, {tot / cnt * 1e6:.1f} us each)")
+                fmi_total += tot
+        master_own = timing_i["loop_s"] - fmi_total
+        print(f"    {'all FMI calls':32s} {fmi_total / n_steps * 1e6:9.1f}")
+        print(f"    {'master (routing, rows, checks)':32s} {master_own / n_steps * 1e6:9.1f}")
+        print(f"    {'loop (instrumented)':32s} {timing_i['loop_s'] / n_steps * 1e6:9.1f}")
+        print("  each component's own compute (pure functions, in-process):")
+        comp_total = 0.0
+        for lab, (tot, cnt) in costs.items():
+            print(f"    {lab:52s} {tot / n_steps * 1e6:9.1f}")
+            comp_total += tot
+        print(f"    {'sum of components':52s} {comp_total / n_steps * 1e6:9.1f}")
+        print(f"  FMI + master overhead per step (cosim loop - in-process loop, medians): "
+              f"{(statistics.median(loops[mode]) - statistics.median(inproc[mode])) / n_steps * 1e6:.1f} us")
+        figures[label[mode]]["breakdown_us"] = {f"{n}.{m}": tot / n_steps * 1e6 for (n, m), (tot, _) in calls.items()}
+        figures[label[mode]]["breakdown_us"]["master"] = master_own / n_steps * 1e6
+        figures[label[mode]]["components_us"] = {k: v[0] / n_steps * 1e6 for k, v in costs.items()}
+    kernels.set_enabled(have_jit)
+    loop = statistics.median(loops[modes[0]])
 
     # ---- 4. libcosim
     if not args.no_libcosim:
         with tempfile.TemporaryDirectory(prefix="bench_osp_") as tmp:
             lc = libcosim(stop, Path(tmp) / "osp")
         print()
-        print(f"libcosim (libcosimpy, OSP export, same FMUs + delay_line FMU): loop {lc['loop_s']:.3f} s, "
+        print(f"libcosim (libcosimpy, OSP export, same FMUs + delay_line FMU, {label[modes[0]]}): loop {lc['loop_s']:.3f} s, "
               f"setup {lc['setup_s']:.3f} s, reached t = {lc['simulated_s']:g} s, ok = {lc['ok']}")
         print(f"libcosim real-time factor: {lc['simulated_s'] / lc['loop_s']:.0f}")
         ratio = (lc["loop_s"] / lc["simulated_s"]) / (loop / stop)
@@ -273,13 +408,68 @@ def main(argv=None):
         figures["libcosim"] = lc
         figures["speedup_vs_libcosim"] = ratio
 
+    # ---- 6. start-up
+    if not args.no_startup and have_jit:
+        with tempfile.TemporaryDirectory(prefix="bench_numba_cache_") as cache:
+            first = startup(fmus, cache, True)
+            fallback, second = [], []
+            for _ in range(args.reps):
+                fallback.append(startup(fmus, cache, False))
+                second.append(startup(fmus, cache, True))
+        med = lambda runs, i: statistics.median(r[i] for r in runs)
+        print()
+        print("start-up (fresh process: imports, FMU instantiation and initialisation, first step, exit), "
+              f"wall and CPU time [s], median of {args.reps}:")
+        for lab, runs in (("numpy fallback", fallback), ("compiled, first run (empty cache)", [first]),
+                          ("compiled, second run (numba's cache)", second)):
+            print(f"  {lab:38s} wall {med(runs, 0):6.2f}  cpu {med(runs, 1):6.2f}  "
+                  f"(wall of each run: {', '.join(f'{r[0]:.2f}' for r in runs)})")
+        print(f"start-up overhead of the compiled path: first run wall {first[0] - med(fallback, 0):.2f} s "
+              f"(cpu {first[1] - med(fallback, 1):.2f} s), second run wall {med(second, 0) - med(fallback, 0):.2f} s "
+              f"(cpu {med(second, 1) - med(fallback, 1):.2f} s)")
+        figures["startup_s"] = {"numpy": fallback, "compiled_first": first, "compiled_second": second,
+                                "overhead_first_wall": first[0] - med(fallback, 0),
+                                "overhead_second_wall": med(second, 0) - med(fallback, 0),
+                                "overhead_second_cpu": med(second, 1) - med(fallback, 1)}
+
+    # ---- 7. catalogue
+    if not args.no_catalogue and have_jit:
+        print()
+        print(f"every catalogue system, {stop:g} s, compiled vs numpy fallback (max over all recorded signals of "
+              f"max|compiled - numpy| / max|numpy|):")
+        cat = catalogue_equality(fmus, stop)
+        for r in cat:
+            status = r["status"][0] if r["status"][0] == r["status"][1] else "/".join(r["status"])
+            print(f"  {r['system']:30s} rows {r['rows'][0]:5d}/{r['rows'][1]:5d}  {status:16s} "
+                  f"{r['max_rel_diff']:9.2g}  ({r['signal']})")
+        print(f"largest catalogue difference: {max(r['max_rel_diff'] for r in cat):.2g}")
+        figures["catalogue"] = cat
+
+    # ---- 8. sweep
+    if not args.no_sweep:
+        sstop = args.sweep_stop or stop
+        sw = {}
+        with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
+            for mode in modes:
+                sw[label[mode]] = sweep_throughput(sstop, mode, Path(tmp) / label[mode].replace(" ", "_"))
+        print()
+        print(f"sweep: 16 runs of {SYSTEM} ({sstop:g} s each, wind from 16 directions), LocalCluster of "
+              f"{os.cpu_count()} workers:")
+        for lab, r in sw.items():
+            print(f"  {lab:16s} wall {r['wall_s']:7.1f} s, {r['ok']}/{r['runs']} ok, "
+                  f"{r['sim_s_per_wall_s']:.0f} co-simulated s per wall s")
+        if have_jit:
+            print(f"sweep throughput compiled / numpy: "
+                  f"{sw['compiled']['sim_s_per_wall_s'] / sw['numpy fallback']['sim_s_per_wall_s']:.2f}x")
+        figures["sweep"] = sw
+
     # ---- 5. 24 h
     if not args.no_24h:
         with tempfile.TemporaryDirectory(prefix="bench_24h_") as tmp:
             lr = long_run(86400.0, tmp)
         growth = lr["hwm_after_mb"] - lr["rss_before_mb"]
         print()
-        print(f"24 h simulated ({lr['rows'] - 1} steps), rows streamed to disk ({lr['csv_mb']:.0f} MB CSV): "
+        print(f"24 h simulated ({lr['rows'] - 1} steps, {label[modes[0]]}), rows streamed to disk ({lr['csv_mb']:.0f} MB CSV): "
               f"wall {lr['wall_s']:.1f} s, loop real-time factor {86400.0 / lr['timing']['loop_s']:.0f}")
         print(f"24 h peak RSS growth: {growth:.1f} MB (RSS {lr['rss_before_mb']:.0f} MB before, "
               f"peak {lr['hwm_after_mb']:.0f} MB)")

@@ -24,6 +24,12 @@ TWO_PI = 2.0 * math.pi
 RAD2DEG = 180.0 / math.pi      # CPython's math.degrees multiplies by this constant
 
 
+@njit(cache=True)
+def warm():
+    """Nothing: its first call initialises numba's CPU target (kernels._start_numba)."""
+    return 0
+
+
 # ---- fuzzy basis, eq. 21-24 (reference: fuzzy.FuzzyBasis.xi) ---------------------------------------
 @njit(cache=True)
 def basis(x, scale, centres, width, out):

@@ -95,6 +95,34 @@ def _load():
     return mod
 
 
+def _start_numba(mod):
+    """Initialise numba's CPU target now (a first call of a trivial cached kernel), without letting
+    it import scipy.linalg.
+
+    On its first compilation or cache load in a process numba imports its numpy implementations,
+    and one of them (numba.np.arraymath) probes for BLAS by importing scipy.linalg.cython_blas:
+    0.3-0.4 s of the ~1 s a cached start costs, for a BLAS that no kernel here uses. With the
+    module name mapped to None the probe fails at once (Python does not import the parents of a
+    module whose entry is None); the probe's flag is then set to what it would have found, and
+    numba's linear algebra still imports scipy when some other code of the process needs it.
+    """
+    key = "scipy.linalg.cython_blas"
+    if key in sys.modules:              # already imported: nothing to save
+        mod.warm()
+        return
+    sys.modules[key] = None
+    try:
+        mod.warm()
+    finally:
+        if sys.modules.get(key, 0) is None:
+            del sys.modules[key]
+    try:
+        import numba.np.arraymath as arraymath
+        arraymath._HAVE_BLAS = importlib.util.find_spec("scipy") is not None
+    except Exception:                   # a numba without that flag: nothing to restore
+        pass
+
+
 def _wanted():
     return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
 
@@ -102,6 +130,7 @@ def _wanted():
 if _wanted():
     try:
         _jit = _load()
+        _start_numba(_jit)
         ENABLED = True
     except ImportError as exc:
         REASON = f"numba is not importable ({exc}): numpy fallback"
