@@ -78,7 +78,19 @@ def cosim(fmus, stop, instrument=False):
                     _acc[1] += 1
                     return out
                 setattr(slave, meth, timed)
-    master.run(rows.append, logging_on=False)
+    marks = {}
+
+    def progress(k, n, _cpu=time.process_time):
+        # CPU time of this process over steps 1..n (the loop without set-up and the first step), so
+        # that the waits of a shared machine can be told from the work; scaled to n steps
+        if k == 1:
+            marks["first"] = _cpu()
+        elif k == n:
+            marks["last"] = _cpu()
+    master.run(rows.append, logging_on=False, progress=progress)
+    n = master.timing["steps"]
+    if n > 1 and "last" in marks:
+        master.timing["loop_cpu_s"] = (marks["last"] - marks["first"]) * n / (n - 1)
     return master.timing, np.array(rows), master.columns, calls
 
 
@@ -124,6 +136,7 @@ def in_process(stop, instrument=False):
         wrap(ctrl, "advance_predicted", "controller: theta update (eq. 30, 3 x 15625)")
         wrap(cl.Predictor, "update", "controller: predictor update (observer, history)")
     t = time.perf_counter()
+    c = time.process_time()
     try:
         run = cl.simulate(ctrl, "svd", delays, compensate=True, vessel_params=_mismatch(system),
                           stop_time=stop, h=H, feedforward=True, env_params=EnvironmentParams())
@@ -133,7 +146,9 @@ def in_process(stop, instrument=False):
                 setattr(owner, attr, orig)
             else:
                 object.__delattr__(owner, attr)
-    return time.perf_counter() - t, run, costs
+    wall = time.perf_counter() - t
+    run["cpu_s"] = time.process_time() - c
+    return wall, run, costs
 
 
 # ---- 4. libcosim ----------------------------------------------------------------------------------
@@ -310,6 +325,8 @@ def main(argv=None):
     loops = {m: [] for m in modes}
     setups = {m: [] for m in modes}
     inproc = {m: [] for m in modes}
+    loops_cpu = {m: [] for m in modes}
+    inproc_cpu = {m: [] for m in modes}
     last = {}
     for _ in range(args.reps):     # interleaved, so that all four see the same machine load
         for mode in modes:
@@ -317,8 +334,10 @@ def main(argv=None):
             timing, rows, columns, _ = cosim(fmus, stop)
             loops[mode].append(timing["loop_s"])
             setups[mode].append(timing["setup_s"])
+            loops_cpu[mode].append(timing.get("loop_cpu_s", float("nan")))
             wall, run, _ = in_process(stop)
             inproc[mode].append(wall)
+            inproc_cpu[mode].append(run["cpu_s"])
             last[mode] = (rows, run)
     kernels.set_enabled(have_jit)
     idx = {c: i for i, c in enumerate(columns)}
@@ -340,12 +359,16 @@ def main(argv=None):
         print(f"in-process closed loop, no FMI (median of {args.reps}): {wall_ip:.3f} s  "
               f"(runs {', '.join(f'{v:.3f}' for v in inproc[mode])}; real-time factor {stop / wall_ip:.0f})")
         print(f"overhead ratio cosim/in-process{tag}: {loop / wall_ip:.2f}")
+        lc, ic = statistics.median(loops_cpu[mode]), statistics.median(inproc_cpu[mode])
+        print(f"  CPU time (process_time, medians): co-simulation loop {lc:.3f} s (real-time factor "
+              f"{stop / lc:.0f}), in-process {ic:.3f} s, overhead ratio {lc / ic:.2f}")
         print(f"same computation: max |vessel state cosim - in-process| = {dx:.3g}, "
               f"max relative command difference = {dcmd:.3g}")
         figures[label[mode]] = {"cosim_loop_s": loops[mode], "cosim_setup_s": setups[mode],
                                 "inprocess_s": inproc[mode], "loop_rtf": stop / loop,
                                 "inprocess_rtf": stop / wall_ip, "overhead_ratio": loop / wall_ip,
-                                "max_state_difference": float(dx), "max_command_difference_rel": float(dcmd)}
+                                "max_state_difference": float(dx), "max_command_difference_rel": float(dcmd),
+                                "cosim_loop_cpu_s": loops_cpu[mode], "inprocess_cpu_s": inproc_cpu[mode]}
     # the issue-6 keys, for the compiled (or the only) mode
     figures.update({k: figures[label[modes[0]]][k] for k in ("loop_rtf", "overhead_ratio")})
     if have_jit:
@@ -356,8 +379,13 @@ def main(argv=None):
         d_state, d_cmd = _max_rel(rc[:, xcols], rf[:, xcols]), _max_rel(rc[:, ccols], rf[:, ccols])
         d_all = _max_rel(rc[:, 1:], rf[:, 1:])
         print()
+        sp_cpu = statistics.median(loops_cpu[False]) / statistics.median(loops_cpu[True])
+        sp_ip_cpu = statistics.median(inproc_cpu[False]) / statistics.median(inproc_cpu[True])
         print(f"speed-up compiled / numpy fallback: co-simulation loop {sp_loop:.2f}x (medians; "
               f"median of the per-repetition ratios {pair:.2f}x), in-process loop {sp_ip:.2f}x")
+        print(f"speed-up compiled / numpy fallback in CPU time: co-simulation loop {sp_cpu:.2f}x, "
+              f"in-process loop {sp_ip_cpu:.2f}x")
+        figures.update({"speedup_cosim_cpu": sp_cpu, "speedup_inprocess_cpu": sp_ip_cpu})
         print(f"compiled vs numpy fallback over {stop:g} s: max relative difference vessel state {d_state:.2g}, "
               f"commands {d_cmd:.2g}, all recorded signals {d_all:.2g} (scale: each signal's largest magnitude)")
         figures.update({"speedup_cosim": sp_loop, "speedup_cosim_pairwise": pair, "speedup_inprocess": sp_ip,
