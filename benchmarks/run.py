@@ -237,35 +237,56 @@ def startup(fmus, cache_dir, compiled):
 
 
 # ---- 7. every catalogue system, compiled against numpy ------------------------------------------------------
-def catalogue_equality(fmus, stop):
-    """Each catalogue system co-simulated compiled, then numpy (the FMUs' kernels switched in this
-    process); per system the largest scale-relative difference over all recorded signals."""
+def _catalogue_run(name, fmus, stop, start=None):
     from orchestration.errors import CosimError
 
+    system = system_mod.with_overrides(system_mod.load(name), stop_time=stop, start=start)
+    master = Master(system, {k: str(v) for k, v in fmus.items()})
+    rows, err = [], None
+    try:
+        master.run(rows.append, logging_on=False)
+    except CosimError as exc:
+        err = type(exc).__name__
+    return np.array(rows), master.columns, err
+
+
+def _worst(got, ref, cols):
+    """(largest scale-relative difference over the recorded signals, its signal), over the rows both have."""
+    n = min(len(got), len(ref))
+    worst, where = 0.0, ""
+    for i, c in enumerate(cols[1:], start=1):
+        scale = np.max(np.abs(ref[:n, i]))
+        d = float(np.max(np.abs(got[:n, i] - ref[:n, i])) / scale) if scale > 0 else float(np.max(np.abs(got[:n, i])))
+        if d > worst:
+            worst, where = d, c
+    return worst, where
+
+
+def catalogue_equality(fmus, stop, report=print):
+    """Each catalogue system co-simulated compiled, then numpy (the FMUs' kernels switched in this
+    process); per system the largest scale-relative difference over all recorded signals. For a run
+    that diverges (an unstable loop amplifies any rounding difference) the same numpy run is repeated
+    with the initial x nudged by one ulp: the sensitivity of the loop itself, for comparison."""
     out = []
     for name in system_mod.catalogue_names():
-        runs = []
-        for enabled in (True, False):      # compiled first: it loads the FMUs' modules
-            kernels.set_enabled(enabled)
-            system = system_mod.with_overrides(system_mod.load(name), stop_time=stop)
-            master = Master(system, {k: str(v) for k, v in fmus.items()})
-            rows, err = [], None
-            try:
-                master.run(rows.append, logging_on=False)
-            except CosimError as exc:
-                err = type(exc).__name__
-            runs.append((np.array(rows), master.columns, err))
+        kernels.set_enabled(True)          # compiled first: it loads the FMUs' modules
+        got, cols, e1 = _catalogue_run(name, fmus, stop)
+        kernels.set_enabled(False)
+        ref, _, e2 = _catalogue_run(name, fmus, stop)
+        worst, where = _worst(got, ref, cols)
+        r = {"system": name, "rows": [len(got), len(ref)], "status": [e1 or "ok", e2 or "ok"],
+             "max_rel_diff": worst, "signal": where}
+        if e2 is not None:
+            x0 = ref[0, cols.index("vessel.x")]
+            nudged, _, _ = _catalogue_run(name, fmus, stop, start={"vessel.x0": float(np.nextafter(x0, np.inf))})
+            r["numpy_vs_numpy_1ulp_x0"] = _worst(nudged, ref, cols)[0]
         kernels.set_enabled(True)
-        (got, cols, e1), (ref, _, e2) = runs
-        n = min(len(got), len(ref))
-        worst, where = 0.0, ""
-        for i, c in enumerate(cols[1:], start=1):
-            scale = np.max(np.abs(ref[:n, i]))
-            d = float(np.max(np.abs(got[:n, i] - ref[:n, i])) / scale) if scale > 0 else float(np.max(np.abs(got[:n, i])))
-            if d > worst:
-                worst, where = d, c
-        out.append({"system": name, "rows": [len(got), len(ref)], "status": [e1 or "ok", e2 or "ok"],
-                    "max_rel_diff": worst, "signal": where})
+        status = r["status"][0] if r["status"][0] == r["status"][1] else "/".join(r["status"])
+        extra = (f"; numpy vs numpy with x0 one ulp off: {r['numpy_vs_numpy_1ulp_x0']:.2g}"
+                 if "numpy_vs_numpy_1ulp_x0" in r else "")
+        report(f"  {name:30s} rows {r['rows'][0]:5d}/{r['rows'][1]:5d}  {status:16s} "
+               f"{worst:9.2g}  ({where}){extra}")
+        out.append(r)
     return out
 
 
@@ -465,12 +486,10 @@ def main(argv=None):
         print()
         print(f"every catalogue system, {stop:g} s, compiled vs numpy fallback (max over all recorded signals of "
               f"max|compiled - numpy| / max|numpy|):")
-        cat = catalogue_equality(fmus, stop)
-        for r in cat:
-            status = r["status"][0] if r["status"][0] == r["status"][1] else "/".join(r["status"])
-            print(f"  {r['system']:30s} rows {r['rows'][0]:5d}/{r['rows'][1]:5d}  {status:16s} "
-                  f"{r['max_rel_diff']:9.2g}  ({r['signal']})")
-        print(f"largest catalogue difference: {max(r['max_rel_diff'] for r in cat):.2g}")
+        cat = catalogue_equality(fmus, stop, report=lambda line: print(line, flush=True))
+        ok = [r["max_rel_diff"] for r in cat if r["status"] == ["ok", "ok"]]
+        print(f"largest catalogue difference: {max(r['max_rel_diff'] for r in cat):.2g}; over the runs that "
+              f"do not diverge: {max(ok) if ok else float('nan'):.2g}")
         figures["catalogue"] = cat
 
     # ---- 8. sweep

@@ -69,7 +69,9 @@ def _valgrind_exit(fmu_path):
     """One life cycle (instantiate, 5 steps, free) and a normal exit, under valgrind memcheck."""
     args = json.dumps({"fmu": str(fmu_path), "n": 1})
     cmd = ["valgrind", "--error-limit=no", "--num-callers=8", sys.executable, str(DRIVER), "cycles", args]
-    env = {**os.environ, "PYTHONMALLOC": "malloc"}
+    # numpy kernels (DPCOSIM_NUMBA=0): the check is about pythonfmu's unload hook, and numba's LLVM
+    # under memcheck takes minutes (it exceeded the timeout on a loaded machine)
+    env = {**os.environ, "PYTHONMALLOC": "malloc", "DPCOSIM_NUMBA": "0"}
     return subprocess.Popen(cmd, cwd=str(HERE), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
