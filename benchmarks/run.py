@@ -262,13 +262,13 @@ def _worst(got, ref, cols):
     return worst, where
 
 
-def catalogue_equality(fmus, stop, report=print):
+def catalogue_equality(fmus, stop, report=print, names=None):
     """Each catalogue system co-simulated compiled, then numpy (the FMUs' kernels switched in this
     process); per system the largest scale-relative difference over all recorded signals. For a run
     that diverges (an unstable loop amplifies any rounding difference) the same numpy run is repeated
     with the initial x nudged by one ulp: the sensitivity of the loop itself, for comparison."""
     out = []
-    for name in system_mod.catalogue_names():
+    for name in names or system_mod.catalogue_names():
         kernels.set_enabled(True)          # compiled first: it loads the FMUs' modules
         got, cols, e1 = _catalogue_run(name, fmus, stop)
         kernels.set_enabled(False)
@@ -326,6 +326,8 @@ def main(argv=None):
     ap.add_argument("--no-startup", action="store_true")
     ap.add_argument("--no-catalogue", action="store_true")
     ap.add_argument("--no-sweep", action="store_true")
+    ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument("--systems", nargs="*", help="catalogue systems to compare (default: all)")
     ap.add_argument("--sweep-stop", type=float, help="stop time of each sweep run [s] (default --stop)")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
@@ -413,7 +415,7 @@ def main(argv=None):
                         "compiled_vs_numpy_rel": {"state": d_state, "commands": d_cmd, "all": d_all}})
 
     # ---- 3. per-step breakdown
-    for mode in modes:
+    for mode in modes if not args.no_breakdown else ():
         kernels.set_enabled(mode)
         timing_i, _, _, calls = cosim(fmus, stop, instrument=True)
         _, _, costs = in_process(stop, instrument=True)
@@ -486,7 +488,7 @@ def main(argv=None):
         print()
         print(f"every catalogue system, {stop:g} s, compiled vs numpy fallback (max over all recorded signals of "
               f"max|compiled - numpy| / max|numpy|):")
-        cat = catalogue_equality(fmus, stop, report=lambda line: print(line, flush=True))
+        cat = catalogue_equality(fmus, stop, report=lambda line: print(line, flush=True), names=args.systems)
         ok = [r["max_rel_diff"] for r in cat if r["status"] == ["ok", "ok"]]
         print(f"largest catalogue difference: {max(r['max_rel_diff'] for r in cat):.2g}; over the runs that "
               f"do not diverge: {max(ok) if ok else float('nan'):.2g}")
