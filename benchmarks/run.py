@@ -296,20 +296,36 @@ def sweep_throughput(stop, compiled, out):
     co-simulated seconds per wall second. The workers inherit DPCOSIM_NUMBA when spawned."""
     from orchestration.sweep import run_sweep
 
+    from orchestration.sweep import _client
+
     old = os.environ.get("DPCOSIM_NUMBA")
     os.environ["DPCOSIM_NUMBA"] = "1" if compiled else "0"
     try:
-        dirs = ",".join(f"{22.5 * i:g}" for i in range(16))
-        res = run_sweep(SYSTEM, [f"environment.wind_direction_deg={dirs}"], out, stop_time=stop,
-                        overwrite=True, progress=False, figure=False)
+        client, cluster = _client()          # the sweep's own LocalCluster: one worker per core
+        try:
+            def cpu():
+                r = resource.getrusage(resource.RUSAGE_SELF)
+                return r.ru_utime + r.ru_stime
+            c0 = client.run(cpu)
+            dirs = ",".join(f"{22.5 * i:g}" for i in range(16))
+            res = run_sweep(SYSTEM, [f"environment.wind_direction_deg={dirs}"], out, stop_time=stop,
+                            overwrite=True, progress=False, figure=False, client=client)
+            c1 = client.run(cpu)
+        finally:
+            client.close()
+            cluster.close()
     finally:
         if old is None:
             del os.environ["DPCOSIM_NUMBA"]
         else:
             os.environ["DPCOSIM_NUMBA"] = old
     ok = sum(1 for r in res.rows if r.get("status") == "ok")
-    return {"runs": len(res.rows), "ok": ok, "wall_s": res.wall_time_s,
-            "sim_s_per_wall_s": len(res.rows) * stop / res.wall_time_s}
+    # CPU seconds the workers spent (getrusage in each worker, before and after), per worker
+    workers_cpu = sum(c1[w] - c0.get(w, 0.0) for w in c1)
+    per_worker = workers_cpu / max(1, len(c1))
+    return {"runs": len(res.rows), "ok": ok, "wall_s": res.wall_time_s, "workers": len(c1),
+            "workers_cpu_s": workers_cpu, "sim_s_per_wall_s": len(res.rows) * stop / res.wall_time_s,
+            "sim_s_per_worker_cpu_s": len(res.rows) * stop / per_worker}
 
 
 # ---- report -----------------------------------------------------------------------------------------
@@ -327,6 +343,8 @@ def main(argv=None):
     ap.add_argument("--no-catalogue", action="store_true")
     ap.add_argument("--no-sweep", action="store_true")
     ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument("--no-loops", action="store_true", help="skip the side-by-side loops (implies --no-breakdown, "
+                    "--no-libcosim)")
     ap.add_argument("--systems", nargs="*", help="catalogue systems to compare (default: all)")
     ap.add_argument("--sweep-stop", type=float, help="stop time of each sweep run [s] (default --stop)")
     ap.add_argument("--json", help="write the figures to this file")
@@ -342,6 +360,11 @@ def main(argv=None):
     modes = (True, False) if have_jit else (False,)
     label = {True: "compiled", False: "numpy fallback"}
 
+    if args.no_loops:
+        args.no_breakdown = args.no_libcosim = True
+        args.reps_loops = 0
+    else:
+        args.reps_loops = args.reps
     # warm-up: loads the FMUs' modules (so that set_enabled reaches them) and numba's cache
     cosim(fmus, 1.0)
     in_process(1.0)
@@ -351,7 +374,7 @@ def main(argv=None):
     loops_cpu = {m: [] for m in modes}
     inproc_cpu = {m: [] for m in modes}
     last = {}
-    for _ in range(args.reps):     # interleaved, so that all four see the same machine load
+    for _ in range(args.reps_loops):     # interleaved, so that all four see the same machine load
         for mode in modes:
             kernels.set_enabled(mode)
             timing, rows, columns, _ = cosim(fmus, stop)
@@ -363,56 +386,57 @@ def main(argv=None):
             inproc_cpu[mode].append(run["cpu_s"])
             last[mode] = (rows, run)
     kernels.set_enabled(have_jit)
-    idx = {c: i for i, c in enumerate(columns)}
-    xcols = [idx[f"vessel.{s}"] for s in STATE]
-    ccols = [idx[f"controller.tau_{a}"] for a in "xyn"]
-
     figures = {"steps": n_steps, "kernels": kernels.status()}
-    print()
-    for mode in modes:
-        loop, wall_ip = statistics.median(loops[mode]), statistics.median(inproc[mode])
-        rows, run = last[mode]
-        dx = np.abs(rows[:, xcols] - run["x"]).max()
-        dcmd = (np.abs(rows[:, ccols] - run["tau_cmd"]).max(axis=0) / np.abs(run["tau_cmd"]).max(axis=0)).max()
-        tag = "" if mode == modes[0] else ", numpy fallback"
-        print(f"[{label[mode]}]")
-        print(f"co-simulation loop (median of {args.reps}): {loop:.3f} s  "
-              f"(runs {', '.join(f'{v:.3f}' for v in loops[mode])}; setup {statistics.median(setups[mode]):.3f} s apart)")
-        print(f"loop real-time factor{tag}: {stop / loop:.0f}")
-        print(f"in-process closed loop, no FMI (median of {args.reps}): {wall_ip:.3f} s  "
-              f"(runs {', '.join(f'{v:.3f}' for v in inproc[mode])}; real-time factor {stop / wall_ip:.0f})")
-        print(f"overhead ratio cosim/in-process{tag}: {loop / wall_ip:.2f}")
-        lc, ic = statistics.median(loops_cpu[mode]), statistics.median(inproc_cpu[mode])
-        print(f"  CPU time (process_time, medians): co-simulation loop {lc:.3f} s (real-time factor "
-              f"{stop / lc:.0f}), in-process {ic:.3f} s, overhead ratio {lc / ic:.2f}")
-        print(f"same computation: max |vessel state cosim - in-process| = {dx:.3g}, "
-              f"max relative command difference = {dcmd:.3g}")
-        figures[label[mode]] = {"cosim_loop_s": loops[mode], "cosim_setup_s": setups[mode],
-                                "inprocess_s": inproc[mode], "loop_rtf": stop / loop,
-                                "inprocess_rtf": stop / wall_ip, "overhead_ratio": loop / wall_ip,
-                                "max_state_difference": float(dx), "max_command_difference_rel": float(dcmd),
-                                "cosim_loop_cpu_s": loops_cpu[mode], "inprocess_cpu_s": inproc_cpu[mode]}
-    # the issue-6 keys, for the compiled (or the only) mode
-    figures.update({k: figures[label[modes[0]]][k] for k in ("loop_rtf", "overhead_ratio")})
-    if have_jit:
-        sp_loop = statistics.median(loops[False]) / statistics.median(loops[True])
-        sp_ip = statistics.median(inproc[False]) / statistics.median(inproc[True])
-        pair = statistics.median(f / c for f, c in zip(loops[False], loops[True]))
-        (rc, _), (rf, _) = last[True], last[False]
-        d_state, d_cmd = _max_rel(rc[:, xcols], rf[:, xcols]), _max_rel(rc[:, ccols], rf[:, ccols])
-        d_all = _max_rel(rc[:, 1:], rf[:, 1:])
+    idx = {c: i for i, c in enumerate(columns)} if not args.no_loops else None
+    if not args.no_loops:
+        xcols = [idx[f"vessel.{s}"] for s in STATE]
+        ccols = [idx[f"controller.tau_{a}"] for a in "xyn"]
+
         print()
-        sp_cpu = statistics.median(loops_cpu[False]) / statistics.median(loops_cpu[True])
-        sp_ip_cpu = statistics.median(inproc_cpu[False]) / statistics.median(inproc_cpu[True])
-        print(f"speed-up compiled / numpy fallback: co-simulation loop {sp_loop:.2f}x (medians; "
-              f"median of the per-repetition ratios {pair:.2f}x), in-process loop {sp_ip:.2f}x")
-        print(f"speed-up compiled / numpy fallback in CPU time: co-simulation loop {sp_cpu:.2f}x, "
-              f"in-process loop {sp_ip_cpu:.2f}x")
-        figures.update({"speedup_cosim_cpu": sp_cpu, "speedup_inprocess_cpu": sp_ip_cpu})
-        print(f"compiled vs numpy fallback over {stop:g} s: max relative difference vessel state {d_state:.2g}, "
-              f"commands {d_cmd:.2g}, all recorded signals {d_all:.2g} (scale: each signal's largest magnitude)")
-        figures.update({"speedup_cosim": sp_loop, "speedup_cosim_pairwise": pair, "speedup_inprocess": sp_ip,
-                        "compiled_vs_numpy_rel": {"state": d_state, "commands": d_cmd, "all": d_all}})
+        for mode in modes:
+            loop, wall_ip = statistics.median(loops[mode]), statistics.median(inproc[mode])
+            rows, run = last[mode]
+            dx = np.abs(rows[:, xcols] - run["x"]).max()
+            dcmd = (np.abs(rows[:, ccols] - run["tau_cmd"]).max(axis=0) / np.abs(run["tau_cmd"]).max(axis=0)).max()
+            tag = "" if mode == modes[0] else ", numpy fallback"
+            print(f"[{label[mode]}]")
+            print(f"co-simulation loop (median of {args.reps}): {loop:.3f} s  "
+                  f"(runs {', '.join(f'{v:.3f}' for v in loops[mode])}; setup {statistics.median(setups[mode]):.3f} s apart)")
+            print(f"loop real-time factor{tag}: {stop / loop:.0f}")
+            print(f"in-process closed loop, no FMI (median of {args.reps}): {wall_ip:.3f} s  "
+                  f"(runs {', '.join(f'{v:.3f}' for v in inproc[mode])}; real-time factor {stop / wall_ip:.0f})")
+            print(f"overhead ratio cosim/in-process{tag}: {loop / wall_ip:.2f}")
+            lc, ic = statistics.median(loops_cpu[mode]), statistics.median(inproc_cpu[mode])
+            print(f"  CPU time (process_time, medians): co-simulation loop {lc:.3f} s (real-time factor "
+                  f"{stop / lc:.0f}), in-process {ic:.3f} s, overhead ratio {lc / ic:.2f}")
+            print(f"same computation: max |vessel state cosim - in-process| = {dx:.3g}, "
+                  f"max relative command difference = {dcmd:.3g}")
+            figures[label[mode]] = {"cosim_loop_s": loops[mode], "cosim_setup_s": setups[mode],
+                                    "inprocess_s": inproc[mode], "loop_rtf": stop / loop,
+                                    "inprocess_rtf": stop / wall_ip, "overhead_ratio": loop / wall_ip,
+                                    "max_state_difference": float(dx), "max_command_difference_rel": float(dcmd),
+                                    "cosim_loop_cpu_s": loops_cpu[mode], "inprocess_cpu_s": inproc_cpu[mode]}
+        # the issue-6 keys, for the compiled (or the only) mode
+        figures.update({k: figures[label[modes[0]]][k] for k in ("loop_rtf", "overhead_ratio")})
+        if have_jit:
+            sp_loop = statistics.median(loops[False]) / statistics.median(loops[True])
+            sp_ip = statistics.median(inproc[False]) / statistics.median(inproc[True])
+            pair = statistics.median(f / c for f, c in zip(loops[False], loops[True]))
+            (rc, _), (rf, _) = last[True], last[False]
+            d_state, d_cmd = _max_rel(rc[:, xcols], rf[:, xcols]), _max_rel(rc[:, ccols], rf[:, ccols])
+            d_all = _max_rel(rc[:, 1:], rf[:, 1:])
+            print()
+            sp_cpu = statistics.median(loops_cpu[False]) / statistics.median(loops_cpu[True])
+            sp_ip_cpu = statistics.median(inproc_cpu[False]) / statistics.median(inproc_cpu[True])
+            print(f"speed-up compiled / numpy fallback: co-simulation loop {sp_loop:.2f}x (medians; "
+                  f"median of the per-repetition ratios {pair:.2f}x), in-process loop {sp_ip:.2f}x")
+            print(f"speed-up compiled / numpy fallback in CPU time: co-simulation loop {sp_cpu:.2f}x, "
+                  f"in-process loop {sp_ip_cpu:.2f}x")
+            figures.update({"speedup_cosim_cpu": sp_cpu, "speedup_inprocess_cpu": sp_ip_cpu})
+            print(f"compiled vs numpy fallback over {stop:g} s: max relative difference vessel state {d_state:.2g}, "
+                  f"commands {d_cmd:.2g}, all recorded signals {d_all:.2g} (scale: each signal's largest magnitude)")
+            figures.update({"speedup_cosim": sp_loop, "speedup_cosim_pairwise": pair, "speedup_inprocess": sp_ip,
+                            "compiled_vs_numpy_rel": {"state": d_state, "commands": d_cmd, "all": d_all}})
 
     # ---- 3. per-step breakdown
     for mode in modes if not args.no_breakdown else ():
@@ -444,7 +468,7 @@ def main(argv=None):
         figures[label[mode]]["breakdown_us"]["master"] = master_own / n_steps * 1e6
         figures[label[mode]]["components_us"] = {k: v[0] / n_steps * 1e6 for k, v in costs.items()}
     kernels.set_enabled(have_jit)
-    loop = statistics.median(loops[modes[0]])
+    loop = statistics.median(loops[modes[0]]) if not args.no_loops else None
 
     # ---- 4. libcosim
     if not args.no_libcosim:
@@ -506,10 +530,12 @@ def main(argv=None):
               f"{os.cpu_count()} workers:")
         for lab, r in sw.items():
             print(f"  {lab:16s} wall {r['wall_s']:7.1f} s, {r['ok']}/{r['runs']} ok, "
-                  f"{r['sim_s_per_wall_s']:.0f} co-simulated s per wall s")
+                  f"{r['sim_s_per_wall_s']:.0f} co-simulated s per wall s; workers' CPU {r['workers_cpu_s']:.1f} s: "
+                  f"{r['sim_s_per_worker_cpu_s']:.0f} co-simulated s per CPU s of each of the {r['workers']} workers")
         if have_jit:
-            print(f"sweep throughput compiled / numpy: "
-                  f"{sw['compiled']['sim_s_per_wall_s'] / sw['numpy fallback']['sim_s_per_wall_s']:.2f}x")
+            print(f"sweep throughput compiled / numpy: wall "
+                  f"{sw['compiled']['sim_s_per_wall_s'] / sw['numpy fallback']['sim_s_per_wall_s']:.2f}x, CPU "
+                  f"{sw['compiled']['sim_s_per_worker_cpu_s'] / sw['numpy fallback']['sim_s_per_worker_cpu_s']:.2f}x")
         figures["sweep"] = sw
 
     # ---- 5. 24 h
