@@ -343,10 +343,6 @@ def with_sea_state(p, state, direction_deg, rule="energy"):
 def load(disturbance, t, eta, nu, p):
     """Body-frame environmental load ``R(psi)^T b`` of the named ``disturbance`` at time ``t``."""
     if disturbance == "svd":
-        if p.wave_drift_g:
-            # the dimensional eq. 36 always by the reference functions (a compiled svd_load that
-            # knows only the printed form must not see it); the same sum as svd_load
-            return wind_load(eta, nu, p) + wave_load(eta, p) + current_load(eta, p)
         return svd_load(eta, nu, p)
     if disturbance == "sf":
         return sf_load(t)

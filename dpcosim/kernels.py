@@ -215,11 +215,15 @@ def _svd_constants(p):
     vn, ve = -p.wind_speed * math.cos(beta), -p.wind_speed * math.sin(beta)
     cxw, cyw, cnw = env.wave_drift_coefficients(p.wave_length, p.L)
     qw = 0.5 * p.rho_water * p.L * p.wave_amplitude**2
+    qwn = qw
+    if p.wave_drift_g:                     # the dimensional eq. 36, as environment.wave_load does it
+        qw = qw * env.G
+        qwn = qw * p.L
     qc = 0.5 * p.rho_water * p.current_speed**2
     A_Tc, A_S = p.B * p.draft, p.L * p.draft
     c = np.array([
         vn, ve, 0.5 * p.rho_air, p.A_T, p.A_L, p.L,
-        math.radians(p.wave_direction_deg), qw * cxw, qw * cyw, qw * cnw,
+        math.radians(p.wave_direction_deg), qw * cxw, qw * cyw, qwn * cnw,
         math.radians(p.current_direction_deg),
         -qc * A_Tc * p.current_cx, -qc * A_S * p.current_cy, -qc * A_Tc * p.L * p.current_cn,
     ])

@@ -118,7 +118,8 @@ def test_svd_load_same_bits(both):
     rng = np.random.default_rng(2)
     params = [environment.EnvironmentParams(),
               environment.EnvironmentParams(wind_speed=20.0, wind_direction_deg=270.0, wave_direction_deg=-30.0,
-                                            current_direction_deg=180.0, wave_length=150.0)]
+                                            current_direction_deg=180.0, wave_length=150.0),
+              environment.EnvironmentParams(wave_drift_g=1.0, wave_direction_deg=100.0)]  # eq. 36 with g
     cases = [(np.zeros(3), np.zeros(3)), (np.array([0.0, 0.0, math.pi]), np.zeros(3))]
     cases += [(rng.normal(size=3) * [20, 20, 3], rng.normal(size=3) * [2, 2, 0.1]) for _ in range(30)]
     for p in params:
@@ -225,12 +226,12 @@ def test_closed_loop_in_process(both):
 
 
 # ---- every catalogue system, co-simulated (the FMUs' private kernels switched in this process) ----------
-def _cosim(name, fmus, stop):
+def _cosim(name, fmus, stop, start=None):
     from orchestration import system as system_mod
     from orchestration.errors import CosimError
     from orchestration.master import Master
 
-    system = system_mod.with_overrides(system_mod.load(name), stop_time=stop)
+    system = system_mod.with_overrides(system_mod.load(name), stop_time=stop, start=start)
     master = Master(system, {k: str(v) for k, v in fmus.items()})
     rows = []
     try:
@@ -245,15 +246,27 @@ def _cosim(name, fmus, stop):
 @pytest.mark.parametrize("name", __import__("orchestration.system", fromlist=["x"]).catalogue_names())
 def test_catalogue_cosimulation_compiled_equals_numpy(name, fmus):
     """30 s of each catalogue system (the benchmark does 600 s): every recorded signal compiled equals
-    numpy to 1e-12 relative (scale: the signal's largest magnitude over the run)."""
+    numpy to 1e-12 relative (scale: the signal's largest magnitude over the run).
+
+    A loop with limited thrusters switches (the allocation's feasibility test, anti-windup): there the
+    numpy loop itself moves by ~1e-8 when the initial x changes by one ulp (measured 9.5e-9 to 4.7e-8
+    on the *_thrusters systems), so no floating-point reordering can stay within 1e-12. Where the
+    1e-12 check fails, the compiled run must still lie within 10x of that one-ulp sensitivity of the
+    numpy loop, measured here on the same system."""
     before = kernels.ENABLED
     try:
         kernels.set_enabled(True)          # compiled first: it loads the FMUs' modules, then both switch
         got, cols, err_got = _cosim(name, fmus, 30.0)
         kernels.set_enabled(False)
         ref, cols_ref, err_ref = _cosim(name, fmus, 30.0)
+        assert cols == cols_ref and err_got == err_ref and got.shape == ref.shape
+        worst = max((rel(ref[:, i], got[:, i]), c) for i, c in enumerate(cols))
+        if worst[0] >= 1e-12:
+            x0 = float(__import__("orchestration.system", fromlist=["x"]).load(name)
+                       .components["vessel"].start.get("x0", -10.0))
+            nudged, _, err_nudged = _cosim(name, fmus, 30.0, start={"vessel.x0": float(np.nextafter(x0, np.inf))})
+            assert err_nudged == err_ref and nudged.shape == ref.shape
+            sensitivity = max(rel(ref[:, i], nudged[:, i]) for i in range(len(cols)))
+            assert sensitivity > 1e-12 and worst[0] < 10 * sensitivity, (worst, sensitivity)
     finally:
         kernels.set_enabled(before)
-    assert cols == cols_ref and err_got == err_ref and got.shape == ref.shape
-    worst = max((rel(ref[:, i], got[:, i]), c) for i, c in enumerate(cols))
-    assert worst[0] < 1e-12, worst
