@@ -124,7 +124,7 @@ def _disturbance_fn(disturbance, env_params):
 def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensate=False,
              vessel_params=None, stop_time=600.0, h=0.1, eta0=None, nu0=None, feedforward=False,
              env_params=None, predictor_options=None, diverge_limit=1e4, controller_state0=None,
-             predictor_state0=None, history0=None):
+             predictor_state0=None, history0=None, true_delays=None, latency_steps=0):
     """Run the pure closed loop on t_k = k h, k = 0..K, K = round(stop_time / h).
 
     Parameters
@@ -133,9 +133,9 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     disturbance : {"none", "sf", "svd"} or callable
         Environment load (body frame), or ``f(t, eta, nu) -> (3,)`` [N, N, N m].
     delays : (3,) array_like
-        Input delays T [s], integer multiples of ``h``.
+        Input delays T [s], integer multiples of ``h``: the plant's, and the predictor's assumption.
     compensate : bool
-        Use the predictor (dpcosim.predictor) with the same delays.
+        Use the predictor (dpcosim.predictor) with ``delays``.
     vessel_params : VesselParams, optional
         True vessel (mismatch parameters); default the nominal model.
     stop_time, h : float
@@ -154,6 +154,12 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     history0 : (L, 3) array_like, optional
         Commands "issued" before t = 0 on the delay line, row l-1 = u[-l] (default zeros: the
         connection's initial value). Must agree with ``predictor_state0`` when both are given.
+    true_delays : (3,) array_like, optional
+        The plant's input delays [s] when they differ from the controller's assumption ``delays``
+        (multiples of ``h``); set on the plant side only, the predictor still uses ``delays``.
+    latency_steps : int
+        Measurement latency l: the controller's measurement at t_k is the state of t_(k-l), and 0
+        before t = l h (a delayed connection's initial value, as in the co-simulation master).
 
     Returns
     -------
@@ -164,7 +170,10 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
         ``diverged`` (bool), ``controller_state`` (final).
     """
     vp = vessel_params or VesselParams()
-    n = delay_steps(delays, h)
+    n = delay_steps(delays if true_delays is None else true_delays, h)     # the plant's
+    lat = int(latency_steps)
+    if lat < 0:
+        raise ValueError(f"latency_steps must be >= 0, got {latency_steps!r}")
     K = int(round(stop_time / h))
     dist = _disturbance_fn(disturbance, env_params)
     eta0 = ETA0_PAPER if eta0 is None else np.asarray(eta0, dtype=float)
@@ -189,9 +198,11 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     diverged = False
     for k in range(K + 1):
         X[k] = x
-        eta, nu = x[:3], x[3:]
         tk = t[k]
-        env_k = np.asarray(dist(tk, eta, nu), dtype=float)
+        env_k = np.asarray(dist(tk, x[:3], x[3:]), dtype=float)
+        # what the controller measures: the state of t_(k - lat), 0 before (the connection's initial value)
+        y = x if lat == 0 else (X[k - lat] if k >= lat else np.zeros(6))
+        eta, nu = y[:3], y[3:]
         ff = env_k if feedforward else np.zeros(3)
         if compensate:
             u, eta_p, nu_p, xi_p = controller.compensated(pred, pstate, cstate, eta, nu, ff, env_k)

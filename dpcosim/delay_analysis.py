@@ -432,3 +432,280 @@ def growth_rate(t, y, t_start, t_end):
         raise ValueError("too few peaks to fit a growth rate")
     slope, _ = np.polyfit(t[pk], np.log(a[pk]), 1)
     return float(slope)
+
+
+# ---- compensated loops: predictor + nominal model + true plant ------------------------------------
+# The predictor (dpcosim.predictor) linearised about psi = 0 is linear in the measurement, its
+# command history and its observer state: x, y follow u, v (R(psi) = I), and its exact ZOH model of
+# [psi, u, v, r] with the quadrature of R(psi) [u, v] is then the exact ZOH of the 6-state model
+# eta_dot = nu, M0 nu_dot + D0 nu = u + w. The loop below is therefore the linearisation of the
+# controller FMU with ``predictor = 1`` step for step (same ordering of the channels, same observer
+# update), closed around a true plant (M_t, D_t) whose input delays c T_i may differ from the
+# controller's assumed T_i and whose measurement reaches the controller l steps late.
+
+@dataclass(frozen=True)
+class CompensatedDesign:
+    """A linear law with the predictor around it, as the controller FMU runs it.
+
+    Attributes
+    ----------
+    name : str
+    law : LinearDesign
+        The law tau_j = -(Kp eta_j + Kd nu_j + Ki q)_j at channel j's predicted state
+        (``law.M``, ``law.D`` are the predictor's nominal model).
+    delays : (3,) ndarray
+        Delays the controller assumes [s] (multiples of h).
+    observer_time_constant : float or None
+        T_w of the unmeasured-load observer [s]; None or inf: off.
+    filter_time_constant : float
+        T_f of the robustness filter on the prediction error [s] (0: none, the prediction starts
+        from the measurement; dpcosim.predictor).
+    """
+
+    name: str
+    law: LinearDesign
+    delays: np.ndarray = field(default_factory=lambda: DELAY_PAPER.copy())
+    observer_time_constant: float = 10.0
+    filter_time_constant: float = 0.0
+    filter_position: bool = True
+
+
+def _zoh6(M, D, tau):
+    n = M.shape[0]
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, n:] = -np.linalg.solve(M, D)
+    B = np.zeros((2 * n, n))
+    B[n:] = np.linalg.inv(M)
+    return zoh(A, B, tau)
+
+
+def compensated_closed_loop(cdes, dofs=(0, 1, 2), true_delays=None, latency_steps=0, M_true=None,
+                            D_true=None, h=0.1):
+    """Exact sampled closed loop X[k+1] = A X[k] of a compensated design, linearised about psi = 0.
+
+    Parameters
+    ----------
+    cdes : CompensatedDesign
+    dofs : sequence of int
+        The decoupled block to build (``(0,)`` surge, ``(1, 2)`` sway-yaw, or all three).
+    true_delays : (len(dofs),) array_like, optional
+        The plant's input delays [s] (any value >= 0: fractions of h are exact, as in
+        :func:`sampled_closed_loop`); default the assumed ones.
+    latency_steps : int
+        Measurement latency l: the controller's measurement at t_k is the vessel state of t_(k-l).
+    M_true, D_true : (3, 3) array_like, optional
+        True vessel (default the predictor's nominal model); the rows/columns of ``dofs`` are used.
+    h : float
+        Communication step [s].
+
+    Returns
+    -------
+    (d, d) ndarray
+        State: plant [eta, nu] (2 n), measurements x[k-1..k-l] (2 n l), observer estimate w_hat
+        (n), one-step prediction x_hat[k|k-1] (2 n), PID integral (n, when Ki is set), command
+        history u[k-1..k-H] (n H).
+    """
+    dofs = list(dofs)
+    n = len(dofs)
+    law = cdes.law.sub(dofs)
+    M0, D0 = law.M, law.D
+    ix = np.ix_(dofs, dofs)
+    Mt = M0 if M_true is None else np.asarray(M_true, float)[ix]
+    Dt = D0 if D_true is None else np.asarray(D_true, float)[ix]
+    na = np.asarray(cdes.delays, dtype=float)[dofs]
+    n_ass = np.rint(na / h).astype(int)
+    if np.any(np.abs(n_ass * h - na) > 1e-9 * np.maximum(1.0, na)):
+        raise ValueError(f"assumed delays {na.tolist()} s are not multiples of h = {h} s")
+    Tt = na.copy() if true_delays is None else np.asarray(true_delays, dtype=float)
+    if Tt.shape != (n,) or np.any(Tt < 0):
+        raise ValueError(f"true_delays must be {n} values >= 0 [s], got {true_delays!r}")
+    st = np.floor(Tt / h + 1e-9).astype(int)
+    fr = Tt / h - st
+    fr = np.where(fr < 1e-9, 0.0, fr)
+    l = int(latency_steps)
+    if l < 0:
+        raise ValueError(f"latency_steps must be >= 0, got {latency_steps!r}")
+    Tw = cdes.observer_time_constant
+    Tw = math.inf if Tw is None else float(Tw)
+    a = 1.0 if Tw == 0 else (0.0 if math.isinf(Tw) else -math.expm1(-h / Tw))
+    nq = 0 if law.Ki is None else n
+    H = int(max(n_ass.max(), (st + (fr > 0)).max(), 1))
+    # layout (without the observer its estimate is no state: it would stay 0, a spurious lambda = 1)
+    nw = n if a > 0 else 0
+    o_x, o_y = 0, 2 * n
+    o_w = o_y + 2 * n * l
+    o_p = o_w + nw
+    o_q = o_p + 3 * n
+    o_u = o_q + nq
+    dim = o_u + n * H
+
+    def e(i):
+        r = np.zeros(dim)
+        r[i] = 1.0
+        return r
+
+    def hist(i, lag):
+        """Row of u_i[k - lag], lag >= 1."""
+        return e(o_u + (lag - 1) * n + i)
+
+    Phi0, Gam0 = _zoh6(M0, D0, h)
+    Phit, Gamt = _zoh6(Mt, Dt, h)
+    Gnu_inv = np.linalg.inv(Gam0[n:])
+    # the measurement the controller gets at t_k
+    Y = np.eye(dim)[o_x:o_x + 2 * n] if l == 0 else np.eye(dim)[o_y + 2 * n * (l - 1): o_y + 2 * n * l]
+    What = np.eye(dim)[o_w:o_w + nw] if nw else np.zeros((n, dim))
+    Xh = np.eye(dim)[o_p:o_p + 2 * n]                   # one-step prediction x_hat[k|k-1]
+    NuP = np.eye(dim)[o_p + 2 * n:o_p + 3 * n]          # the observer's one-step prediction of nu
+    W = What + a * Gnu_inv @ (Y[n:] - NuP)              # observe(): the estimate at t_k
+    Tf = float(cdes.filter_time_constant)
+    beta = 1.0 if Tf == 0 else -math.expm1(-h / Tf)
+    bvec = np.concatenate((np.full(n, beta if cdes.filter_position else 1.0), np.full(n, beta)))
+    Xf = Xh + bvec[:, None] * (Y - Xh)                  # filtered state the prediction starts from
+    # predictions, levels ascending (Predictor.command); Phi0^m and the response to w
+    Nmax = int(n_ass.max())
+    Ppow = [np.eye(2 * n)]
+    for _ in range(Nmax):
+        Ppow.append(Phi0 @ Ppow[-1])
+    tau = np.zeros((n, dim))
+    P = [None] * n
+    Q = np.eye(dim)[o_q:o_q + nq] if nq else None
+    done = np.zeros(n, dtype=bool)
+    for level in np.unique(n_ass):
+        chans = np.flatnonzero(n_ass == level)
+        Z = Ppow[level] @ Xf
+        for m in range(level):
+            U = np.zeros((n, dim))
+            for i in range(n):
+                U[i] = hist(i, n_ass[i] - m) if m < n_ass[i] else tau[i]
+            Z = Z + Ppow[level - 1 - m] @ Gam0 @ (U + W)
+        for j in chans:
+            P[j] = Z
+            row = -(law.Kp[j] @ Z[:n] + law.Kd[j] @ Z[n:])
+            if nq:
+                row = row - law.Ki[j] @ Q
+            tau[j] = row
+        done[chans] = True
+    A = np.zeros((dim, dim))
+    # plant: delivered input on channel i over [t_k, t_k + h), true delay st_i + fr_i steps
+    A[o_x:o_x + 2 * n] = Phit @ np.eye(dim)[o_x:o_x + 2 * n]
+
+    def u_lag(i, lag):
+        return tau[i] if lag == 0 else hist(i, lag)
+
+    for i in range(n):
+        if fr[i] == 0.0:
+            A[o_x:o_x + 2 * n] += np.outer(Gamt[:, i], u_lag(i, st[i]))
+        else:
+            P1, G1 = _zoh6(Mt, Dt, fr[i] * h)
+            P0, G0 = _zoh6(Mt, Dt, (1.0 - fr[i]) * h)
+            A[o_x:o_x + 2 * n] += np.outer(G0[:, i], u_lag(i, st[i]))
+            A[o_x:o_x + 2 * n] += np.outer(P0 @ G1[:, i], u_lag(i, st[i] + 1))
+    # measurement line
+    if l:
+        A[o_y:o_y + 2 * n] = np.eye(dim)[o_x:o_x + 2 * n]
+        for j in range(1, l):
+            A[o_y + 2 * n * j: o_y + 2 * n * (j + 1)] = np.eye(dim)[o_y + 2 * n * (j - 1): o_y + 2 * n * j]
+    # observer: w_hat <- W; nu_pred <- Phi0_nu y + Gam0_nu (u[k - n_ass] + W) (Predictor.update)
+    if nw:
+        A[o_w:o_w + n] = W
+    Dlv = np.array([u_lag(i, n_ass[i]) for i in range(n)])
+    A[o_p:o_p + 2 * n] = Phi0 @ Xf + Gam0 @ (Dlv + W)
+    A[o_p + 2 * n:o_p + 3 * n] = Phi0[n:] @ Y + Gam0[n:] @ (Dlv + W)
+    if nq:
+        # component j adds h e_j at the pose predicted to T_j (predictor.pid_integral_step)
+        A[o_q:o_q + nq] = Q + h * np.array([P[j][j] for j in range(n)])
+    # command history
+    A[o_u:o_u + n] = tau
+    if H > 1:
+        A[o_u + n:o_u + n * H] = np.eye(dim)[o_u:o_u + n * (H - 1)]
+    return A
+
+
+def compensated_spectral_radius(cdes, dofs, c=1.0, latency_steps=0, M_true=None, D_true=None, h=0.1,
+                                channel=None):
+    """Spectral radius of :func:`compensated_closed_loop` with the true delays c T (all channels of
+    ``dofs``, or only ``channel``, an index into ``dofs``, with the others at T)."""
+    T = np.asarray(cdes.delays, dtype=float)[list(dofs)]
+    true = T.copy()
+    if channel is None:
+        true = c * T
+    else:
+        true[channel] = c * T[channel]
+    A = compensated_closed_loop(cdes, dofs, true, latency_steps, M_true, D_true, h)
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def _edge(f, x_stable, x_far, dx, tol):
+    """First x from ``x_stable`` towards ``x_far`` with f(x) > UNSTABLE (scan by dx, then
+    bisection to ``tol``); returns x_far's side as inf / -inf... i.e. None when none is found."""
+    sign = 1.0 if x_far > x_stable else -1.0
+    lo, x = x_stable, x_stable
+    while sign * (x_far - x) > 1e-12:
+        x = x_far if sign * (x_far - (x + sign * dx)) < 0 else x + sign * dx
+        if f(x) > UNSTABLE:
+            hi = x
+            while abs(hi - lo) > tol:
+                mid = 0.5 * (lo + hi)
+                if f(mid) > UNSTABLE:
+                    hi = mid
+                else:
+                    lo = mid
+            return 0.5 * (lo + hi)
+        lo = x
+    return None
+
+
+def compensated_ranges(cdes, M_true=None, D_true=None, h=0.1, c_min=0.5, c_max=1.5, dc=0.05, tol=2e-3,
+                       max_latency_steps=20):
+    """Stable ranges of a compensated design, linearised (:func:`compensated_closed_loop`).
+
+    Returns
+    -------
+    dict
+        ``nominal_radius``: spectral radius at c = 1, no latency (unstable designs get no ranges);
+        ``channels``: per DOF (true delay c T_i on that channel alone, the others at T) the stable
+        interval (c_lo, c_hi) around c = 1, an end None when the loop is still stable at ``c_min`` /
+        ``c_max``; ``common``: the same with every channel at c T (the smaller interval of the two
+        decoupled blocks, surge and sway-yaw); ``latency``: the largest stable measurement latency
+        [s] at c = 1 (multiples of h, scanned up to ``max_latency_steps``; None: stable up to there).
+    """
+    blocks = list(SUBSYSTEMS.values())
+    out = {"channels": {}, "common": None, "latency": None}
+    rad = max(compensated_spectral_radius(cdes, b, 1.0, 0, M_true, D_true, h) for b in blocks)
+    out["nominal_radius"] = rad
+    if rad > UNSTABLE:
+        return out
+
+    def interval(f):
+        return (_edge(f, 1.0, c_min, dc, tol), _edge(f, 1.0, c_max, dc, tol))
+
+    for i, name in enumerate(DOF_NAMES):
+        b = [blk for blk in blocks if i in blk][0]
+        ch = list(b).index(i)
+        out["channels"][name] = interval(
+            lambda c: compensated_spectral_radius(cdes, b, c, 0, M_true, D_true, h, channel=ch))
+    ends = [interval(lambda c, b=b: compensated_spectral_radius(cdes, b, c, 0, M_true, D_true, h)) for b in blocks]
+    lo = [e[0] for e in ends if e[0] is not None]
+    hi = [e[1] for e in ends if e[1] is not None]
+    out["common"] = (max(lo) if lo else None, min(hi) if hi else None)
+    for l in range(1, max_latency_steps + 1):
+        if max(compensated_spectral_radius(cdes, b, 1.0, l, M_true, D_true, h) for b in blocks) > UNSTABLE:
+            out["latency"] = (l - 1) * h
+            break
+    return out
+
+
+def compensated_designs():
+    """The compensated designs of the catalogue: BCFAA (plain backstepping, theta = 0) and the PID of
+    eq. 43, each with the predictor as first shipped (``unfiltered``: T_w = 10 s, no filter) and with
+    the robust options (dpcosim.predictor.ROBUST)."""
+    from .predictor import ROBUST, UNFILTERED
+
+    out = []
+    for law in (backstepping_design(), pid_design("delay")):
+        for tag, opts in (("unfiltered", UNFILTERED), ("robust", ROBUST)):
+            out.append(CompensatedDesign(f"{law.name}+predictor ({tag})", law,
+                                         observer_time_constant=opts["observer_time_constant"],
+                                         filter_time_constant=opts["filter_time_constant"]))
+    return out

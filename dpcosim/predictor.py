@@ -84,6 +84,12 @@ from .vessel import D_PAPER, M_PAPER
 GAUSS_NODES = np.array([0.5 - math.sqrt(15.0) / 10.0, 0.5, 0.5 + math.sqrt(15.0) / 10.0])
 GAUSS_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 18.0
 
+#: the robust predictor options (docs/notes.md, "Robust compensation"; dpcosim.delay_analysis): a slow
+#: unmeasured-load observer and the robustness filter on the prediction error
+ROBUST = {"observer_time_constant": 100.0, "filter_time_constant": 20.0}
+#: the predictor as first shipped (fast observer, no filter): not robust to delay error or latency
+UNFILTERED = {"observer_time_constant": 10.0, "filter_time_constant": 0.0}
+
 
 # ---- matrix exponential and zero-order hold ---------------------------------------------------
 def expm(A):
@@ -176,6 +182,9 @@ class PredictorState:
         One-step prediction of nu at the next communication point, made with ``w_hat`` [m/s, m/s, rad/s].
     primed : bool
         False until the first :meth:`Predictor.update` (no residual is available before).
+    x_hat : (6,) ndarray
+        Robustness filter: one-step prediction of [eta, nu] at the next communication point from
+        the filtered state (unused without the filter) [m, m, rad, m/s, m/s, rad/s].
     """
 
     history: np.ndarray
@@ -183,9 +192,10 @@ class PredictorState:
     w_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
     nu_pred: np.ndarray = field(default_factory=lambda: np.zeros(3))
     primed: bool = False
+    x_hat: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
     #: attribute names, for FMU get/setFMUstate
-    FIELDS = ("history", "head", "w_hat", "nu_pred", "primed")
+    FIELDS = ("history", "head", "w_hat", "nu_pred", "primed", "x_hat")
 
 
 # ---- predictor -------------------------------------------------------------------------------------
@@ -207,10 +217,17 @@ class Predictor:
     future : {"hold", "law"}
         Unknown future commands of the shorter-delay channels: the command issued now, held
         (vectorised), or the channel's law on the predicted state (module docstring).
+    filter_time_constant : float
+        T_f of the robustness filter on the prediction error [s] (module docstring, "Robustness");
+        0 switches it off (the prediction starts from the measurement itself).
+
+    The defaults (T_w = 100 s, T_f = 20 s) are the robust design of docs/notes.md; the predictor
+    as first shipped is ``observer_time_constant=10.0, filter_time_constant=0.0``.
     """
 
     def __init__(self, delays=(15.0, 10.0, 12.0), h=0.1, M=M_PAPER, D=D_PAPER,
-                 observer_time_constant=10.0, use_measured_load=False, future="hold"):
+                 observer_time_constant=ROBUST["observer_time_constant"], use_measured_load=False,
+                 future="hold", filter_time_constant=ROBUST["filter_time_constant"]):
         if future not in ("hold", "law"):
             raise ValueError(f"future must be 'hold' or 'law', got {future!r}")
         self.future = future
@@ -225,6 +242,12 @@ class Predictor:
         self.observer_time_constant = T_w
         self.alpha = 1.0 if T_w == 0 else (0.0 if math.isinf(T_w) else -math.expm1(-self.h / T_w))
         self.use_measured_load = bool(use_measured_load)
+        T_f = float(filter_time_constant)
+        if not (T_f >= 0) or not math.isfinite(T_f):
+            raise ValueError(f"filter_time_constant must be finite and >= 0 (0: off), got {filter_time_constant!r}")
+        self.filter_time_constant = T_f
+        #: weight of the measurement in the filtered state (1: no filter)
+        self.beta = 1.0 if T_f == 0 else -math.expm1(-self.h / T_f)
         M = np.asarray(M, dtype=float)
         D = np.asarray(D, dtype=float)
         Minv = np.linalg.inv(M)
@@ -291,6 +314,16 @@ class Predictor:
             return state.w_hat.copy()
         residual = np.asarray(nu, dtype=float) - state.nu_pred
         return state.w_hat + self.alpha * (self.Gamma_nu_inv @ residual)
+
+    def filtered(self, state, eta, nu):
+        """The state the prediction starts from at t_k (pure): the measurement itself without the
+        filter (or before the first update), else x_hat + beta (measurement - x_hat), the heading
+        difference wrapped and the result anchored on the measured heading."""
+        eta = np.asarray(eta, dtype=float)
+        nu = np.asarray(nu, dtype=float)
+        if self.beta == 1.0 or not state.primed:
+            return eta, nu
+        return filter_step(state.x_hat, eta, nu, self.beta)
 
     def _known_load(self, state, nu, load):
         w = self.observe(state, nu)
@@ -392,7 +425,8 @@ class Predictor:
         if current is None:
             current = self._past(state, np.ones(3, dtype=int))
         U = self.inputs(state, current)
-        eta_p, nu_p = self.trajectory(eta, nu, U, self._known_load(state, nu, load))
+        eta_f, nu_f = self.filtered(state, eta, nu)
+        eta_p, nu_p = self.trajectory(eta_f, nu_f, U, self._known_load(state, nu, load))
         return eta_p[self.n, :], nu_p[self.n, :]
 
     def command(self, state, eta, nu, law, load=None):
@@ -428,7 +462,8 @@ class Predictor:
         tau = np.zeros(3)
         eta_p = np.empty((3, 3))
         nu_p = np.empty((3, 3))
-        e, v, n_prev = eta, nu, 0
+        e, v = self.filtered(state, eta, nu)
+        n_prev = 0
         for n_level in self.levels:
             chans = self.n == n_level
             if n_level > n_prev:
@@ -489,10 +524,30 @@ class Predictor:
         w = w_hat + (np.asarray(load, dtype=float) if (self.use_measured_load and load is not None) else 0.0)
         delivered = self.delivered_now(state, u_now)
         nu_pred = self.Phi[1:, 1:] @ nu + self.Gamma[1:, :] @ (delivered + w)
+        if self.beta == 1.0:
+            x_hat = state.x_hat.copy()
+        else:
+            # the filtered state advanced one step on the model (the same exact ZOH and quadrature)
+            eta_f, nu_f = self.filtered(state, eta, nu)
+            e1, v1 = self._end_state(eta_f, nu_f, delivered[None, :], w)
+            x_hat = np.concatenate((e1, v1))
         head = (state.head + 1) % self.L
         history = state.history.copy()
         history[head] = u_now
-        return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True)
+        return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True,
+                              x_hat=x_hat)
+
+
+def filter_step(x_hat, eta, nu, beta):
+    """Robustness filter (pure, arrays only): x_hat + beta (measurement - x_hat) for [eta, nu],
+    the heading difference wrapped to (-pi, pi] and the filtered heading expressed near the measured
+    one (eta_psi - (1 - beta) ssa(eta_psi - x_hat_psi)). Returns (eta_f, nu_f)."""
+    d = np.asarray(eta, dtype=float) - x_hat[:3]
+    d[2] = (d[2] + math.pi) % (2.0 * math.pi) - math.pi
+    eta_f = np.asarray(eta, dtype=float) - (1.0 - beta) * d
+    nu = np.asarray(nu, dtype=float)
+    nu_f = nu - (1.0 - beta) * (nu - x_hat[3:])
+    return eta_f, nu_f
 
 
 # ---- controller internal states advanced with the predicted states ---------------------------------
