@@ -656,8 +656,8 @@ def _edge(f, x_stable, x_far, dx, tol):
     return None
 
 
-def compensated_ranges(cdes, M_true=None, D_true=None, h=0.1, c_min=0.5, c_max=1.5, dc=0.05, tol=2e-3,
-                       max_latency_steps=20):
+def compensated_ranges(cdes, M_true=None, D_true=None, h=0.1, c_min=0.5, c_max=1.5, dc=0.1, tol=2e-3,
+                       max_latency_steps=10):
     """Stable ranges of a compensated design, linearised (:func:`compensated_closed_loop`).
 
     Returns

@@ -86,7 +86,7 @@ GAUSS_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 18.0
 
 #: the robust predictor options (docs/notes.md, "Robust compensation"; dpcosim.delay_analysis): a slow
 #: unmeasured-load observer and the robustness filter on the prediction error
-ROBUST = {"observer_time_constant": 100.0, "filter_time_constant": 20.0}
+ROBUST = {"observer_time_constant": 100.0, "filter_time_constant": 10.0}
 #: the predictor as first shipped (fast observer, no filter): not robust to delay error or latency
 UNFILTERED = {"observer_time_constant": 10.0, "filter_time_constant": 0.0}
 
@@ -221,7 +221,7 @@ class Predictor:
         T_f of the robustness filter on the prediction error [s] (module docstring, "Robustness");
         0 switches it off (the prediction starts from the measurement itself).
 
-    The defaults (T_w = 100 s, T_f = 20 s) are the robust design of docs/notes.md; the predictor
+    The defaults (T_w = 100 s, T_f = 10 s) are the robust design of docs/notes.md; the predictor
     as first shipped is ``observer_time_constant=10.0, filter_time_constant=0.0``.
     """
 

@@ -5,8 +5,10 @@ plain backstepping law (BCFAA with theta = 0) and the PID of eq. 43 and eq. 42, 
 psi = 0, next to SPEC section 5's figures; the rightmost closed-loop roots at T = [15, 10, 12] s; and,
 with ``--confirm``, the growth rates of the uncompensated loops measured in the nonlinear pure-model
 simulation. ``--ablation`` adds the adaptive-vs-frozen BCFAA table (about a minute), ``--prediction``
-the error of the predictor's future-command approximation along a compensated run, ``--json FILE``
-writes everything as JSON. Definitions: dpcosim/delay_analysis.py.
+the error of the predictor's future-command approximation along a compensated run, ``--compensated`` the
+stable ranges of the compensated designs (predictor + nominal model + true plant: the true delay
+as a factor c of the assumed T, per channel and common, and the measurement latency) on the
+nominal vessel and the mismatched ones (several minutes), ``--json FILE`` writes everything as JSON. Definitions: dpcosim/delay_analysis.py.
 
 The report calls :func:`margins_markdown` (and :func:`ablation_markdown`) directly.
 """
@@ -111,6 +113,49 @@ def margins_markdown(table, h=0.1):
     return "\n".join(out)
 
 
+#: true vessels of the compensated analysis: (mass scale, linear damping scale) of the nominal model;
+#: the mismatch of systems/base/mismatch.toml and the two corners of the stronger one (mass +-20 %,
+#: damping -+30 %). Quadratic damping and the constant load of mismatch.toml have no linear part at rest.
+VESSELS = {"nominal": (1.0, 1.0), "mismatch.toml": (1.1, 0.8), "mass x1.2, damping x0.7": (1.2, 0.7),
+           "mass x0.8, damping x1.3": (0.8, 1.3)}
+
+
+def compensated_compute(h=0.1, vessels=None, designs=None):
+    """Stable ranges (delay_analysis.compensated_ranges) of every compensated design on every vessel."""
+    rows = []
+    for des in designs or da.compensated_designs():
+        for vname, (ms, ds) in (vessels or VESSELS).items():
+            r = da.compensated_ranges(des, M_true=ms * des.law.M, D_true=ds * des.law.D, h=h)
+            rows.append({"design": des.name, "vessel": vname, **r})
+    return rows
+
+
+def _rng(iv, lo=0.5, hi=1.5):
+    if iv is None:
+        return "unstable at c = 1"
+    a = f"< {lo:g}" if iv[0] is None else f"{iv[0]:.3f}"
+    b = f"> {hi:g}" if iv[1] is None else f"{iv[1]:.3f}"
+    return f"{a} ... {b}"
+
+
+def compensated_markdown(rows, h=0.1):
+    out = [f"Compensated loops, linearised (predictor with its nominal model and observer, law with theta = 0, "
+           f"true vessel, true delay c T, measurement latency L; sampled at h = {h} s, "
+           "dpcosim.delay_analysis.compensated_ranges). Stable range of c around 1 (the loop is unstable just "
+           "outside each end; scanned over 0.5 ... 1.5 in steps of 0.1, then bisected), and the largest "
+           "stable latency at c = 1 (scanned up to 1 s):\n",
+           "| design | vessel | spectral radius at c = 1 | c, surge alone | c, sway alone | c, yaw alone "
+           "| c, all channels | latency L [s] |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ch = r["channels"]
+        stable = r["nominal_radius"] <= da.UNSTABLE
+        lat = "-" if not stable else (">= 1" if r["latency"] is None else f"{r['latency']:.1f}")
+        cells = [_rng(ch.get(d) if stable else None) for d in da.DOF_NAMES]
+        out.append(f"| {r['design']} | {r['vessel']} | {r['nominal_radius']:.6f} | " + " | ".join(cells)
+                   + f" | {_rng(r['common'] if stable else None)} | {lat} |")
+    return "\n".join(out)
+
+
 def ablation_markdown(rows):
     out = ["| vessel | theta | IAE x [m s] | IAE y [m s] | IAE psi [deg s] | final x [m] | final y [m] "
            "| final psi [deg] |", "|---|---|---|---|---|---|---|---|"]
@@ -161,11 +206,17 @@ def main(argv=None):
     ap.add_argument("--confirm", action="store_true", help="measure the growth rates in simulation")
     ap.add_argument("--ablation", action="store_true", help="adaptive vs frozen BCFAA (about a minute)")
     ap.add_argument("--prediction", action="store_true", help="error of the future-command approximation")
+    ap.add_argument("--compensated", action="store_true",
+                    help="stable ranges of the compensated designs (true delay c T, latency; several minutes)")
     ap.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
     args = ap.parse_args(argv)
     table = compute(args.h, args.confirm)
     print(margins_markdown(table, args.h))
     result = {"margins": table}
+    if args.compensated:
+        rows = compensated_compute(args.h)
+        print("\n" + compensated_markdown(rows, args.h))
+        result["compensated"] = rows
     if args.prediction:
         print("\nPredictor: error of the future-command approximation over the unknown part of the horizon "
               "(compensated runs, nominal vessel, calm, 300 s):\n")

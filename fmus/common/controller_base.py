@@ -57,7 +57,11 @@ class DPController(DPSlave):
         self.parameter("pred_step", 0.1, "s", "Predictor: communication step it is discretised at "
                        "(doStep refuses another)")
         self.integer_parameter("observer", 1, "Predictor: unmeasured-load observer 1 on, 0 off")
-        self.parameter("T_w", 10.0, "s", "Predictor: time constant of the unmeasured-load observer")
+        self.parameter("T_w", predictor.ROBUST["observer_time_constant"], "s",
+                       "Predictor: time constant of the unmeasured-load observer (10 as first shipped)")
+        self.parameter("T_f", predictor.ROBUST["filter_time_constant"], "s",
+                       "Predictor: time constant of the robustness filter on the prediction error "
+                       "(0 off, as first shipped)")
         self.integer_parameter("pred_use_load", 0, "Predictor: 1 adds the measured tau_env input, held, "
                                "to the predicted load")
         self.integer_parameter("pred_future", 0, "Predictor: unknown future commands of shorter-delay "
@@ -83,7 +87,8 @@ class DPController(DPSlave):
         self._pred = predictor.Predictor(
             delays=[self.T_x, self.T_y, self.T_n], h=self.pred_step, M=M, D=D,
             observer_time_constant=self.T_w if self.observer else None,
-            use_measured_load=bool(self.pred_use_load), future="law" if self.pred_future else "hold")
+            use_measured_load=bool(self.pred_use_load), future="law" if self.pred_future else "hold",
+            filter_time_constant=self.T_f)
         hist = getattr(self, PREDICTOR_ATTRS[0], None)
         if not (isinstance(hist, np.ndarray) and hist.shape == (self._pred.L, 3)):
             self.predictor_state = self._pred.initial_state()
