@@ -31,6 +31,26 @@ def parse_set(items):
     return out
 
 
+def plant_start(delay_factors=(), latencies=(), vessel=None):
+    """``--delay-factor CONN=C``, ``--latency CONN=L``, ``--vessel NAME`` -> ``plant.*`` start keys
+    (orchestration.system.with_plant: only the connections and the vessel change, never the
+    controller)."""
+    out = {}
+    for option, key, items in (("--delay-factor", "delay_factor", delay_factors), ("--latency", "latency", latencies)):
+        for item in items or []:
+            conn, sep, value = item.partition("=")
+            try:
+                out[f"plant.{key}.{conn.strip()}"] = float(value)
+            except ValueError:
+                sep = ""
+            if not sep or not conn.strip():
+                raise system_mod.SystemFileError(f"{option} {item!r}: expected CONNECTION=NUMBER "
+                                                 f"(e.g. {'thrust=1.1' if key == 'delay_factor' else 'measurement=0.5'})")
+    if vessel is not None:
+        out["plant.vessel"] = vessel
+    return out
+
+
 class Progress:
     """A one-line progress display on stderr (a bar on a terminal, every 10 % otherwise)."""
 
@@ -69,6 +89,14 @@ def main(argv=None):
     p.add_argument("--step-size", type=float, help="override the communication step [s]")
     p.add_argument("--algorithm", choices=system_mod.ALGORITHMS, help="master ordering")
     p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE", help="start value (repeatable)")
+    p.add_argument("--delay-factor", action="append", metavar="CONN=C",
+                   help="the plant's true delays of connection CONN are C x those of the system file, "
+                   "rounded to the step (the controller's T_x/T_y/T_n are unchanged; repeatable)")
+    p.add_argument("--latency", action="append", metavar="CONN=L",
+                   help="add L seconds of delay to every element of connection CONN, e.g. measurement=0.5 "
+                   "(rounded to the step; repeatable)")
+    p.add_argument("--vessel", metavar="NAME", help="vessel variant: " + ", ".join(system_mod.vessel_variants())
+                   + " (systems/base/vessel/)")
     p.add_argument("--no-plot", action="store_true", help="do not draw figures")
     p.add_argument("--list", action="store_true", help="list the catalogue, one line per system")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -80,8 +108,9 @@ def main(argv=None):
         p.error("--system is required (or --list)")
     from orchestration.run import run_system
     try:
+        start = {**parse_set(args.set), **plant_start(args.delay_factor, args.latency, args.vessel)}
         result = run_system(args.system, out=args.out, stop_time=args.stop_time, step_size=args.step_size,
-                            algorithm=args.algorithm, start=parse_set(args.set), plot=not args.no_plot,
+                            algorithm=args.algorithm, start=start, plot=not args.no_plot,
                             progress=Progress(args.system))
     except CosimError as exc:
         if args.debug:
@@ -91,6 +120,10 @@ def main(argv=None):
         print(f"error: {exc}{kept}", file=sys.stderr)
         return 3 if isinstance(exc, DivergenceError) else 1
     md = result.metadata
+    plant = result.system.notes.get("plant")
+    if plant:
+        print(f"plant: delays used {plant['delays']}" + (f", vessel {plant['vessel']}" if plant["vessel"] else "")
+              + "".join(f"\n  rounded to the step: {r}" for r in plant["rounded"]))
     print(f"{result.system.name}: {md['rows']} points, wall {md['wall_time_s']:.1f} s, "
           f"real-time factor {md['real_time_factor']:.0f}")
     print(table(result.metrics))

@@ -62,6 +62,10 @@ XY_HOLD = "xy.max_excursion_2nd_half"            # ... over its second half (sta
 # the columns before the parameters and between parameters and metrics
 HEAD = ["run_id"]
 STATUS = ["status", "error", "wall_time_s", "sim_wall_time_s", "worker", "finished_at"]
+# what a run reached and started from, and the plant it ran (issue 11: plant.* parameters)
+T_END, PLANT_DELAYS = "t_end", "plant.delays"
+INITIAL = ("x.initial", "y.initial", "psi.initial")      # |e(t_0)| per DOF [m, m, rad]
+PLANT = "plant."                                         # orchestration.system.PLANT_PREFIX
 
 
 # ---- the sweep's definition ----------------------------------------------------------------------
@@ -207,6 +211,22 @@ def xy_excursion(result):
     return {XY_EXCURSION: float(np.max(exy)), XY_HOLD: float(np.max(exy[late])) if late.any() else math.nan}
 
 
+def run_extras(result):
+    """``{T_END: last time reached [s], 'x.initial', 'y.initial', 'psi.initial': |e(t_0)| [m, m, rad],
+    PLANT_DELAYS: JSON of the connection delays a plant override produced (empty without one)}``."""
+    from orchestration import metrics as metrics_mod
+
+    plant = result.system.notes.get("plant")
+    out = {T_END: math.nan, **{k: math.nan for k in INITIAL},
+           PLANT_DELAYS: json.dumps(plant["delays"], sort_keys=True) if plant else ""}
+    res = result.results
+    if res is not None and len(res) >= 1:
+        out[T_END] = float(res["time"][-1])
+        e = metrics_mod.errors(res[:1], _eta_d(result))
+        out.update({k: float(abs(e[k.split(".")[0]][0])) for k in INITIAL})
+    return out
+
+
 @dataclass(frozen=True)
 class FMUPack:
     """The sweep's FMUs as bytes, broadcast to every worker once (no shared filesystem needed)."""
@@ -282,6 +302,10 @@ def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=Fa
             row.update(xy_excursion(result))
         except Exception:
             row.update({XY_EXCURSION: math.nan, XY_HOLD: math.nan})
+        try:
+            row.update(run_extras(result))
+        except Exception:
+            pass
     return row
 
 
@@ -297,7 +321,7 @@ def metric_columns():
     a["time"] = [0.0, 0.1, 0.2]
     a["vessel.x"] = [1.0, 0.5, 0.0]
     cols = list(flatten(metrics_mod.compute(a)))
-    return [XY_EXCURSION, XY_HOLD] + cols
+    return [XY_EXCURSION, XY_HOLD] + cols + [T_END, *INITIAL, PLANT_DELAYS]
 
 
 def columns(params):
@@ -398,7 +422,7 @@ class SweepResult:
 def _parsed(row):
     out = {}
     for k, v in row.items():
-        if isinstance(v, str) and k not in ("run_id", "status", "error", "worker", "finished_at"):
+        if isinstance(v, str) and k not in ("run_id", "status", "error", "worker", "finished_at", PLANT_DELAYS):
             try:
                 v = float(v) if v != "" else math.nan
             except ValueError:
@@ -441,6 +465,10 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
     out = Path(out).resolve()
     sysdef = system_mod.with_overrides(system_mod.load(system), stop_time, step_size, algorithm)
     for v in varies:
+        if v.ref.startswith(PLANT):            # a plant override: check every value (or both ends)
+            for value in ((v.low, v.high) if v.is_range else v.values):
+                system_mod.with_overrides(sysdef, start={v.ref: value})
+            continue
         if v.ref.split(".", 1)[0] not in sysdef.components:
             raise SystemFileError(f"--vary {v.ref}: {v.ref.split('.', 1)[0]!r} is not a component of system "
                                   f"{sysdef.name} ({', '.join(sysdef.components)})")

@@ -20,6 +20,10 @@ systems first and merges this file over them table by table, so a variant states
 differs (e.g. one connection's delay).
 Files in ``systems/`` (not its subfolders) form the catalogue.
 
+A ``[plant]`` table (or ``plant.*`` start keys, ``cosim.py --delay-factor/--latency/--vessel``)
+says how the plant differs from the controller's assumption: delays of a connection scaled, a
+latency added, a vessel variant of ``systems/base/vessel/`` (see :func:`with_plant`).
+
 Everything is checked here, once, with the FMUs' model descriptions: errors name the file, the
 field and the value. A delay that is not an integer multiple of the step size is refused (the
 delay line is exact, never interpolated).
@@ -143,7 +147,7 @@ def load(name_or_path):
     """Read and check a system file into a :class:`System`."""
     path = resolve_path(name_or_path)
     data = _read(path.resolve())
-    known = {"description", "experiment", "components", "connections", "divergence", "notes"}
+    known = {"description", "experiment", "components", "connections", "divergence", "notes", "plant"}
     for key in data:
         if key not in known:
             raise SystemFileError(f"{path}: unknown field {key!r} (known: {', '.join(sorted(known))})")
@@ -213,6 +217,8 @@ def load(name_or_path):
             raise SystemFileError(f"{path}: divergence.{ref}: limit must be a positive number, got {limit!r}")
     system = System(path.stem, path, data["description"], components, tuple(connections), experiment,
                     dict(divergence), dict(data.get("notes", {})))
+    if "plant" in data:                       # issue 11: the plant differs from the controller's model
+        system = with_plant(system, plant_table(data["plant"], f"{path}: plant"), str(path))
     for c in system.connections:
         system.delay_steps(c)
     return system
@@ -240,6 +246,7 @@ def with_overrides(system, stop_time=None, step_size=None, algorithm=None, start
         if value is not None:
             experiment[key] = value
     check_experiment(experiment, "command line")
+    start, plant = split_plant(start)        # issue 11: 'plant.*' keys are plant overrides
     components = dict(system.components)
     for ref, value in (start or {}).items():
         comp, _, var = ref.partition(".")
@@ -250,6 +257,197 @@ def with_overrides(system, stop_time=None, step_size=None, algorithm=None, start
         components[comp] = Component(c.name, c.fmu, {**c.start, var: value})
     new = System(system.name, system.path, system.description, components, system.connections,
                  experiment, system.divergence, system.notes)
+    if plant or "plant" in system.notes:     # (re)applied at this step size
+        new = with_plant(new, plant, keep=start)
     for c in new.connections:
         new.delay_steps(c)
     return new
+
+
+# ---- the plant differs from the controller's assumption (issue 11) ------------------------------
+# A system says what the *plant* is: the true delays on its connections and the true vessel. The
+# controller's own assumptions (T_x, T_y, T_n of its predictor, its nominal model) are start values
+# of the controller and are never touched here, so a perturbed case cannot pass by construction.
+#
+#   [plant]                                  # in a system file, or start keys 'plant.*':
+#   delay_factor = { thrust = 1.1 }          #   plant.delay_factor.thrust = 1.1
+#   latency = { measurement = 0.5 }          #   plant.latency.measurement = 0.5
+#   vessel = "strong_heavy"                  #   plant.vessel = "strong_heavy"
+#
+# A delay factor c scales the delays the system file gives the connection, a latency L [s] is added
+# to every element of it (a connection without delay gets one): delay = c T + L, each term rounded
+# to the nearest multiple of the step h (halves up), because delay lines are exact. What was used
+# is recorded in ``System.notes['plant']`` (and so in metadata.json). A vessel variant is one file
+# of systems/base/vessel/ (its [components.vessel.start]); every variant sets the same parameters,
+# so switching variants leaves nothing of the previous one behind.
+
+PLANT_PREFIX = "plant."
+PLANT_KEYS = ("delay_factor", "latency", "vessel")
+VESSELS = CATALOGUE / "base" / "vessel"
+
+
+def vessel_variants():
+    """Names of the vessel variants (files of ``systems/base/vessel/``)."""
+    return sorted(p.stem for p in VESSELS.glob("*.toml"))
+
+
+def vessel_variant(name, where="plant.vessel"):
+    """``(start values, description)`` of vessel variant ``name`` (SystemFileError if unknown).
+
+    Every variant must set exactly the same vessel start values as the others (checked here), and
+    nothing but those.
+    """
+    names = vessel_variants()
+    if not isinstance(name, str) or name not in names:
+        raise SystemFileError(f"{where}: unknown vessel variant {name!r} (known: {', '.join(names)}; "
+                              f"files of {VESSELS})")
+    keys = None
+    out = None
+    for n in names:
+        path = VESSELS / f"{n}.toml"
+        data = _read(path.resolve())
+        extra = set(data) - {"description", "components"}
+        comps = data.get("components", {})
+        if extra or set(comps) != {"vessel"} or set(comps["vessel"]) != {"start"}:
+            raise SystemFileError(f"{path}: a vessel variant holds only 'description' and "
+                                  f"[components.vessel.start]")
+        start = dict(comps["vessel"]["start"])
+        if keys is None:
+            keys = set(start)
+        elif set(start) != keys:
+            raise SystemFileError(f"{path}: sets {sorted(start)}, the other variants {sorted(keys)}: every "
+                                  f"variant must set the same vessel parameters")
+        if n == name:
+            out = (start, str(data.get("description", n)))
+    return out
+
+
+def split_plant(start):
+    """Split start values into ``(ordinary start values, plant spec)``: keys ``plant.delay_factor.C``,
+    ``plant.latency.C`` and ``plant.vessel`` go to the spec (see :func:`with_plant`)."""
+    ordinary, plant = {}, {}
+    for ref, value in (start or {}).items():
+        if not ref.startswith(PLANT_PREFIX):
+            ordinary[ref] = value
+            continue
+        key, _, conn = ref[len(PLANT_PREFIX):].partition(".")
+        if key == "vessel" and not conn:
+            plant["vessel"] = value
+        elif key in ("delay_factor", "latency") and conn:
+            plant.setdefault(key, {})[conn] = value
+        else:
+            raise SystemFileError(f"{ref}={value}: a plant override is plant.delay_factor.<connection>, "
+                                  f"plant.latency.<connection> or plant.vessel")
+    return ordinary, plant
+
+
+def plant_table(table, where):
+    """The ``[plant]`` table of a system file, checked for its shape, as a plant spec."""
+    if not isinstance(table, dict):
+        raise SystemFileError(f"{where}: expected a table with {', '.join(PLANT_KEYS)}")
+    for key, value in table.items():
+        if key not in PLANT_KEYS:
+            raise SystemFileError(f"{where}: unknown field {key!r} (known: {', '.join(PLANT_KEYS)})")
+        if key != "vessel" and not isinstance(value, dict):
+            raise SystemFileError(f"{where}.{key}: expected a table {{ connection = number }}, got {value!r}")
+    return dict(table)
+
+
+def _on_grid(value, h):
+    """``value`` rounded to the nearest multiple of h (halves up) and the number of steps."""
+    n = math.floor(value / h + 0.5 + 1e-9)
+    return round(n * h, 10), n
+
+
+def with_plant(system, plant, where="command line", keep=()):
+    """A copy of ``system`` whose plant differs from the controller's assumption.
+
+    Parameters
+    ----------
+    system : System
+    plant : dict
+        ``{'delay_factor': {connection: c}, 'latency': {connection: L [s]}, 'vessel': name}``, any
+        part optional. Merged over a spec the system already carries (its file's ``[plant]``): a
+        connection named again gets the new value. Delays always start from the system file's own
+        delays of the connection (the controller's assumption in the catalogue), never compound.
+    where : str
+        Named in error messages.
+    keep : iterable of str
+        ``component.variable`` start values given explicitly (``--set``): a vessel variant setting
+        one of them is refused (choose one).
+
+    Returns
+    -------
+    System
+        Connections with delays ``c T + L`` (each term on the step grid, see the section comment),
+        vessel start values of the variant, and ``notes['plant']`` recording the request, the
+        system file's delays (``nominal_delays``), the delays used and every rounding made.
+    """
+    if plant and "plant" in system.components:
+        raise SystemFileError(f"{where}: system {system.name} has a component named 'plant': 'plant.*' "
+                              f"start values would be ambiguous")
+    h = system.experiment["step_size"]
+    old = system.notes.get("plant", {})
+    spec = {"delay_factor": dict(old.get("delay_factor", {})), "latency": dict(old.get("latency", {})),
+            "vessel": old.get("vessel")}
+    for key in ("delay_factor", "latency"):
+        for conn, value in (plant.get(key) or {}).items():
+            spec[key][conn] = value
+    if plant.get("vessel") is not None:
+        spec["vessel"] = plant["vessel"]
+    names = []
+    for c in system.connections:
+        if c.name not in names:
+            names.append(c.name)
+    for key in ("delay_factor", "latency"):
+        for conn, value in spec[key].items():
+            w = f"{where}: plant.{key}.{conn}"
+            if conn not in names:
+                raise SystemFileError(f"{w}: system {system.name} has no connection {conn!r} "
+                                      f"(connections: {', '.join(names)})")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    math.isfinite(value) and value >= 0):
+                raise SystemFileError(f"{w}: expected a number >= 0, got {value!r}")
+    touched = set(spec["delay_factor"]) | set(spec["latency"])
+    before = {k: list(v) for k, v in old.get("nominal_delays", {}).items()}   # the file's own delays
+    nominal, used, rounded, conns, index = {}, {}, [], [], {}
+    for c in system.connections:
+        i = index.get(c.name, 0)
+        index[c.name] = i + 1
+        T = before[c.name][i] if c.name in before else c.delay
+        nominal.setdefault(c.name, []).append(T)
+        delay = T
+        if c.name in spec["delay_factor"] and T is not None:
+            f = float(spec["delay_factor"][c.name])
+            delay, _ = _on_grid(f * T, h)
+            if abs(delay - f * T) > 1e-9 * max(1.0, f * T):
+                rounded.append(f"{c.name}[{i}] ({c.destination}): {f:g} x {T:g} s = {f * T:.10g} s "
+                               f"-> {delay:g} s")
+        L = float(spec["latency"].get(c.name, 0.0))
+        if L > 0:
+            lat, _ = _on_grid(L, h)
+            if i == 0 and abs(lat - L) > 1e-9 * max(1.0, L):
+                rounded.append(f"{c.name}: latency {L:g} s -> {lat:g} s")
+            delay = round((delay or 0.0) + lat, 10)
+        used.setdefault(c.name, []).append(delay)
+        conns.append(Connection(c.source, c.destination, delay, c.name))
+    components = dict(system.components)
+    notes = {k: v for k, v in system.notes.items() if k != "plant"}
+    if spec["vessel"] is not None:
+        vstart, description = vessel_variant(spec["vessel"], f"{where}: plant.vessel")
+        if "vessel" not in components:
+            raise SystemFileError(f"{where}: plant.vessel = {spec['vessel']!r}, but system {system.name} has no "
+                                  f"component 'vessel'")
+        both = sorted(f"vessel.{k}" for k in vstart if f"vessel.{k}" in set(keep))
+        if both:
+            raise SystemFileError(f"{where}: vessel variant {spec['vessel']!r} and --set {both[0]} both set "
+                                  f"{both[0]}: choose one")
+        v = components["vessel"]
+        components["vessel"] = Component(v.name, v.fmu, {**v.start, **vstart})
+        notes["delta"] = description
+    record = {"delay_factor": spec["delay_factor"], "latency": spec["latency"], "vessel": spec["vessel"],
+              "step_size": h, "nominal_delays": {k: v for k, v in nominal.items() if k in touched},
+              "delays": {k: v for k, v in used.items() if k in touched}, "rounded": rounded}
+    notes["plant"] = record
+    return System(system.name, system.path, system.description, components, tuple(conns),
+                  system.experiment, system.divergence, notes)
