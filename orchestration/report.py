@@ -5,9 +5,15 @@ adaptation ablation (also as co-simulations), the delay-margin analysis of dpcos
 and writes the paper's claims next to what we measure, a metrics table of every run, comparison
 figures (docs/figures/) and the margins. Nothing in the report is typed by hand: rerun this
 command after any change. It takes a few minutes.
+
+The robustness section reads the maps of ``orchestration/robustness.py`` from ``--maps DIR``
+(``DIR/<system>/robustness.csv``, e.g. ``--maps /work/wt/maps``) instead of re-running them (a full map
+is 144 co-simulations); ``--run-maps`` runs the missing ones (or completes them) with the default grid
+first. A map made with other FMUs than this report's runs is flagged in the report.
 """
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -27,9 +33,10 @@ from orchestration.run import ROOT, run_system  # noqa: E402
 
 DOFS = ("x", "y", "psi")
 E0 = np.abs(ETA0_PAPER)                       # |e0| = |eta0 - eta_d|, eta_d = 0 [m, m, rad]
-NOMINAL_VESSEL = {"vessel.mass_scale": 1.0, "vessel.damping_scale": 1.0, "vessel.d_quad_x": 0.0,
-                  "vessel.d_quad_y": 0.0, "vessel.d_quad_n": 0.0, "vessel.bias_x": 0.0,
-                  "vessel.bias_y": 0.0, "vessel.bias_n": 0.0}
+NOMINAL_VESSEL = {"plant.vessel": "nominal"}   # systems/base/vessel/nominal.toml (orchestration.system.with_plant)
+HEADLINE = ("bcfaa_svd", "pid_svd", "bcfaa_sf", "pid_sf")
+# issue 11's "must settle" box: true delay 0.8 ... 1.2 T on all channels, latency 0 ... 0.5 s, every vessel
+BOX = {"delay_factor": (0.8, 1.2), "latency": (0.0, 0.5)}
 FROZEN = {"controller.gamma_x": 0.0, "controller.gamma_y": 0.0, "controller.gamma_n": 0.0}
 SETTLED = {"x": 0.5, "y": 0.5, "psi": math.radians(1.0)}   # final |e| < 0.5 m, < 1 deg
 
@@ -38,10 +45,11 @@ class Runner:
     """Runs systems once each (by label), keeping results for tables and figures."""
 
     def __init__(self, out, stop_time=None):
-        self.out, self.stop_time, self.runs = Path(out), stop_time, {}
+        self.out, self.stop_time, self.runs, self.starts = Path(out), stop_time, {}, {}
 
     def __call__(self, label, system, start=None):
         if label not in self.runs:
+            self.starts[label] = (system, dict(start or {}))
             t = time.perf_counter()
             r = run_system(system, out=self.out / label, stop_time=self.stop_time, start=start or {},
                            plot=False, raise_errors=False)
@@ -61,6 +69,34 @@ def final(r):
 
 def settled(r):
     return r.ok and all(r.metrics[d]["final"] < SETTLED[d] for d in DOFS)
+
+
+def vessel_description(system):
+    """The vessel a run actually ran, from its vessel start values: the name and description of the
+    matching variant of systems/base/vessel/, else the values that differ from the nominal one."""
+    v = system.components.get("vessel")
+    if v is None:
+        return "-"
+    nominal, _ = system_mod.vessel_variant("nominal")
+    actual = {**nominal, **{k: v.start[k] for k in nominal if k in v.start}}
+    for name in system_mod.vessel_variants():
+        start, description = system_mod.vessel_variant(name)
+        if start == actual:
+            return f"{name}: {description}"
+    return "custom: " + ", ".join(f"{k} = {actual[k]:g}" for k in nominal if actual[k] != nominal[k])
+
+
+def changes_text(start):
+    """What a derived run changes in its system file, in words (empty for a catalogue run)."""
+    out, start = [], dict(start)
+    if "plant.vessel" in start:
+        out.append(f"vessel variant {start.pop('plant.vessel')} (plant.vessel)")
+    if all(start.get(k) == 0.0 for k in FROZEN):
+        out.append("theta frozen (controller.gamma_x, gamma_y, gamma_n = 0)")
+        for k in FROZEN:
+            start.pop(k)
+    out += [f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in start.items()]
+    return "; ".join(out)
 
 
 def fmt_status(r):
@@ -126,7 +162,7 @@ def figures(runner, out_docs):
     return written
 
 
-def claims(runner, verdicts):
+def claims(runner, verdicts, maps=None):
     r = runner.runs
     rows = ["| paper's claim | what we measure | holds? |", "|---|---|---|"]
 
@@ -164,6 +200,7 @@ def claims(runner, verdicts):
     for delayed, ratio, ok in verdicts:
         rows.append(f"| (ours) Compensated BCFAA within 1.15 x of the ideal IAE_nodelay + abs(e0) T ({delayed}) "
                     f"| ratios x, y, psi: {ratio[0]:.3f}, {ratio[1]:.3f}, {ratio[2]:.3f} | {'yes' if ok else 'no'} |")
+    rows += robustness_claims(maps or {})
     return "\n".join(rows)
 
 
@@ -182,6 +219,153 @@ def ablation(runner):
             lines.append(f"| {case} | {vessel} | {theta} | {i[0]:.2f} | {i[1]:.2f} | {math.degrees(i[2]):.2f} "
                          f"| {f[0]:.2g} | {f[1]:.2g} | {math.degrees(f[2]):.2g} |")
     return "\n".join(lines)
+
+
+# ---- robustness maps (orchestration/robustness.py) -----------------------------------------------
+def load_maps(maps_dir, systems=HEADLINE, run_missing=False, stop_time=None, fmu_dir=None):
+    """``{system: (cells, spec)}`` of the maps in ``maps_dir/<system>/`` (robustness.csv,
+    robustness.json); with ``run_missing`` the missing or incomplete ones are run first (default grid,
+    resumable)."""
+    from orchestration.analysis import robustness as rob
+
+    maps = {}
+    if maps_dir is None:
+        return maps
+    maps_dir = Path(maps_dir)
+    for name in systems:
+        folder = maps_dir / name
+        if run_missing:
+            grid_csv = folder / "grid" / "sweep.csv"
+            print(f"robustness map {name} -> {folder}", file=sys.stderr)
+            rob.run_map(name, folder, stop_time=stop_time, resume=grid_csv.exists(),
+                        **({"fmu_dir": fmu_dir} if fmu_dir else {}))
+        if (folder / rob.CSV_NAME).exists():
+            spec_path = folder / rob.SPEC_NAME
+            maps[name] = (rob.read_csv(folder / rob.CSV_NAME),
+                          json.loads(spec_path.read_text()) if spec_path.exists() else {})
+    return maps
+
+
+def _in_box(c):
+    return (BOX["delay_factor"][0] - 1e-9 <= c["delay_factor"] <= BOX["delay_factor"][1] + 1e-9
+            and BOX["latency"][0] - 1e-9 <= c["latency"] <= BOX["latency"][1] + 1e-9)
+
+
+def _box_verdict(cells):
+    box = [c for c in cells if _in_box(c)]
+    ok = sum(c["class"] == "settles" for c in box)
+    return ok, len(box)
+
+
+def _nominal_cell(cells, vessel="mismatch"):
+    hit = [c for c in cells if c["vessel"] == vessel and abs(c["delay_factor"] - 1.0) < 1e-9 and c["latency"] == 0.0]
+    return hit[0] if hit else None
+
+
+def _fmt_ratio(c):
+    if c is None:
+        return "-"
+    if c["class"] == "diverged":
+        return f"diverged at {c['t_end']:.0f} s"
+    return ", ".join(f"{c[f'{d}.ratio']:.3f}" for d in DOFS) + ("" if c["class"] == "settles" else f" ({c['class']})")
+
+
+def robustness_section(maps, out_docs, maps_dir, guids_now):
+    """Markdown of the robustness section, and the map figures redrawn into docs/figures/."""
+    from orchestration.analysis import robustness as rob
+
+    if not maps:
+        return (f"No robustness map found in `{maps_dir}`. Run `python orchestration/robustness.py --system "
+                f"bcfaa_svd --system pid_svd --out DIR` (about 144 co-simulations per system), then "
+                f"`python orchestration/report.py --maps DIR`; or `report.py --maps DIR --run-maps`.\n")
+    parts = []
+    any_spec = next(iter(maps.values()))[1]
+    parts.append(
+        "Each map runs a compensated system over true thrust delay c T (all channels together, c the factor of "
+        "the assumed T = 15 / 10 / 12 s) x measurement latency L x vessel, changing only the plant: the "
+        "connections and the vessel (`plant.*` overrides, README), never the controller's T_x, T_y, T_n or "
+        "its model. **settles** = the run reaches its stop time with final |e| < 0.5 m, 0.5 m, 1 deg; "
+        "**diverged** = the master's divergence exit. The IAE ratio of a cell is IAE / (IAE_nodelay + |e0| T) "
+        "per DOF, with IAE_nodelay the same system on the same vessel without delay and without predictor "
+        "and T the cell's true delay plus latency (definitions: docs/sweeps.md, \"Robustness maps\"). "
+        f"Maps read from `{maps_dir}` (`python orchestration/robustness.py --system NAME --out {maps_dir}`); "
+        f"the box of issue 11 is c = {BOX['delay_factor'][0]:g} ... {BOX['delay_factor'][1]:g}, "
+        f"L = {BOX['latency'][0]:g} ... {BOX['latency'][1]:g} s, every vessel.\n")
+    rows = ["| system | grid (c; L [s]; vessels; stop time) | cells settled | settled in the box | "
+            "c = 1, L = 0, mismatch: IAE / bound x, y, psi | median IAE / bound of settled cells | map run |",
+            "|---|---|---|---|---|---|---|"]
+    for name, (cells, spec) in maps.items():
+        box_ok, box_n = _box_verdict(cells)
+        rs = sorted(c["ratio_max"] for c in cells if c["class"] == "settles" and math.isfinite(c["ratio_max"]))
+        med = f"{rs[len(rs) // 2]:.3g}" if rs else "-"
+        grid = (f"{', '.join(f'{x:g}' for x in spec.get('delay_factors', []))}; "
+                f"{', '.join(f'{x:g}' for x in spec.get('latencies', []))}; {', '.join(spec.get('vessels', []))}; "
+                f"{spec.get('stop_time', math.nan):g} s")
+        stale = [n for n, g in (spec.get("fmus_guid") or {}).items() if guids_now.get(n) not in (None, g)]
+        run = f"{spec.get('finished', '?')}, commit {spec.get('commit', '?') or '?'}"
+        if stale:
+            run += f"; **other FMUs than this report's runs: {', '.join(stale)} differ -- rerun the map**"
+        rows.append(f"| {name} | {grid} | {sum(c['class'] == 'settles' for c in cells)} / {len(cells)} "
+                    f"| {box_ok} / {box_n} {'(all)' if box_ok == box_n and box_n else ''} "
+                    f"| {_fmt_ratio(_nominal_cell(cells))} | {med} | {run} |")
+    parts.append("\n".join(rows) + "\n")
+    for name, (cells, spec) in maps.items():
+        fig = rob.map_figure(cells, out_docs / "figures" / f"robustness_{name}.png",
+                             title=f"{name}, {spec.get('stop_time', math.nan):g} s")
+        parts.append(f"### {name}\n\n![robustness map {name}]({fig.relative_to(out_docs).as_posix()})\n")
+        lines = ["| vessel | latency L [s] | stable range of c (contiguous around 1) | cells settled | "
+                 "worst IAE / bound in the range | first divergence (c: time) |", "|---|---|---|---|---|---|"]
+        for r in rob.stable_ranges(cells):
+            rng = f"{r['low']:g} ... {r['high']:g}" if math.isfinite(r["low"]) else "none (c = 1 does not settle)"
+            div = [c for c in cells if c["vessel"] == r["vessel"] and c["latency"] == r["latency"]
+                   and c["class"] == "diverged"]
+            first = min(div, key=lambda c: c["t_end"]) if div else None
+            lines.append(f"| {r['vessel']} | {r['latency']:g} | {rng} | {r['settled']} / {r['total']} | "
+                         f"{r['worst_ratio']:.3g} | " if math.isfinite(r["worst_ratio"]) else
+                         f"| {r['vessel']} | {r['latency']:g} | {rng} | {r['settled']} / {r['total']} | - | ")
+            lines[-1] += (f"{first['delay_factor']:g}: {first['t_end']:.0f} s |" if first else "- |")
+        parts.append("\n".join(lines) + "\n")
+    pairs = [(b, q) for b, q in (("bcfaa_svd", "pid_svd"), ("bcfaa_sf", "pid_sf")) if b in maps and q in maps]
+    if pairs:
+        lines = ["### BCFAA against PID, with robustness\n",
+                 "| pair | BCFAA settles | PID settles | BCFAA settles in the box | PID settles in the box "
+                 "| cells both settle | BCFAA lower IAE in x and y | median IAE ratio BCFAA / PID (x; y) |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for b, q in pairs:
+            cb, cq = maps[b][0], maps[q][0]
+            key = lambda c: (c["vessel"], round(c["delay_factor"], 9), round(c["latency"], 9))  # noqa: E731
+            qa = {key(c): c for c in cq}
+            both = [(c, qa[key(c)]) for c in cb if key(c) in qa and c["class"] == "settles"
+                    and qa[key(c)]["class"] == "settles"]
+            lower = sum(a["x.IAE"] < p_["x.IAE"] and a["y.IAE"] < p_["y.IAE"] for a, p_ in both)
+            rx = sorted(a["x.IAE"] / p_["x.IAE"] for a, p_ in both)
+            ry = sorted(a["y.IAE"] / p_["y.IAE"] for a, p_ in both)
+            med = f"{rx[len(rx) // 2]:.3g}; {ry[len(ry) // 2]:.3g}" if both else "-"
+            bb, qb = _box_verdict(cb), _box_verdict(cq)
+            lines.append(f"| {b} vs {q} | {sum(c['class'] == 'settles' for c in cb)} / {len(cb)} "
+                         f"| {sum(c['class'] == 'settles' for c in cq)} / {len(cq)} | {bb[0]} / {bb[1]} "
+                         f"| {qb[0]} / {qb[1]} | {len(both)} | {lower} / {len(both)} | {med} |")
+        parts.append("\n".join(lines) + "\n")
+    return "\n".join(parts)
+
+
+def robustness_claims(maps):
+    """Claim rows of the robustness maps for the claims table."""
+    rows = []
+    for name, (cells, _) in maps.items():
+        ok, n = _box_verdict(cells)
+        rows.append(f"| (ours) {name} settles over true delay {BOX['delay_factor'][0]:g} ... "
+                    f"{BOX['delay_factor'][1]:g} T, latency {BOX['latency'][0]:g} ... {BOX['latency'][1]:g} s, "
+                    f"every vessel (robustness map) | {ok} of {n} cells settle | "
+                    f"{'yes' if n and ok == n else 'no'} |")
+    for b, q in (("bcfaa_svd", "pid_svd"), ("bcfaa_sf", "pid_sf")):
+        if b in maps and q in maps:
+            nb = sum(c["class"] == "settles" for c in maps[b][0])
+            nq = sum(c["class"] == "settles" for c in maps[q][0])
+            rows.append(f"| (ours) With delay uncertainty, latency and model error, BCFAA keeps the ship in "
+                        f"position where PID does ({b} vs {q}) | settled cells: BCFAA {nb} of {len(maps[b][0])}, "
+                        f"PID {nq} of {len(maps[q][0])} | {'yes' if nb >= nq else 'no'} |")
+    return rows
 
 
 TRANSFORMATION = """\
@@ -206,12 +390,15 @@ controller can do is the no-delay response shifted by T: hence the ideal bound I
 """
 
 
-def write_report(out_docs, runner, margins_md, verdict_md, verdicts, figs, ablation_md, wall):
+def write_report(out_docs, runner, margins_md, verdict_md, verdicts, figs, ablation_md, wall, maps=None,
+                 robustness_md=""):
     r = runner.runs
     sysinfo = []
     for label, res in r.items():
-        s = res.system
-        sysinfo.append(f"| {label} | {s.description} | {s.notes.get('delta', '')} |")
+        system, start = runner.starts.get(label, (label, {}))
+        change = changes_text(start)
+        what = f"`{system}` with {change}" if change else res.system.description
+        sysinfo.append(f"| {label} | {what} | {vessel_description(res.system)} |")
     fig_md = []
     for key, (title, files) in figs.items():
         fig_md.append(f"### {title}\n")
@@ -224,7 +411,7 @@ master, {f'{runner.stop_time:g} s simulated each' if runner.stop_time else "each
 
 ## The paper's claims next to what we measure
 
-{claims(runner, verdicts)}
+{claims(runner, verdicts, maps)}
 
 ## What the paper's delay transformation does and does not do
 
@@ -251,6 +438,9 @@ Where the ratio exceeds 1.15, the predictor's nominal model is wrong for the mis
 prediction over 10-15 s accumulates the model error) and the observer, which estimates a constant
 load, cannot follow a velocity-dependent one. We report this as it is.
 
+## Robustness: true delay, measurement latency and vessel (co-simulated maps)
+
+{robustness_md}
 ## Adaptation ablation (BCFAA, SVD): theta adaptive against theta frozen at 0
 
 Co-simulations with `controller.gamma_* = 0` (frozen) and the default Gamma = (1e9, 1e9, 1e11)
@@ -262,7 +452,7 @@ Co-simulations with `controller.gamma_* = 0` (frozen) and the default Gamma = (1
 
 {metrics_table(runner)}
 
-| run | system | vessel (Delta) |
+| run | system (and what this run changes in it) | vessel it ran (Delta) |
 |---|---|---|
 {chr(10).join(sysinfo)}
 
@@ -279,6 +469,10 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "docs"), help="folder of reproduction.md and figures/")
     p.add_argument("--results", default=str(ROOT / "results" / "report"), help="folder of the runs")
     p.add_argument("--stop-time", type=float, help="override every system's stop time [s] (smoke runs)")
+    p.add_argument("--maps", default=str(ROOT / "results" / "maps"),
+                   help="folder of the robustness maps, DIR/<system>/robustness.csv (default %(default)s)")
+    p.add_argument("--run-maps", action="store_true",
+                   help="run (or complete) the headline systems' maps into --maps first (expensive)")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     out_docs = Path(args.out)
@@ -296,8 +490,13 @@ def main(argv=None):
     print("delay margins ...", file=sys.stderr)
     margins_md = margins_mod.margins_markdown(margins_mod.compute(confirm=True))
     figs = figures(runner, out_docs)
+    from orchestration.analysis import robustness as rob
+    maps = load_maps(args.maps, run_missing=args.run_maps, stop_time=args.stop_time)
+    guids = rob.fmu_guids(rob.DEFAULT_OUT, system_mod.load("bcfaa_svd")) | \
+        rob.fmu_guids(rob.DEFAULT_OUT, system_mod.load("pid_svd"))
+    robustness_md = robustness_section(maps, out_docs, args.maps, guids)
     path = write_report(out_docs, runner, margins_md, verdict_md, verdicts, figs, ablation_md,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, maps, robustness_md)
     print(f"wrote {path}")
     return 0
 

@@ -197,3 +197,118 @@ def test_cosim_command_line(fmus, tmp_path):
                            (("--vessel", "big"), "unknown vessel variant 'big'")):
         proc = cosim(*args)
         assert proc.returncode == 1 and fragment in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+# ---- the robustness map (orchestration/analysis/robustness.py) -----------------------------------
+from orchestration.analysis import robustness as rob  # noqa: E402
+
+E0 = (10.0, 5.0, math.radians(10.0))    # |eta0 - eta_d| of the catalogue (section 4)
+MAP_STOP = 30.0
+
+
+@pytest.fixture(scope="module")
+def client(fmus):
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def tiny_map(client, tmp_path_factory):
+    out = tmp_path_factory.mktemp("maps") / "bcfaa_svd"
+    return rob.run_map("bcfaa_svd", out, (0.9, 1.0), (0.0, 0.5), ("nominal", "mismatch"), stop_time=MAP_STOP,
+                       client=client, progress=False)
+
+
+def find(cells, vessel, c, L):
+    (hit,) = [x for x in cells if x["vessel"] == vessel and x["delay_factor"] == c and x["latency"] == L]
+    return hit
+
+
+def test_map_has_one_row_per_cell_and_reads_back(tiny_map):
+    assert len(tiny_map.cells) == 8 and tiny_map.executed == 10          # 8 cells + 2 references
+    back = rob.read_csv(tiny_map.csv_path)
+    assert len(back) == 8
+    for a, b in zip(tiny_map.cells, back):
+        for k in rob.COLUMNS:
+            va, vb = a[k], b[k]
+            assert (isinstance(va, float) and math.isnan(va) and math.isnan(vb)) or va == vb, (k, va, vb)
+    assert tiny_map.figure.exists() and tiny_map.figure.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("vessel, c, L", [("mismatch", 0.9, 0.5), ("nominal", 1.0, 0.0)])
+def test_map_cells_are_the_direct_runs(tiny_map, tmp_path, vessel, c, L):
+    cell = find(tiny_map.cells, vessel, c, L)
+    direct = run_system("bcfaa_svd", out=tmp_path, stop_time=MAP_STOP, plot=False, raise_errors=False, start={
+        "plant.delay_factor.thrust": c, "plant.latency.measurement": L, "plant.vessel": vessel})
+    for d in ("x", "y", "psi"):
+        assert cell[f"{d}.IAE"] == direct.metrics[d]["IAE"]
+        assert cell[f"{d}.final"] == direct.metrics[d]["final"]
+    assert [cell[f"T_used.{d}"] for d in ("x", "y", "psi")] == pytest.approx([c * T for T in T_PAPER], abs=1e-9)
+    assert cell["latency_used"] == L
+
+
+def test_map_reference_and_ideal_bound(tiny_map, tmp_path):
+    # the reference of a vessel is the catalogue's no-delay system of that vessel (same law and gains)
+    for vessel, nodelay in (("nominal", "bcfaa_svd_nodelay"), ("mismatch", "bcfaa_svd_nodelay_mismatch")):
+        ref = run_system(nodelay, out=tmp_path / nodelay, stop_time=MAP_STOP, plot=False)
+        for cell in (x for x in tiny_map.cells if x["vessel"] == vessel):
+            for i, d in enumerate(("x", "y", "psi")):
+                assert cell[f"{d}.IAE_nodelay"] == ref.metrics[d]["IAE"]
+                assert cell[f"{d}.e0"] == pytest.approx(E0[i], rel=1e-12)
+                bound = ref.metrics[d]["IAE"] + E0[i] * (cell["delay_factor"] * T_PAPER[i] + cell["latency"])
+                assert cell[f"{d}.bound"] == pytest.approx(bound, rel=1e-12)
+                assert cell[f"{d}.ratio"] == pytest.approx(cell[f"{d}.IAE"] / bound, rel=1e-12)
+            assert cell["ratio_max"] == max(cell[f"{d}.ratio"] for d in ("x", "y", "psi"))
+
+
+def test_map_resume_runs_nothing_new(tiny_map, client):
+    again = rob.run_map("bcfaa_svd", tiny_map.out_dir, (0.9, 1.0), (0.0, 0.5), ("nominal", "mismatch"),
+                        stop_time=MAP_STOP, client=client, resume=True, progress=False, figure=False)
+    assert again.executed == 0
+    assert [c["x.IAE"] for c in again.cells] == [c["x.IAE"] for c in tiny_map.cells]
+
+
+def test_map_records_divergence(client, tmp_path):
+    # the paper's BCFAA as printed: delay margins 1.28 s (surge), 1.04 s (sway), so it diverges at
+    # the paper's delay and not at 5 % of it (0.75 / 0.5 / 0.6 s)
+    res = rob.run_map("bcfaa_svd_uncompensated", tmp_path, (0.05, 1.0), (0.0,), ("nominal",), stop_time=120.0,
+                      client=client, progress=False)
+    late, early = find(res.cells, "nominal", 1.0, 0.0), find(res.cells, "nominal", 0.05, 0.0)
+    assert late["class"] == "diverged" and late["status"] == "DivergenceError" and late["t_end"] < 120.0
+    assert math.isnan(late["ratio_max"])
+    assert early["status"] == "ok" and early["t_end"] == 120.0 and early["class"] in ("settles", "unsettled")
+    assert early["reference_status"] == "ok"
+
+
+def test_classify_and_stable_ranges():
+    ok = {"status": "ok", "x.final": 0.1, "y.final": 0.49, "psi.final": math.radians(0.9)}
+    assert rob.classify(ok) == "settles"
+    assert rob.classify({**ok, "y.final": 0.5}) == "unsettled"
+    assert rob.classify({**ok, "psi.final": math.radians(1.01)}) == "unsettled"
+    assert rob.classify({**ok, "status": "DivergenceError"}) == "diverged"
+    assert rob.classify({**ok, "status": "FMUError"}) == "failed"
+    classes = ["diverged", "settles", "settles", "unsettled", "settles"]      # c = 0.8 ... 1.2
+    cells = [{"vessel": "v", "latency": 0.0, "delay_factor": c, "class": k, "ratio_max": r}
+             for c, k, r in zip((0.8, 0.9, 1.0, 1.1, 1.2), classes, (math.nan, 1.5, 1.1, 3.0, 1.2))]
+    cells += [{**x, "latency": 1.0, "class": "settles" if x["delay_factor"] != 1.0 else "diverged"} for x in cells]
+    r0, r1 = rob.stable_ranges(cells)
+    assert (r0["low"], r0["high"], r0["settled"], r0["total"], r0["worst_ratio"]) == (0.9, 1.0, 3, 5, 1.5)
+    assert math.isnan(r1["low"]) and r1["settled"] == 4
+
+
+def test_map_command_line(tiny_map, tmp_path):
+    folder = tiny_map.out_dir
+    proc = subprocess.run([sys.executable, "orchestration/robustness.py", "--system", "bcfaa_svd", "--out",
+                           str(folder.parent), "--figure-only"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "8 cells" in proc.stdout and "stable ranges" in proc.stdout
+    proc = subprocess.run([sys.executable, "orchestration/robustness.py", "--system", "bcfaa_svd", "--out",
+                           str(tmp_path), "--vessels", "nominal,huge", "--workers", "1"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "unknown vessel variant 'huge'" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr

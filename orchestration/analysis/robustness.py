@@ -1,0 +1,531 @@
+"""Robustness map of a system by co-simulation (issue 11): true delay x measurement latency x vessel.
+
+Every cell of the grid is one co-simulation of the system in which only the *plant* differs from
+what the controller assumes (orchestration.system.with_plant): the delays of the thrust connection
+are ``c`` times those of the system file (rounded to the step), the measurement connection is
+``L`` seconds late, and the vessel is one of the variants of ``systems/base/vessel/``. The
+controller's start values (its T_x, T_y, T_n, its model) are those of the system file in every
+cell. The cells run as one Dask sweep (orchestration.sweep.run_sweep: LocalCluster by default or
+``--scheduler``, resumable, failures recorded), the references as a second one.
+
+Definitions (docs/sweeps.md, "Robustness maps"):
+
+* **settles**: the run reaches its stop time (600 s in the catalogue) and the final errors are
+  ``|e_x| < 0.5 m``, ``|e_y| < 0.5 m``, ``|e_psi| < 1 deg`` (metrics.py ``final``);
+  **unsettled**: it reaches the stop time outside those bands; **diverged**: the master's
+  divergence exit (DivergenceError, the system's ``[divergence]`` envelope), with the time reached;
+  **failed**: any other error.
+* **reference run** of a vessel: the same system file and start values with the thrust delay set
+  to 0 (``plant.delay_factor.<thrust> = 0``), no latency, the same vessel variant, and the
+  controller's predictor off (``controller.predictor = 0``, nothing to predict; ``--reference-set``
+  to change): the same law and gains on a plant without delay.
+* **ideal bound** per DOF i (x, y, psi) and cell: ``IAE_ideal_i = IAE_nodelay_i + |e0_i| T_i``,
+  with ``IAE_nodelay`` the reference run's IAE for the cell's vessel, ``|e0_i|`` the initial error
+  and ``T_i`` the cell's true loop delay of the channel acting on DOF i: the thrust delay used
+  (surge -> x, sway -> y, yaw -> psi) plus the measurement latency used. A causal controller cannot
+  act on the ship before ``T_i``; the best it can do is the no-delay response shifted by ``T_i``.
+* **IAE ratio** ``IAE_i / IAE_ideal_i`` per DOF, and ``ratio_max`` over the three DOFs; NaN for a
+  cell that did not reach its stop time (its IAE is that of a shorter run).
+
+Outputs in the map folder: ``grid/`` and ``reference/`` (the two sweeps: sweep.csv, sweep.json,
+runs/), ``robustness.csv`` (one row per cell, :data:`COLUMNS`), ``robustness.png`` (the figure).
+"""
+
+from dataclasses import dataclass, field
+import csv
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from orchestration.build import DEFAULT_OUT
+from orchestration.errors import SystemFileError
+
+DELAY_FACTORS = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
+LATENCIES = (0.0, 0.1, 0.2, 0.5, 1.0)                    # s
+VESSELS = ("nominal", "mismatch", "strong_heavy", "strong_light")
+THRUST, MEASUREMENT = "thrust", "measurement"            # the catalogue's connection names
+REFERENCE_SET = {"controller.predictor": 0}
+DOFS = ("x", "y", "psi")
+CHANNEL_DOF = {"tau_x": "x", "tau_y": "y", "tau_n": "psi"}   # thrust channel -> the DOF it acts on
+BANDS = {"x": 0.5, "y": 0.5, "psi": math.radians(1.0)}      # settles: final |e| below these
+CSV_NAME, FIGURE_NAME, SPEC_NAME = "robustness.csv", "robustness.png", "robustness.json"
+CLASSES = ("settles", "unsettled", "diverged", "failed")
+
+COLUMNS = (["system", "vessel", "delay_factor", "latency", "status", "class", "t_end"]
+           + [f"T_used.{d}" for d in DOFS] + ["latency_used"]
+           + [f"{d}.{m}" for m in ("final", "IAE", "IAE_nodelay", "e0", "bound", "ratio") for d in DOFS]
+           + ["ratio_max", "run_id", "reference_run_id", "reference_status", "error"])
+
+
+def _p(kind, conn):
+    return f"plant.{kind}.{conn}"
+
+
+@dataclass
+class MapResult:
+    system: str
+    out_dir: Path
+    cells: list                         # dicts with COLUMNS
+    csv_path: Path
+    figure: Path | None
+    wall_time_s: float = math.nan       # both sweeps, first submission to last row
+    executed: int = 0                   # runs made by this call
+    spec: dict = field(default_factory=dict)
+
+    def count(self, cls="settles", vessel=None):
+        return sum(1 for c in self.cells if c["class"] == cls and (vessel is None or c["vessel"] == vessel))
+
+
+def classify(row, bands=BANDS):
+    """A sweep row -> one of :data:`CLASSES` (see the module docstring)."""
+    status = row.get("status")
+    if status == "DivergenceError":
+        return "diverged"
+    if status != "ok":
+        return "failed"
+    finals = [_num(row.get(f"{d}.final")) for d in DOFS]
+    if all(math.isfinite(f) and f < bands[d] for f, d in zip(finals, DOFS)):
+        return "settles"
+    return "unsettled"
+
+
+def _num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _dof_delays(system, connection):
+    """DOF -> index of the element of ``connection`` that acts on it (by destination name)."""
+    elems = [c for c in system.connections if c.name == connection]
+    if not elems:
+        raise SystemFileError(f"system {system.name} has no connection {connection!r} to perturb")
+    out = {}
+    for i, c in enumerate(elems):
+        var = c.destination.split(".", 1)[1]
+        if var in CHANNEL_DOF:
+            out[CHANNEL_DOF[var]] = i
+    if set(out) != set(DOFS):
+        raise SystemFileError(f"connection {connection!r} of {system.name} does not feed "
+                              f"{', '.join('*.' + v for v in CHANNEL_DOF)}: no per-DOF ideal bound")
+    return out
+
+
+def cell(row, ref, index, system_name, thrust=THRUST, measurement=MEASUREMENT):
+    """One map cell from its grid sweep row and the reference row of its vessel (None if missing)."""
+    delays = json.loads(row["plant.delays"]) if row.get("plant.delays") else {}
+    thrust_used = delays.get(thrust)
+    lat = delays.get(measurement)
+    lat_used = float(lat[0]) if lat and lat[0] is not None else 0.0
+    out = {"system": system_name, "vessel": row["plant.vessel"],
+           "delay_factor": _num(row[_p("delay_factor", thrust)]), "latency": _num(row[_p("latency", measurement)]),
+           "status": row.get("status"), "class": classify(row), "t_end": _num(row.get("t_end")),
+           "latency_used": lat_used, "run_id": row.get("run_id"), "error": row.get("error", ""),
+           "reference_run_id": ref.get("run_id") if ref else "", "reference_status": ref.get("status") if ref else "missing"}
+    complete = out["status"] == "ok"
+    ratios = []
+    for d in DOFS:
+        T = float(thrust_used[index[d]]) if thrust_used and thrust_used[index[d]] is not None else 0.0
+        out[f"T_used.{d}"] = T
+        out[f"{d}.final"] = _num(row.get(f"{d}.final"))
+        out[f"{d}.IAE"] = _num(row.get(f"{d}.IAE"))
+        e0 = _num(row.get(f"{d}.initial"))
+        out[f"{d}.e0"] = e0
+        nodelay = _num(ref.get(f"{d}.IAE")) if ref and ref.get("status") == "ok" else math.nan
+        out[f"{d}.IAE_nodelay"] = nodelay
+        bound = nodelay + e0 * (T + lat_used)
+        out[f"{d}.bound"] = bound
+        r = out[f"{d}.IAE"] / bound if complete and bound > 0 else math.nan
+        out[f"{d}.ratio"] = r
+        ratios.append(r)
+    out["ratio_max"] = max(ratios) if all(math.isfinite(r) for r in ratios) else math.nan
+    return out
+
+
+def _floats(values, option):
+    out = []
+    for v in values:
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise SystemFileError(f"{option}: {v!r} is not a number") from None
+        if not (math.isfinite(x) and x >= 0):
+            raise SystemFileError(f"{option}: {v!r} must be a number >= 0")
+        out.append(x)
+    if not out or len(set(out)) != len(out):
+        raise SystemFileError(f"{option}: give distinct values, got {list(values)}")
+    return tuple(out)
+
+
+def run_map(system, out, delay_factors=DELAY_FACTORS, latencies=LATENCIES, vessels=VESSELS,
+            stop_time=None, step_size=None, start=None, reference_set=None, thrust=THRUST,
+            measurement=MEASUREMENT, workers=None, scheduler=None, client=None, resume=False,
+            overwrite=False, fmu_dir=DEFAULT_OUT, progress=True, figure=True):
+    """Run (or complete, with ``resume``) the robustness map of ``system`` into ``out``.
+
+    Parameters
+    ----------
+    system : str or Path
+        Catalogue name or system file.
+    out : str or Path
+        The map folder (``grid/``, ``reference/``, robustness.csv, robustness.png, robustness.json).
+    delay_factors, latencies, vessels : sequences
+        The grid: factors c of the thrust connection's delays [-], measurement latencies L [s],
+        vessel variant names (systems/base/vessel/).
+    stop_time, step_size : float, optional
+        Experiment overrides [s] (default: the system's; "settles" is judged at the stop time).
+    start : dict, optional
+        Start values common to every run, references included (``--set``).
+    reference_set : dict, optional
+        Start values that make the reference run (default ``{'controller.predictor': 0}``); its
+        thrust delay is always 0 and it has no latency.
+    thrust, measurement : str
+        Names of the delayed (actuator) connection and of the measurement connection.
+    workers, scheduler, client, resume, overwrite, fmu_dir, progress
+        As in :func:`orchestration.sweep.run_sweep` (one client is shared by both sweeps).
+
+    Returns
+    -------
+    MapResult
+    """
+    from orchestration import sweep as sweep_mod
+    from orchestration import system as system_mod
+
+    out = Path(out).resolve()
+    delay_factors = _floats(delay_factors, "--delay-factors")
+    latencies = _floats(latencies, "--latencies")
+    vessels = tuple(vessels)
+    for v in vessels:
+        system_mod.vessel_variant(v, "--vessels")
+    if not vessels or len(set(vessels)) != len(vessels):
+        raise SystemFileError(f"--vessels: give distinct variant names, got {list(vessels)}")
+    start = dict(start or {})
+    reference_set = dict(REFERENCE_SET if reference_set is None else reference_set)
+    sysdef = system_mod.with_overrides(system_mod.load(system), stop_time, step_size, start=start)
+    index = _dof_delays(sysdef, thrust)
+    if not any(c.name == measurement for c in sysdef.connections):
+        raise SystemFileError(f"system {sysdef.name} has no connection {measurement!r} for the latency")
+    grid = [sweep_mod.Vary("plant.vessel", values=vessels),
+            sweep_mod.Vary(_p("delay_factor", thrust), values=delay_factors),
+            sweep_mod.Vary(_p("latency", measurement), values=latencies)]
+    ref_start = {**start, **reference_set, _p("delay_factor", thrust): 0.0}
+    spec = {"system": str(system), "delay_factors": delay_factors, "latencies": latencies, "vessels": vessels,
+            "stop_time": sysdef.experiment["stop_time"], "step_size": sysdef.experiment["step_size"],
+            "set": start, "reference_set": reference_set, "thrust": thrust, "measurement": measurement}
+    out.mkdir(parents=True, exist_ok=True)
+    own = None
+    if client is None:
+        client, cluster = sweep_mod._client(workers, scheduler)
+        own = (client, cluster)
+    try:
+        common = dict(stop_time=stop_time, step_size=step_size, client=client, resume=resume,
+                      overwrite=overwrite, fmu_dir=fmu_dir, figure=False, progress=progress)
+        ref = sweep_mod.run_sweep(system, [sweep_mod.Vary("plant.vessel", values=vessels)], out / "reference",
+                                  start=ref_start, **common)
+        res = sweep_mod.run_sweep(system, grid, out / "grid", start=start, **common)
+    finally:
+        if own:
+            own[0].close()
+            if own[1] is not None:
+                own[1].close()
+    refs = {r["plant.vessel"]: r for r in ref.rows}
+    cells = [cell(r, refs.get(r["plant.vessel"]), index, sysdef.name, thrust, measurement) for r in res.rows]
+    csv_path = write_csv(cells, out / CSV_NAME)
+    grid_spec = json.loads((out / "grid" / sweep_mod.SPEC_NAME).read_text())
+    (out / SPEC_NAME).write_text(json.dumps({**spec, "delay_factors": list(delay_factors),
+                                             "latencies": list(latencies), "vessels": list(vessels),
+                                             "commit": _commit(), "fmus_sha256": grid_spec.get("fmus_sha256"),
+                                             "fmus_guid": fmu_guids(fmu_dir, sysdef),
+                                             "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
+                                            indent=1))
+    fig = map_figure(cells, out / FIGURE_NAME, title=f"{sysdef.name}, {sysdef.experiment['stop_time']:g} s") \
+        if figure else None
+    return MapResult(sysdef.name, out, cells, csv_path, fig, ref.wall_time_s + res.wall_time_s,
+                     len(ref.executed) + len(res.executed), spec)
+
+
+def fmu_guids(fmu_dir, system):
+    """GUIDs of the catalogue FMUs a system uses, as built in ``fmu_dir`` (build.py derives the GUID
+    from the SHA-256 of the FMU's sources: equal GUIDs = the same controller and model code)."""
+    from fmpy import read_model_description
+
+    from orchestration.build import ensure_fmus
+
+    names = sorted({c.fmu for c in system.components.values() if not c.fmu.endswith(".fmu")})
+    paths = ensure_fmus(fmu_dir, quiet=True)
+    return {n: read_model_description(str(paths[n])).guid for n in names if n in paths}
+
+
+def _commit():
+    """``git describe --always --dirty`` of the repository the code runs from ('' if unknown)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+# ---- robustness.csv ------------------------------------------------------------------------------
+def write_csv(cells, path):
+    path = Path(path)
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for c in cells:
+            w.writerow({k: repr(v) if isinstance(v, float) else ("" if v is None else v) for k, v in c.items()})
+    os.replace(tmp, path)
+    return path
+
+
+def read_csv(path):
+    """The cells of a robustness.csv (numbers parsed; NaN for empty)."""
+    text = ("system", "vessel", "status", "class", "run_id", "reference_run_id", "reference_status", "error")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: (v if k in text else _num(v) if v != "" else math.nan) for k, v in r.items()} for r in rows]
+
+
+# ---- summaries -----------------------------------------------------------------------------------
+def stable_ranges(cells):
+    """Per (vessel, latency): the range of delay factors around 1.0 in which every cell settles.
+
+    Returns a list of dicts ``{vessel, latency, low, high, settled, total, worst_ratio}``: ``low``,
+    ``high`` the smallest and largest factor of the contiguous run of settled cells (in grid order)
+    that contains c = 1.0 (NaN when c = 1.0 does not settle or is not in the grid); ``settled`` the
+    number of settled cells of the row out of ``total``; ``worst_ratio`` the largest ``ratio_max``
+    inside the range.
+    """
+    out = []
+    keys = []
+    for c in cells:
+        k = (c["vessel"], c["latency"])
+        if k not in keys:
+            keys.append(k)
+    for vessel, lat in keys:
+        row = sorted((c for c in cells if c["vessel"] == vessel and c["latency"] == lat),
+                     key=lambda c: c["delay_factor"])
+        ok = [c["class"] == "settles" for c in row]
+        centre = [i for i, c in enumerate(row) if abs(c["delay_factor"] - 1.0) < 1e-9]
+        low = high = math.nan
+        worst = math.nan
+        if centre and ok[centre[0]]:
+            i = j = centre[0]
+            while i > 0 and ok[i - 1]:
+                i -= 1
+            while j < len(row) - 1 and ok[j + 1]:
+                j += 1
+            low, high = row[i]["delay_factor"], row[j]["delay_factor"]
+            worst = max(c["ratio_max"] for c in row[i:j + 1])
+        out.append({"vessel": vessel, "latency": lat, "low": low, "high": high, "settled": sum(ok),
+                    "total": len(row), "worst_ratio": worst})
+    return out
+
+
+def summary(cells):
+    """Plain text: cells per class per vessel, the stable ranges and the IAE ratios."""
+    lines = []
+    vessels = list(dict.fromkeys(c["vessel"] for c in cells))
+    n = len(cells)
+    counts = {k: sum(c["class"] == k for c in cells) for k in CLASSES}
+    lines.append(f"{n} cells: " + ", ".join(f"{counts[k]} {k}" for k in CLASSES))
+    for v in vessels:
+        vc = [c for c in cells if c["vessel"] == v]
+        rs = [c["ratio_max"] for c in vc if c["class"] == "settles" and math.isfinite(c["ratio_max"])]
+        med = sorted(rs)[len(rs) // 2] if rs else math.nan
+        lines.append(f"  {v:<13} settles {sum(c['class'] == 'settles' for c in vc):3d}/{len(vc)}"
+                     + (f", IAE/bound (max over DOFs) of settled cells: min {min(rs):.3g}, median {med:.3g}, "
+                        f"max {max(rs):.3g}" if rs else ""))
+    nominal = [c for c in cells if abs(c["delay_factor"] - 1.0) < 1e-9 and c["latency"] == 0.0]
+    for c in nominal:
+        lines.append(f"  c = 1, L = 0, {c['vessel']:<13}: {c['class']}, IAE/bound x, y, psi = "
+                     + ", ".join(f"{c[f'{d}.ratio']:.3f}" for d in DOFS))
+    lines.append("stable ranges of the delay factor c (contiguous around c = 1, every cell settles):")
+    lines.append(f"  {'vessel':<13} {'L [s]':>6}  {'c range':<12} {'settled':>8}  worst IAE/bound")
+    for r in stable_ranges(cells):
+        rng = f"{r['low']:g} - {r['high']:g}" if math.isfinite(r["low"]) else "none"
+        lines.append(f"  {r['vessel']:<13} {r['latency']:>6g}  {rng:<12} {r['settled']:>3d}/{r['total']:<4}  "
+                     + (f"{r['worst_ratio']:.3g}" if math.isfinite(r["worst_ratio"]) else "-"))
+    return "\n".join(lines)
+
+
+# ---- the figure ----------------------------------------------------------------------------------
+def map_figure(cells, path, title=""):
+    """One panel per vessel: delay factor (columns) x latency (rows); colour = IAE / ideal bound
+    (max over x, y, psi, log scale) of settled cells, hatched grey = bounded but not settled,
+    red = diverged (time reached written in), black = failed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Patch, Rectangle
+    import numpy as np
+
+    vessels = list(dict.fromkeys(c["vessel"] for c in cells))
+    factors = sorted({c["delay_factor"] for c in cells})
+    lats = sorted({c["latency"] for c in cells})
+    ncol = min(2, len(vessels))
+    nrow = math.ceil(len(vessels) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.0 + 0.8 * len(factors) * ncol, 1.6 + (0.55 * len(lats) + 1.1) * nrow),
+                             squeeze=False, layout="constrained")
+    ratios = [c["ratio_max"] for c in cells if c["class"] == "settles" and math.isfinite(c["ratio_max"])]
+    vmax = max([2.0] + ratios)
+    norm = LogNorm(vmin=1.0, vmax=vmax)
+    cmap = plt.get_cmap("viridis")
+    for ax, v in zip(axes.flat, vessels):
+        for c in (c for c in cells if c["vessel"] == v):
+            i, j = factors.index(c["delay_factor"]), lats.index(c["latency"])
+            cls = c["class"]
+            if cls == "settles":
+                r = c["ratio_max"]
+                color = cmap(norm(min(max(r, 1.0), vmax))) if math.isfinite(r) else "lightgrey"
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, color=color))
+                lum = np.dot(matplotlib.colors.to_rgb(color), [0.299, 0.587, 0.114])
+                ax.text(i, j, f"{r:.2f}" if math.isfinite(r) else "?", ha="center", va="center", fontsize=8,
+                        color="black" if lum > 0.5 else "white")
+            elif cls == "unsettled":
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor="lightgrey", hatch="//",
+                                       edgecolor="grey"))
+                r = c["ratio_max"]
+                ax.text(i, j, f"{r:.2f}" if math.isfinite(r) else "", ha="center", va="center", fontsize=7)
+            elif cls == "diverged":
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, color="#d62728"))
+                ax.text(i, j, f"{c['t_end']:.0f} s" if math.isfinite(c["t_end"]) else "div", ha="center",
+                        va="center", fontsize=7, color="white")
+            else:
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, color="black"))
+                ax.text(i, j, "fail", ha="center", va="center", fontsize=7, color="white")
+        ax.set_xlim(-0.5, len(factors) - 0.5)
+        ax.set_ylim(-0.5, len(lats) - 0.5)
+        ax.set_xticks(range(len(factors)), [f"{f:g}" for f in factors])
+        ax.set_yticks(range(len(lats)), [f"{x:g}" for x in lats])
+        ax.set_xlabel("true / assumed thrust delay (all channels)")
+        ax.set_ylabel("measurement latency [s]")
+        n_ok = sum(1 for c in cells if c["vessel"] == v and c["class"] == "settles")
+        n_v = sum(1 for c in cells if c["vessel"] == v)
+        ax.set_title(f"vessel: {v} (settles {n_ok}/{n_v})")
+        ax.axvline(factors.index(1.0), color="white", lw=0.8, ls=":") if 1.0 in factors else None
+    for ax in list(axes.flat)[len(vessels):]:
+        ax.set_visible(False)
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    bar = fig.colorbar(sm, ax=axes.ravel().tolist(), shrink=0.9, label="IAE / ideal bound (max over x, y, psi)")
+    ticks = [t for t in (1.0, 1.15, 1.5, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 100.0, 1000.0) if t <= vmax]
+    bar.set_ticks(ticks, labels=[f"{t:g}" for t in ticks])
+    bar.minorticks_off()
+    fig.legend(handles=[Patch(facecolor="lightgrey", hatch="//", edgecolor="grey", label="bounded, not settled"),
+                        Patch(color="#d62728", label="diverged (time reached)"),
+                        Patch(color="black", label="failed")], loc="outside lower center", ncol=3, frameon=False)
+    fig.suptitle(f"Robustness map{': ' + title if title else ''}\nsettles = final |e| < 0.5 m, < 1 deg; "
+                 f"colour = IAE / (IAE_nodelay + |e0| T)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+# ---- command line --------------------------------------------------------------------------------
+def _list(text, option):
+    return [t.strip() for t in text.split(",") if t.strip()] if text else []
+
+
+def main(argv=None):
+    import argparse
+
+    p = argparse.ArgumentParser(description="Robustness map of a system by co-simulation: true thrust delay "
+                                "factor x measurement latency x vessel, on the Dask sweep. Writes "
+                                "OUT/<system>/robustness.csv and robustness.png.")
+    p.add_argument("--system", action="append", required=True,
+                   help="catalogue name or system .toml (repeatable: one map each, one cluster)")
+    p.add_argument("--out", required=True, help="folder of the maps: each system's map in OUT/<system>/")
+    p.add_argument("--delay-factors", default=",".join(f"{x:g}" for x in DELAY_FACTORS),
+                   help="true delay / the system file's delay of the thrust connection, comma separated "
+                   "(default %(default)s)")
+    p.add_argument("--latencies", default=",".join(f"{x:g}" for x in LATENCIES),
+                   help="measurement latencies [s], comma separated (default %(default)s)")
+    p.add_argument("--vessels", default=",".join(VESSELS), help="vessel variants (default %(default)s)")
+    p.add_argument("--stop-time", type=float, help="override the stop time [s] (settles is judged there)")
+    p.add_argument("--step-size", type=float, help="override the communication step [s]")
+    p.add_argument("--set", action="append", metavar="COMP.VAR=VALUE",
+                   help="start value common to every run, references included (repeatable)")
+    p.add_argument("--reference-set", action="append", metavar="COMP.VAR=VALUE",
+                   help="start values of the no-delay reference runs (default controller.predictor=0)")
+    p.add_argument("--thrust", default=THRUST, help="the delayed connection (default %(default)s)")
+    p.add_argument("--measurement", default=MEASUREMENT, help="the measured connection (default %(default)s)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at this scheduler address")
+    p.add_argument("--resume", action="store_true", help="run only the cells missing or failed")
+    p.add_argument("--overwrite", action="store_true", help="start the maps again")
+    p.add_argument("--figure-only", action="store_true", help="redraw robustness.png from robustness.csv")
+    p.add_argument("--fmu-dir", default=str(DEFAULT_OUT), help="where the client builds the FMUs")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    args = p.parse_args(argv)
+    from orchestration.cosim import parse_set
+    from orchestration.errors import CosimError
+
+    code = 0
+    try:
+        if args.figure_only:
+            for name in args.system:
+                folder = Path(args.out) / Path(name).stem
+                cells = read_csv(folder / CSV_NAME)
+                spec = json.loads((folder / SPEC_NAME).read_text()) if (folder / SPEC_NAME).exists() else {}
+                fig = map_figure(cells, folder / FIGURE_NAME, title=f"{Path(name).stem}, "
+                                 f"{spec.get('stop_time', math.nan):g} s")
+                print(summary(cells))
+                print(f"figure {fig}")
+            return 0
+        from orchestration import sweep as sweep_mod
+        from orchestration import system as system_mod
+
+        # bad input is refused before a cluster starts
+        _floats(_list(args.delay_factors, ""), "--delay-factors")
+        _floats(_list(args.latencies, ""), "--latencies")
+        for v in _list(args.vessels, ""):
+            system_mod.vessel_variant(v, "--vessels")
+        for name in args.system:
+            system_mod.load(name)
+        client, cluster = sweep_mod._client(args.workers, args.scheduler)
+        own = (client, cluster)
+        try:
+            for name in args.system:
+                t0 = time.perf_counter()
+                ref_set = parse_set(args.reference_set) if args.reference_set else None
+                res = run_map(name, Path(args.out) / Path(name).stem, _list(args.delay_factors, "--delay-factors"),
+                              _list(args.latencies, "--latencies"), _list(args.vessels, "--vessels"),
+                              stop_time=args.stop_time, step_size=args.step_size, start=parse_set(args.set),
+                              reference_set=ref_set, thrust=args.thrust, measurement=args.measurement,
+                              client=client, resume=args.resume, overwrite=args.overwrite, fmu_dir=args.fmu_dir)
+                print(f"== {res.system}: {len(res.cells)} cells ({res.executed} runs now), wall "
+                      f"{time.perf_counter() - t0:.1f} s")
+                print(summary(res.cells))
+                print(f"map {res.csv_path}, figure {res.figure}")
+                if any(c["class"] == "failed" or c["reference_status"] != "ok" for c in res.cells):
+                    code = 2
+        finally:
+            import logging
+
+            for n in ("distributed", "tornado"):
+                logging.getLogger(n).setLevel(logging.CRITICAL)
+            own[0].close()
+            if own[1] is not None:
+                own[1].close()
+    except CosimError as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except (OSError, KeyError) as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished cells are kept; rerun with --resume --out {args.out}", file=sys.stderr)
+        return 130
+    return code
