@@ -1,4 +1,4 @@
-"""Sweeps on Dask (orchestration/sweep.py, issue 7).
+"""Sweeps on Dask (orchestration/sweep.py, issue 7; plant.* parameters, issue 11).
 
 One LocalCluster of 2 worker processes (one thread each) is shared by the module. The sweeps are
 short (bcfaa_svd_nodelay, a few seconds of simulated time): the checks are that a sweep's rows are
@@ -148,6 +148,34 @@ def test_sweep_matches_run_system(wind_sweep, tmp_path, monkeypatch):
     # the wind reaches the runs: the feedforward cancels it in the pose, not in the thrust
     assert len({r["tau_x.energy"] for r in res.rows}) == 4
     assert res.figure == res.out_dir / "capability.png" and res.figure.stat().st_size > 10_000
+
+
+def test_plant_parameters(client, tmp_path):
+    """plant.* parameters (issue 11) are checked before any run and recorded as used in each row."""
+    with pytest.raises(SystemFileError, match="plant.delay_factor.thrust: expected a number >= 0"):
+        sweep.run_sweep("bcfaa_svd", ["plant.delay_factor.thrust=1,-0.5"], tmp_path / "bad", stop_time=5.0,
+                        client=client, progress=False)
+    with pytest.raises(SystemFileError, match="unknown vessel variant 'huge'"):
+        sweep.run_sweep("bcfaa_svd", ["plant.vessel=nominal,huge"], tmp_path / "bad", stop_time=5.0,
+                        client=client, progress=False)
+    assert not (tmp_path / "bad" / "sweep.csv").exists()
+    res = sweep.run_sweep("bcfaa_svd", ["plant.delay_factor.thrust=0.97,1", "plant.vessel=nominal,strong_light"],
+                          tmp_path / "ok", stop_time=5.0, start={"plant.latency.measurement": 0.2},
+                          client=client, progress=False)
+    assert [r["status"] for r in res.rows] == ["ok"] * 4
+    for r in res.rows:
+        used = json.loads(r[sweep.PLANT_DELAYS])
+        want = [14.6, 9.7, 11.6] if r["plant.delay_factor.thrust"] == 0.97 else [15.0, 10.0, 12.0]
+        assert used == {"thrust": want, "measurement": [0.2] * 6}
+        assert r[sweep.T_END] == 5.0
+        assert (r["x.initial"], r["y.initial"]) == (10.0, 5.0)
+        md = json.loads((res.out_dir / "runs" / r["run_id"] / "metadata.json").read_text())
+        assert md["components"]["vessel"]["start"]["mass_scale"] == (0.8 if r["plant.vessel"] == "strong_light"
+                                                                     else 1.0)
+        assert md["components"]["controller"]["start"]["T_x"] == 15.0          # never told
+    on_disk = csv_rows(res.out_dir)
+    assert [json.loads(r[sweep.PLANT_DELAYS]) for r in on_disk] == [json.loads(r[sweep.PLANT_DELAYS])
+                                                                     for r in res.rows]
 
 
 def test_failing_runs_are_recorded_and_others_go_on(failing_sweep):
