@@ -446,7 +446,7 @@ def _client(workers=None, scheduler=None):
 
 def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_size=None, algorithm=None,
               start=None, workers=None, scheduler=None, client=None, resume=False, overwrite=False,
-              fmu_dir=DEFAULT_OUT, plot_runs=False, figure=True, progress=True):
+              fmu_dir=DEFAULT_OUT, plot_runs=False, figure=True, progress=True, label=None):
     """Run a sweep (see the module docstring) and return a :class:`SweepResult`.
 
     ``varies``: :class:`Vary` objects or ``--vary`` strings; ``start``: start values
@@ -454,7 +454,7 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
     ``distributed.Client`` (else one is made from ``scheduler`` or a LocalCluster of ``workers``).
     ``resume``: run only the runs missing from ``out/sweep.csv`` or not ``ok`` there; the sweep's
     definition must be the one recorded in ``out/sweep.json``. Without ``resume`` an existing
-    sweep.csv is an error unless ``overwrite``.
+    sweep.csv is an error unless ``overwrite``. ``label``: the progress bar's label.
     """
     from distributed import as_completed
 
@@ -527,7 +527,7 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
             if client is None:
                 client, cluster = _client(workers, scheduler)
                 own = (client, cluster)
-            bar = Bar(len(todo), label=f"{sysdef.name} sweep") if progress else None
+            bar = Bar(len(todo), label=label or f"{sysdef.name} sweep") if progress else None
             token = uuid.uuid4().hex[:8]     # unique keys: several sweeps may share a cluster
             exp_over = {"stop_time": stop_time, "step_size": step_size, "algorithm": algorithm}
             pack_f = client.scatter(pack, broadcast=True, hash=False) if pack is not None else None

@@ -225,8 +225,8 @@ def run_map(system, out, delay_factors=DELAY_FACTORS, latencies=LATENCIES, vesse
         common = dict(stop_time=stop_time, step_size=step_size, client=client, resume=resume,
                       overwrite=overwrite, fmu_dir=fmu_dir, figure=False, progress=progress)
         ref = sweep_mod.run_sweep(system, [sweep_mod.Vary("plant.vessel", values=vessels)], out / "reference",
-                                  start=ref_start, **common)
-        res = sweep_mod.run_sweep(system, grid, out / "grid", start=start, **common)
+                                  start=ref_start, label=f"{sysdef.name} references", **common)
+        res = sweep_mod.run_sweep(system, grid, out / "grid", start=start, label=f"{sysdef.name} map", **common)
     finally:
         if own:
             own[0].close()
