@@ -312,3 +312,17 @@ def test_map_command_line(tiny_map, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1 and "unknown vessel variant 'huge'" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_map_command_line_on_an_existing_scheduler(client, tmp_path):
+    proc = subprocess.run([sys.executable, "orchestration/robustness.py", "--system", "pid_svd", "--out",
+                           str(tmp_path), "--delay-factors", "1.2", "--latencies", "0.3", "--vessels", "strong_heavy",
+                           "--stop-time", "5", "--scheduler", client.scheduler.address], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "== pid_svd: 1 cells (2 runs now)" in proc.stdout
+    (cell,) = rob.read_csv(tmp_path / "pid_svd" / rob.CSV_NAME)
+    assert (cell["vessel"], cell["delay_factor"], cell["latency"]) == ("strong_heavy", 1.2, 0.3)
+    assert [cell[f"T_used.{d}"] for d in ("x", "y", "psi")] == [18.0, 12.0, 14.4] and cell["latency_used"] == 0.3
+    spec = json.loads((tmp_path / "pid_svd" / rob.SPEC_NAME).read_text())
+    assert set(spec["fmus_guid"]) == {"controller_pid", "environment", "vessel"}
