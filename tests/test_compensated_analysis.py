@@ -1,0 +1,137 @@
+"""Linear analysis of the compensated loops (delay_analysis.compensated_closed_loop) against
+independent truth, and the robust design's ranges.
+
+* The sampled compensated loop against the real predictor (dpcosim.predictor, the code the FMUs
+  run) in the pure closed loop: surge-only motion of the nonlinear model (psi = y = 0) is exactly
+  linear, so A^k X0 must reproduce the simulated trajectory, with a true delay != assumed, a
+  measurement latency, a mismatched vessel, the observer and the robustness filter.
+* c = 1 on the nominal model without observer: the compensated loop's eigenvalues are the
+  delay-free loop's (sampled_closed_loop with T = 0), plus zeros (the predictor removes the delay).
+* The spectral radius against the growth rate of a simulated unstable compensated loop.
+* The first predictor against the issue's measured co-simulations: unstable for a true delay 3 %
+  off and for 0.5 s of latency, stable with 0.1 s; the robust options stable over the whole grid.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from dpcosim import closed_loop as cl
+from dpcosim import delay_analysis as da
+from dpcosim import predictor as P
+from dpcosim import vessel
+
+T = da.DELAY_PAPER
+H = 0.1
+
+
+def _design(law, opts):
+    return da.CompensatedDesign("test", law, observer_time_constant=opts["observer_time_constant"],
+                                filter_time_constant=opts["filter_time_constant"])
+
+
+@pytest.mark.parametrize("opts", [P.UNFILTERED, P.ROBUST], ids=["unfiltered", "robust"])
+def test_sampled_compensated_loop_reproduces_the_predictor_in_simulation(opts):
+    """PID eq. 43 + predictor, surge only: true delay 1.2 T (18 s), 3 steps of measurement latency,
+    vessel mass +10 %, damping -20 % (linear in surge). The analysis's loop matrix, iterated from
+    the same initial state, gives the simulated x(t_k) to rounding."""
+    lat, c = 3, 1.2
+    vp = vessel.VesselParams(mass_scale=1.1, damping_scale=0.8, max_substep=0.001)
+    run = cl.simulate(cl.PIDController.paper("delay"), "none", T, compensate=True, vessel_params=vp,
+                      stop_time=60.0, eta0=[1.0, 0.0, 0.0], true_delays=c * T, latency_steps=lat,
+                      predictor_options=opts, diverge_limit=1e30)
+    cdes = _design(da.pid_design("delay"), opts)
+    A = da.compensated_closed_loop(cdes, (0,), true_delays=[c * T[0]], latency_steps=lat,
+                                   M_true=1.1 * vessel.M_PAPER, D_true=0.8 * vessel.D_PAPER, h=H)
+    X = np.zeros(A.shape[0])
+    X[0] = 1.0          # x0; the measurements before t = l h are 0, so is the filter's start
+    xs = []
+    for _ in range(len(run["t"])):
+        xs.append(X[0])
+        X = A @ X
+    xs = np.array(xs)
+    sim = run["x"][:, 0]
+    assert np.max(np.abs(sim)) > 0.5
+    # vessel.step is RK4 with 1 ms substeps (error ~1e-13 relative); the matrix is exact ZOH
+    assert np.max(np.abs(xs - sim)) < 1e-8
+
+
+def test_exact_predictor_on_the_nominal_model_gives_the_delay_free_roots():
+    """c = 1, nominal vessel, no latency, no observer: the compensated loop has the eigenvalues of
+    the delay-free loop, and its spectral radius is theirs (the predictor removes the delay exactly;
+    the delay line's eigenvalues are 0, a Jordan block of size n_i that eigvals returns as a ring of
+    radius ~eps^(1/n_i) ~ 0.8, well inside). Sway and yaw get the same delay: with T_y < T_n the
+    yaw prediction holds the current sway command over T_n - T_y (not exact, module docstring of
+    dpcosim.predictor) and the roots move (0.8774 -> 0.8609 for the paper's delays)."""
+    law = da.backstepping_design()
+    cdes = da.CompensatedDesign("bs", law, delays=np.array([15.0, 12.0, 12.0]), observer_time_constant=None,
+                                filter_time_constant=0.0)
+    for dofs in da.SUBSYSTEMS.values():
+        dofs = list(dofs)
+        lam = np.linalg.eigvals(da.compensated_closed_loop(cdes, dofs))
+        ref = np.linalg.eigvals(da.sampled_closed_loop(law.sub(dofs), np.zeros(len(dofs)), H))
+        ref = ref[np.abs(ref) > 1e-6]
+        assert len(ref) == 2 * len(dofs)
+        for r in ref:
+            assert np.min(np.abs(lam - r)) < 1e-5     # near the ring: perturbed by ~1e-7
+        assert np.max(np.abs(lam)) == pytest.approx(np.max(np.abs(ref)), abs=1e-9)
+
+
+def test_spectral_radius_matches_the_simulated_growth_rate():
+    """The first predictor with the PID of eq. 43 on the strong-light vessel (mass -20 %, damping
+    +30 %), true delay 1.2 T and 0.5 s of latency grows slowly in sway-yaw; the analysis's rate
+    log(rho) / h against the envelope of the simulated (linear-amplitude) sway."""
+    lat, c = 5, 1.2
+    cdes = _design(da.pid_design("delay"), P.UNFILTERED)
+    Mt, Dt = 0.8 * vessel.M_PAPER, 1.3 * vessel.D_PAPER
+    rho = da.compensated_spectral_radius(cdes, (1, 2), c, lat, Mt, Dt)
+    rate = math.log(rho) / H
+    assert rate > 0.01
+    vp = vessel.VesselParams(mass_scale=0.8, damping_scale=1.3, max_substep=0.1)
+    run = cl.simulate(cl.PIDController.paper("delay"), "none", T, compensate=True, vessel_params=vp,
+                      stop_time=700.0, eta0=[0.0, 1e-4, 0.0], latency_steps=lat, true_delays=c * T,
+                      predictor_options=P.UNFILTERED, diverge_limit=1e30)
+    got = da.growth_rate(run["t"], run["x"][:, 1], 300.0, 700.0)
+    print(f"growth rate: analysis {rate:.5f} 1/s, simulation {got:.5f} 1/s")
+    assert got == pytest.approx(rate, rel=0.05)
+
+
+def test_first_predictor_is_fragile_as_measured_in_cosimulation():
+    """Issue 11's table (co-simulation of bcfaa_svd): diverges for 0.97 T and 1.03 T and with 0.5 s
+    of latency, settles with 0.1 s. The linearised loop (theta = 0, nominal vessel) agrees."""
+    cdes = _design(da.backstepping_design(), P.UNFILTERED)
+    for c in (0.97, 1.03):
+        assert max(da.compensated_spectral_radius(cdes, b, c) for b in da.SUBSYSTEMS.values()) > da.UNSTABLE
+    assert max(da.compensated_spectral_radius(cdes, b, 1.0, 5) for b in da.SUBSYSTEMS.values()) > da.UNSTABLE
+    assert max(da.compensated_spectral_radius(cdes, b, 1.0, 1) for b in da.SUBSYSTEMS.values()) < 1.0
+
+
+VESSELS = [(1.0, 1.0), (1.1, 0.8), (1.2, 0.7), (0.8, 1.3)]
+
+
+@pytest.mark.parametrize("law", ["backstepping", "pid_eq43"])
+def test_robust_options_are_stable_over_the_grid(law):
+    """The must-show grid, linearised: c = 0.8, 1.2 on all channels together, latency 0 and 0.5 s,
+    on the nominal vessel, the mismatch of systems/base/mismatch.toml and both strong corners."""
+    des = da.backstepping_design() if law == "backstepping" else da.pid_design("delay")
+    cdes = _design(des, P.ROBUST)
+    for ms, ds in VESSELS:
+        for c in (0.8, 1.2):
+            for lat in (0, 5):
+                for b in da.SUBSYSTEMS.values():
+                    r = da.compensated_spectral_radius(cdes, b, c, lat, ms * vessel.M_PAPER, ds * vessel.D_PAPER)
+                    assert r < 1.0, (law, ms, ds, c, lat, b, r)
+
+
+def test_ranges_of_the_first_bcfaa_predictor():
+    """compensated_ranges finds the edges: the first predictor's surge range brackets c = 1 tightly
+    and its ends are crossings (stable just inside, unstable just outside)."""
+    cdes = _design(da.backstepping_design(), P.UNFILTERED)
+    r = da.compensated_ranges(cdes, c_min=0.9, c_max=1.1, dc=0.02, max_latency_steps=6)
+    lo, hi = r["channels"]["surge"]
+    assert 0.95 < lo < 1.0 < hi < 1.05
+    f = lambda c: da.compensated_spectral_radius(cdes, (0,), c, channel=0)
+    assert f(lo + 0.003) < da.UNSTABLE < f(lo - 0.003)
+    assert f(hi - 0.003) < da.UNSTABLE < f(hi + 0.003)
+    assert r["latency"] == pytest.approx(0.1)
