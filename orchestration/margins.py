@@ -143,7 +143,8 @@ def compensated_markdown(rows, h=0.1):
            f"true vessel, true delay c T, measurement latency L; sampled at h = {h} s, "
            "dpcosim.delay_analysis.compensated_ranges). Stable range of c around 1 (the loop is unstable just "
            "outside each end; scanned over 0.5 ... 1.5 in steps of 0.1, then bisected), and the largest "
-           "stable latency at c = 1 (scanned up to 1 s):\n",
+           "stable latency at c = 1 (scanned up to 1 s). The PID's spectral radius prints as 1.000000: its "
+           "integral modes sit at 1 - 5e-10 (KI is tiny); unstable means above 1 + 1e-9.\n",
            "| design | vessel | spectral radius at c = 1 | c, surge alone | c, sway alone | c, yaw alone "
            "| c, all channels | latency L [s] |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:

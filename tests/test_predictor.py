@@ -89,7 +89,7 @@ def _truth(pr, hist, eta, nu, current, bias=np.zeros(3)):
 @pytest.mark.parametrize("delays", [T_PAPER, [3.0, 3.0, 0.0]])
 def test_prediction_matches_vessel_step(delays):
     rng = np.random.default_rng(2)
-    pr = P.Predictor(delays=delays, observer_time_constant=None)
+    pr = P.Predictor(delays=delays, observer_time_constant=None, filter_time_constant=0.0)
     st, hist = _filled(pr, rng)
     eta, nu = np.array([3.0, -2.0, 0.3]), np.array([0.2, -0.1, 0.01])
     current = np.array([2e6, -1e6, 5e7])
@@ -103,7 +103,7 @@ def test_prediction_matches_vessel_step(delays):
 def test_prediction_with_a_known_constant_load_is_exact():
     rng = np.random.default_rng(3)
     w = np.array([3e5, -2e5, 4e7])
-    pr = P.Predictor(observer_time_constant=None)
+    pr = P.Predictor(observer_time_constant=None, filter_time_constant=0.0)
     st, hist = _filled(pr, rng, w_hat=w)
     eta, nu = np.array([1.0, 2.0, -0.2]), np.array([-0.1, 0.05, -0.002])
     current = np.array([-1e6, 3e5, 2e7])
@@ -115,7 +115,7 @@ def test_prediction_with_a_known_constant_load_is_exact():
 
 def test_command_uses_the_state_predicted_to_each_channels_own_delay():
     rng = np.random.default_rng(4)
-    pr = P.Predictor(observer_time_constant=None)
+    pr = P.Predictor(observer_time_constant=None, filter_time_constant=0.0)
     st, hist = _filled(pr, rng)
     eta, nu = np.array([1.0, 2.0, 0.1]), np.array([0.1, 0.05, 0.001])
     calls = []
@@ -148,6 +148,52 @@ def test_functions_are_pure():
         assert np.array_equal(getattr(st, f), copy[f])
     assert np.array_equal(eta, eta0) and np.array_equal(nu, nu0)
     assert st2.head == (st.head + 1) % pr.L and np.array_equal(st2.history[st2.head], u)
+
+
+# ---- robustness filter ------------------------------------------------------------------------
+def test_filter_is_transparent_on_the_nominal_model():
+    """Open loop on the nominal vessel with random commands through the delays: the filter's
+    one-step model prediction x_hat is the next measurement (to the vessel's RK4 error), so the
+    filtered state the prediction starts from is the measurement."""
+    pr = P.Predictor(observer_time_constant=None, filter_time_constant=10.0)
+    rng = np.random.default_rng(8)
+    vp = vessel.VesselParams(max_substep=0.005)
+    st = pr.initial_state()
+    x = np.array([3.0, -2.0, 0.4, 0.1, -0.05, 0.002])
+    n = 300
+    u_seq = rng.normal(size=(n, 3)) * np.array([1e6, 1e6, 1e8])
+    hist = np.zeros((pr.N + n, 3))
+    hist[pr.N:] = u_seq
+    worst = 0.0
+    for k in range(n):
+        ef, vf = pr.filtered(st, x[:3], x[3:])
+        worst = max(worst, np.max(np.abs(np.concatenate((ef, vf)) - x)))
+        st = pr.update(st, x[:3], x[3:], u_seq[k])
+        delivered = np.array([hist[pr.N + k - pr.n[i], i] for i in range(3)])
+        x = vessel.step(x, np.concatenate((delivered, np.zeros(3))), 0.1, vp)
+    assert np.max(np.abs(x[:2])) > 1.0
+    assert worst < 1e-9
+
+
+def test_filter_follows_a_prediction_error_with_its_time_constant():
+    """A measurement the model did not predict (a jump of 1 m in x, vessel at rest, no input)
+    reaches the filtered state as 1 - (1 - beta)^k, beta = 1 - exp(-h / T_f)."""
+    pr = P.Predictor(observer_time_constant=None, filter_time_constant=10.0)
+    st = pr.update(pr.initial_state(), np.zeros(3), np.zeros(3), np.zeros(3))
+    eta = np.array([1.0, 0.0, 0.0])
+    for k in range(1, 51):
+        ef, vf = pr.filtered(st, eta, np.zeros(3))
+        st = pr.update(st, eta, np.zeros(3), np.zeros(3))
+    # x_f[k] = x_f[k-1] + h u_f[k-1] + beta (1 - ...): velocity error stays 0, position first order
+    assert ef[0] == pytest.approx(1.0 - math.exp(-0.1 * 50 / 10.0), rel=1e-12)
+    assert np.all(vf == 0.0)
+
+
+def test_filter_wraps_the_heading():
+    x_hat = np.array([0.0, 0.0, math.pi - 0.01, 0.0, 0.0, 0.0])
+    eta_f, _ = P.filter_step(x_hat, np.array([0.0, 0.0, -math.pi + 0.01]), np.zeros(3), 0.5)
+    # the short way round: half of the 0.02 rad difference, expressed near the measured heading
+    assert eta_f[2] == pytest.approx(-math.pi + 0.01 - 0.01, abs=1e-12)
 
 
 # ---- observer and steady state ----------------------------------------------------------------------
