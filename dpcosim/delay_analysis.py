@@ -42,6 +42,15 @@ Delay margins. Definitions used throughout (report and tests):
 
 All margins are given for both models; the sampled one is the co-simulation's (about h / 2 smaller:
 the zero-order hold acts like an extra half-step delay).
+
+Compensated loops (the end of this module): the controller FMUs' predictor, observer and
+robustness filter linearised about psi = 0 around the same laws, closed around a true vessel
+(M_t, D_t) whose input delays c T may differ from the T the predictor assumes and whose
+measurement reaches the controller l steps late; an exact finite linear map again
+(:func:`compensated_closed_loop`), its stable ranges in c (per channel, common) and l
+(:func:`compensated_ranges`, ``python orchestration/margins.py --compensated``). On the nominal
+model with c = 1 it has the delay-free loop's roots (the predictor removes the delay), and it
+reproduces the pure closed loop with the real predictor step for step (tests).
 """
 
 from dataclasses import dataclass, field

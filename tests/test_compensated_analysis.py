@@ -135,3 +135,17 @@ def test_ranges_of_the_first_bcfaa_predictor():
     assert f(lo + 0.003) < da.UNSTABLE < f(lo - 0.003)
     assert f(hi - 0.003) < da.UNSTABLE < f(hi + 0.003)
     assert r["latency"] == pytest.approx(0.1)
+
+
+def test_margins_compensated_table():
+    """margins.py --compensated: one row per design and vessel, the ranges as printed."""
+    from orchestration import margins
+
+    rows = margins.compensated_compute(vessels={"nominal": (1.0, 1.0)},
+                                       designs=[_design(da.backstepping_design(), P.UNFILTERED)])
+    text = margins.compensated_markdown(rows)
+    line = [l for l in text.splitlines() if l.startswith("| test | nominal")][0]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    lo, hi = rows[0]["common"]
+    assert cells[6] == f"{lo:.3f} ... {hi:.3f}" and 0.95 < lo < 1.0 < hi < 1.05
+    assert cells[7] == "0.1"
