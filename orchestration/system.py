@@ -29,6 +29,7 @@ field and the value. A delay that is not an integer multiple of the step size is
 delay line is exact, never interpolated).
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
@@ -449,5 +450,5 @@ def with_plant(system, plant, where="command line", keep=()):
               "step_size": h, "nominal_delays": {k: v for k, v in nominal.items() if k in touched},
               "delays": {k: v for k, v in used.items() if k in touched}, "rounded": rounded}
     notes["plant"] = record
-    return System(system.name, system.path, system.description, components, tuple(conns),
-                  system.experiment, system.divergence, notes)
+    # dataclasses.replace: any other field of System is kept as it is
+    return dataclasses.replace(system, components=components, connections=tuple(conns), notes=notes)
