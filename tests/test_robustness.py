@@ -326,3 +326,27 @@ def test_map_command_line_on_an_existing_scheduler(client, tmp_path):
     assert [cell[f"T_used.{d}"] for d in ("x", "y", "psi")] == [18.0, 12.0, 14.4] and cell["latency_used"] == 0.3
     spec = json.loads((tmp_path / "pid_svd" / rob.SPEC_NAME).read_text())
     assert set(spec["fmus_guid"]) == {"controller_pid", "environment", "vessel"}
+
+
+def test_collect_assembles_a_partial_map(tiny_map, tmp_path):
+    import csv
+    import shutil
+
+    folder = tmp_path / "bcfaa_svd"
+    shutil.copytree(tiny_map.out_dir, folder)
+    (folder / rob.CSV_NAME).unlink()
+    grid_csv = folder / "grid" / "sweep.csv"
+    with open(grid_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(grid_csv, "w", newline="") as f:                  # an interrupted map: one cell missing
+        w = csv.DictWriter(f, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows[:3] + rows[4:])
+    res = rob.collect_map(folder)
+    assert len(res.cells) == 7 and res.spec["cells_planned"] == 8 and res.spec["cells_done"] == 7
+    full = {c["run_id"]: c for c in tiny_map.cells}
+    for c in res.cells:
+        for k in rob.COLUMNS:
+            a, b = c[k], full[c["run_id"]][k]
+            assert (isinstance(a, float) and math.isnan(a) and math.isnan(b)) or a == b, (k, a, b)
+    assert rob.read_csv(folder / rob.CSV_NAME) and res.figure.exists()

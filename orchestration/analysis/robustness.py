@@ -239,13 +239,73 @@ def run_map(system, out, delay_factors=DELAY_FACTORS, latencies=LATENCIES, vesse
     (out / SPEC_NAME).write_text(json.dumps({**spec, "delay_factors": list(delay_factors),
                                              "latencies": list(latencies), "vessels": list(vessels),
                                              "commit": _commit(), "fmus_sha256": grid_spec.get("fmus_sha256"),
-                                             "fmus_guid": fmu_guids(fmu_dir, sysdef),
+                                             "fmus_guid": _guids_of_runs(out / "grid") or fmu_guids(fmu_dir, sysdef),
                                              "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
                                             indent=1))
     fig = map_figure(cells, out / FIGURE_NAME, title=f"{sysdef.name}, {sysdef.experiment['stop_time']:g} s") \
         if figure else None
     return MapResult(sysdef.name, out, cells, csv_path, fig, ref.wall_time_s + res.wall_time_s,
                      len(ref.executed) + len(res.executed), spec)
+
+
+def collect_map(out, figure=True):
+    """Assemble robustness.csv and the figure from the rows the two sweeps of ``out`` have finished,
+    without running anything (an interrupted or still running map: the cells not run yet are missing
+    from the CSV and blank in the figure). The grid is read from ``out/grid/sweep.json``."""
+    from orchestration import sweep as sweep_mod
+    from orchestration import system as system_mod
+
+    out = Path(out).resolve()
+    gspec = json.loads((out / "grid" / sweep_mod.SPEC_NAME).read_text())
+    values = {v["ref"]: v["values"] for v in gspec["vary"]}
+    thrust = next(r for r in values if r.startswith("plant.delay_factor.")).split(".", 2)[2]
+    measurement = next(r for r in values if r.startswith("plant.latency.")).split(".", 2)[2]
+    exp = gspec["experiment"]
+    sysdef = system_mod.with_overrides(system_mod.load(gspec["system"]), exp["stop_time"], exp["step_size"],
+                                       start={k: v for k, v in gspec.get("set", {}).items()})
+    index = _dof_delays(sysdef, thrust)
+
+    def rows(folder):
+        out_rows = []
+        for r in sweep_mod.read_csv(folder / sweep_mod.CSV_NAME):
+            p = sweep_mod._parsed(r)
+            p["plant.vessel"] = r["plant.vessel"]
+            out_rows.append(p)
+        return out_rows
+
+    refs = {r["plant.vessel"]: r for r in rows(out / "reference")}
+    grid = rows(out / "grid")
+    cells = [cell(r, refs.get(r["plant.vessel"]), index, sysdef.name, thrust, measurement) for r in grid]
+    planned = math.prod(len(v) for v in values.values())
+    old = json.loads((out / SPEC_NAME).read_text()) if (out / SPEC_NAME).exists() else {}
+    spec = {**old, "system": gspec["system"], "delay_factors": values[_p("delay_factor", thrust)],
+            "latencies": values[_p("latency", measurement)], "vessels": values["plant.vessel"],
+            "stop_time": exp["stop_time"], "step_size": exp["step_size"], "set": gspec.get("set", {}),
+            "thrust": thrust, "measurement": measurement, "fmus_sha256": gspec.get("fmus_sha256"),
+            "fmus_guid": _guids_of_runs(out / "grid") or old.get("fmus_guid"),
+            "cells_planned": planned, "cells_done": len(cells),
+            "collected": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    spec.setdefault("finished", spec["collected"] if len(cells) == planned else "incomplete")
+    csv_path = write_csv(cells, out / CSV_NAME)
+    (out / SPEC_NAME).write_text(json.dumps(spec, indent=1))
+    fig = map_figure(cells, out / FIGURE_NAME, title=f"{sysdef.name}, {exp['stop_time']:g} s"
+                     + ("" if len(cells) == planned else f" ({len(cells)} of {planned} cells run)")) \
+        if figure else None
+    return MapResult(sysdef.name, out, cells, csv_path, fig, math.nan, 0, spec)
+
+
+def _guids_of_runs(folder):
+    """GUIDs of the FMUs a sweep's runs used (from the first run's metadata.json), {} if unknown."""
+    from fmpy import read_model_description
+
+    for md_path in sorted(Path(folder).glob("runs/*/metadata.json")):
+        try:
+            md = json.loads(md_path.read_text())
+            return {Path(c["fmu"]).stem: read_model_description(c["fmu"]).guid
+                    for c in md["components"].values()}
+        except (OSError, ValueError, KeyError, Exception):
+            return {}
+    return {}
 
 
 def fmu_guids(fmu_dir, system):
@@ -303,11 +363,8 @@ def stable_ranges(cells):
     inside the range.
     """
     out = []
-    keys = []
-    for c in cells:
-        k = (c["vessel"], c["latency"])
-        if k not in keys:
-            keys.append(k)
+    vessels = list(dict.fromkeys(c["vessel"] for c in cells))
+    keys = sorted({(c["vessel"], c["latency"]) for c in cells}, key=lambda k: (vessels.index(k[0]), k[1]))
     for vessel, lat in keys:
         row = sorted((c for c in cells if c["vessel"] == vessel and c["latency"] == lat),
                      key=lambda c: c["delay_factor"])
@@ -420,7 +477,9 @@ def map_figure(cells, path, title=""):
     bar.minorticks_off()
     fig.legend(handles=[Patch(facecolor="lightgrey", hatch="//", edgecolor="grey", label="bounded, not settled"),
                         Patch(color="#d62728", label="diverged (time reached)"),
-                        Patch(color="black", label="failed")], loc="outside lower center", ncol=3, frameon=False)
+                        Patch(color="black", label="failed"),
+                        Patch(facecolor="white", edgecolor="grey", label="not run")],
+               loc="outside lower center", ncol=4, frameon=False)
     fig.suptitle(f"Robustness map{': ' + title if title else ''}\nsettles = final |e| < 0.5 m, < 1 deg; "
                  f"colour = IAE / (IAE_nodelay + |e0| T)")
     fig.savefig(path, dpi=110)
@@ -462,6 +521,9 @@ def main(argv=None):
     p.add_argument("--resume", action="store_true", help="run only the cells missing or failed")
     p.add_argument("--overwrite", action="store_true", help="start the maps again")
     p.add_argument("--figure-only", action="store_true", help="redraw robustness.png from robustness.csv")
+    p.add_argument("--collect", action="store_true",
+                   help="no run: assemble robustness.csv and the figure from the cells the sweeps in "
+                   "OUT/<system>/ have finished (an interrupted or running map)")
     p.add_argument("--fmu-dir", default=str(DEFAULT_OUT), help="where the client builds the FMUs")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     args = p.parse_args(argv)
@@ -470,6 +532,13 @@ def main(argv=None):
 
     code = 0
     try:
+        if args.collect:
+            for name in args.system:
+                res = collect_map(Path(args.out) / Path(name).stem)
+                print(f"== {res.system}: {len(res.cells)} of {res.spec['cells_planned']} cells collected")
+                print(summary(res.cells))
+                print(f"map {res.csv_path}, figure {res.figure}")
+            return 0
         if args.figure_only:
             for name in args.system:
                 folder = Path(args.out) / Path(name).stem
