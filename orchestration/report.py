@@ -239,6 +239,9 @@ def load_maps(maps_dir, systems=HEADLINE, run_missing=False, stop_time=None, fmu
             print(f"robustness map {name} -> {folder}", file=sys.stderr)
             rob.run_map(name, folder, stop_time=stop_time, resume=grid_csv.exists(),
                         **({"fmu_dir": fmu_dir} if fmu_dir else {}))
+        if not (folder / rob.CSV_NAME).exists() and (folder / "grid" / "sweep.csv").exists():
+            print(f"robustness map {name}: assembling the finished cells of {folder}", file=sys.stderr)
+            rob.collect_map(folder)
         if (folder / rob.CSV_NAME).exists():
             spec_path = folder / rob.SPEC_NAME
             maps[name] = (rob.read_csv(folder / rob.CSV_NAME),
@@ -303,6 +306,8 @@ def robustness_section(maps, out_docs, maps_dir, guids_now):
                 f"{spec.get('stop_time', math.nan):g} s")
         stale = [n for n, g in (spec.get("fmus_guid") or {}).items() if guids_now.get(n) not in (None, g)]
         run = f"{spec.get('finished', '?')}, commit {spec.get('commit', '?') or '?'}"
+        if spec.get("cells_planned") and spec.get("cells_done") != spec["cells_planned"]:
+            run += f"; **incomplete: {spec['cells_done']} of {spec['cells_planned']} cells**"
         if stale:
             run += f"; **other FMUs than this report's runs: {', '.join(stale)} differ -- rerun the map**"
         rows.append(f"| {name} | {grid} | {sum(c['class'] == 'settles' for c in cells)} / {len(cells)} "
