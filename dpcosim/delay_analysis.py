@@ -647,7 +647,7 @@ def compensated_spectral_radius(cdes, dofs, c=1.0, latency_steps=0, M_true=None,
 
 def _edge(f, x_stable, x_far, dx, tol):
     """First x from ``x_stable`` towards ``x_far`` with f(x) > UNSTABLE (scan by dx, then
-    bisection to ``tol``); returns x_far's side as inf / -inf... i.e. None when none is found."""
+    bisection to ``tol``); None when f stays stable up to ``x_far``."""
     sign = 1.0 if x_far > x_stable else -1.0
     lo, x = x_stable, x_stable
     while sign * (x_far - x) > 1e-12:
