@@ -446,7 +446,7 @@ def _client(workers=None, scheduler=None):
 
 def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_size=None, algorithm=None,
               start=None, workers=None, scheduler=None, client=None, resume=False, overwrite=False,
-              fmu_dir=DEFAULT_OUT, plot_runs=False, figure=True, progress=True, label=None):
+              fmu_dir=DEFAULT_OUT, plot_runs=False, figure=True, progress=True, label=None, priority=None):
     """Run a sweep (see the module docstring) and return a :class:`SweepResult`.
 
     ``varies``: :class:`Vary` objects or ``--vary`` strings; ``start``: start values
@@ -454,7 +454,9 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
     ``distributed.Client`` (else one is made from ``scheduler`` or a LocalCluster of ``workers``).
     ``resume``: run only the runs missing from ``out/sweep.csv`` or not ``ok`` there; the sweep's
     definition must be the one recorded in ``out/sweep.json``. Without ``resume`` an existing
-    sweep.csv is an error unless ``overwrite``. ``label``: the progress bar's label.
+    sweep.csv is an error unless ``overwrite``. ``label``: the progress bar's label. ``priority``: a
+    function of a run's parameters -> int; Dask starts runs of higher priority first (the ids and
+    sweep.csv's order stay those of the plan).
     """
     from distributed import as_completed
 
@@ -533,7 +535,8 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
             pack_f = client.scatter(pack, broadcast=True, hash=False) if pack is not None else None
             t0 = time.perf_counter()
             futures = {client.submit(run_one, rid, str(system), p, str(out), exp_over, pack_f, plot_runs,
-                                     start, key=f"run_one-{rid}-{token}", pure=False): (rid, p)
+                                     start, key=f"run_one-{rid}-{token}", pure=False,
+                                     priority=priority(p) if priority else 0): (rid, p)
                        for _, rid, p in todo}
             for fut in as_completed(futures):
                 rid, p = futures[fut]

@@ -79,6 +79,18 @@ class MapResult:
         return sum(1 for c in self.cells if c["class"] == cls and (vessel is None or c["vessel"] == vessel))
 
 
+def cell_priority(params, thrust=THRUST, measurement=MEASUREMENT):
+    """Order in which the cells start (higher first), so that an interrupted map already answers
+    issue 11's questions: c = 1, L = 0 on every vessel (3), the corners of the box c = 0.8 ... 1.2,
+    L = 0 ... 0.5 s (2), the rest of the box (1), the rest of the grid (0)."""
+    c, L = float(params[_p("delay_factor", thrust)]), float(params[_p("latency", measurement)])
+    if abs(c - 1.0) < 1e-9 and L == 0.0:
+        return 3
+    in_box = 0.8 - 1e-9 <= c <= 1.2 + 1e-9 and L <= 0.5 + 1e-9
+    corner = min(abs(c - 0.8), abs(c - 1.2)) < 1e-9 and (L == 0.0 or abs(L - 0.5) < 1e-9)
+    return 2 if corner else 1 if in_box else 0
+
+
 def classify(row, bands=BANDS):
     """A sweep row -> one of :data:`CLASSES` (see the module docstring)."""
     status = row.get("status")
@@ -226,7 +238,8 @@ def run_map(system, out, delay_factors=DELAY_FACTORS, latencies=LATENCIES, vesse
                       overwrite=overwrite, fmu_dir=fmu_dir, figure=False, progress=progress)
         ref = sweep_mod.run_sweep(system, [sweep_mod.Vary("plant.vessel", values=vessels)], out / "reference",
                                   start=ref_start, label=f"{sysdef.name} references", **common)
-        res = sweep_mod.run_sweep(system, grid, out / "grid", start=start, label=f"{sysdef.name} map", **common)
+        res = sweep_mod.run_sweep(system, grid, out / "grid", start=start, label=f"{sysdef.name} map",
+                                  priority=lambda p: cell_priority(p, thrust, measurement), **common)
     finally:
         if own:
             own[0].close()
