@@ -289,6 +289,9 @@ def collect_map(out, figure=True):
     refs = {r["plant.vessel"]: r for r in rows(out / "reference")}
     grid = rows(out / "grid")
     cells = [cell(r, refs.get(r["plant.vessel"]), index, sysdef.name, thrust, measurement) for r in grid]
+    order = values["plant.vessel"]                     # grid order (a running sweep's rows are not)
+    cells.sort(key=lambda c: (order.index(c["vessel"]) if c["vessel"] in order else len(order),
+                              c["delay_factor"], c["latency"]))
     planned = math.prod(len(v) for v in values.values())
     old = json.loads((out / SPEC_NAME).read_text()) if (out / SPEC_NAME).exists() else {}
     spec = {**old, "system": gspec["system"], "delay_factors": values[_p("delay_factor", thrust)],
