@@ -61,6 +61,24 @@ loop. With a mismatched vessel the residual also carries (M - M_true) nu_dot + (
 observer then acts as a disturbance observer for the lumped mismatch, which vanishes at rest, so the
 steady state is still exact.
 
+Robustness. The prediction above is exact only while its assumptions hold (the delays, the
+measurement time, the model). A delay error dT enters the loop as e^{-sT}(e^{-s dT} - 1), which the
+paper's fast BCFAA velocity loop (K2 / M ~ 1.1 rad/s) cannot tolerate (stable for 0.987 ... 1.013 T
+only: dpcosim.delay_analysis.compensated_ranges). The prediction therefore starts from a filtered
+state instead of the measurement y (a filtered Smith predictor in state form, after Normey-Rico &
+Camacho):
+
+    x_f[k] = x_hat[k] + beta (y[k] - x_hat[k]),   beta = 1 - exp(-h / T_f),
+    x_hat[k+1] = one model step from x_f[k] with the delivered input and the load estimate,
+
+so that on the nominal model (x_hat = y) nothing changes, and a prediction error reaches the law only
+through a first-order low pass of time constant T_f (``filter_time_constant``, 0: off, x_f = y). The
+load observer keeps its residual on the raw measurement (on the filter's innovation the two
+integrators form a lightly damped loop) and must then be slow: :data:`ROBUST` (T_w = 100 s,
+T_f = 10 s) is stable over true delays 0.8 ... 1.2 T, 0 ... 0.5 s of measurement latency and mass
++-20 %, damping -+30 % (docs/notes.md, "Robust compensation"). :func:`filter_step` is the hot part, on
+arrays.
+
 Optionally a measured body-frame environment load (held over the horizon) enters the prediction as a
 known input (``use_measured_load``); it is off by default because holding an oscillating load (SF,
 eq. 46, 1e6 N at 1.5 rad/s) over 15 s is far worse than ignoring it, and the observer already takes
