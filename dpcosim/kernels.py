@@ -301,6 +301,9 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     nu = np.asarray(nu, dtype=float)
     ff = np.asarray(ff, dtype=float)
     w = np.asarray(pred._known_load(state, nu, ff if load is None else load), dtype=float)
+    # the prediction starts from the robustness filter's state (Predictor.filtered; the measurement
+    # itself without the filter), the observer above from the measurement, as in Predictor.command
+    eta, nu = (np.ascontiguousarray(a, dtype=float) for a in pred.filtered(state, eta, nu))
     arrays = _predictor_arrays(pred)
     Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
     lag, n, levels = arrays[7:10]
