@@ -283,16 +283,20 @@ class Predictor:
         self.Gamma_c = np.stack([g for _, g in node])        # (3, 4, 3)
         N = self.N
         # Phi^m, m = 0..N and G[j] = Phi^j Gamma, j = 0..N-1
+        # built over at least one step: the robustness filter's one-step prediction (update) needs
+        # horizon 1 even where every delay is 0 (Nb = N otherwise, the same numbers)
+        Nb = max(N, 1)
         pw = [np.eye(4)]
-        for _ in range(N):
+        for _ in range(Nb):
             pw.append(self.Phi @ pw[-1])
-        self.Phi_pow = np.stack(pw)                          # (N+1, 4, 4)
-        G = np.einsum("jab,bc->jac", self.Phi_pow[:N], self.Gamma) if N else np.zeros((0, 4, 3))
+        Phi_pow = np.stack(pw)                               # (Nb+1, 4, 4)
+        G = np.einsum("jab,bc->jac", Phi_pow[:Nb], self.Gamma)
         # block-Toeplitz kernel: z_m = sum_l K[m, l] U_l, K[m, l] = G[m-1-l] for l < m
-        K = np.zeros((N + 1, N, 4, 3))
-        for m in range(1, N + 1):
-            K[m, :m] = G[m - 1::-1]
-        self.kernel = K
+        Kb = np.zeros((Nb + 1, Nb, 4, 3))
+        for m in range(1, Nb + 1):
+            Kb[m, :m] = G[m - 1::-1]
+        self.Phi_pow = Phi_pow[:N + 1]                       # (N+1, 4, 4)
+        K = self.kernel = Kb[:N + 1, :N]
         self.kernel_w = K.sum(axis=1)                        # (N+1, 4, 3): response to constant w
         # the same kernel as one ((N+1) 4) x (N 3) matrix: the horizon is one BLAS product
         self._kernel_mat = np.ascontiguousarray(K.transpose(0, 2, 1, 3).reshape((N + 1) * 4, N * 3))
@@ -307,7 +311,8 @@ class Predictor:
         # columns z_l and V_l = U_l + w, giving variable q in (psi, u, v) at node c in row 3 q + c,
         # so that each variable is a contiguous (3, m) block (fast elementwise cos / sin / products)
         self._big = np.ascontiguousarray(np.concatenate(
-            (self.Phi_pow.reshape(-1, 4), self.kernel_w.reshape(-1, 3), self._kernel_mat), axis=1))
+            (Phi_pow.reshape(-1, 4), Kb.sum(axis=1).reshape(-1, 3),
+             Kb.transpose(0, 2, 1, 3).reshape((Nb + 1) * 4, Nb * 3)), axis=1))
         self._PhiC = np.ascontiguousarray(self.Phi_c[:, :3, :].transpose(1, 0, 2).reshape(9, 4))
         self._GammaC = np.ascontiguousarray(self.Gamma_c[:, :3, :].transpose(1, 0, 2).reshape(9, 3))
         self._cols3 = np.arange(3)

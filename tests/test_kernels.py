@@ -189,6 +189,8 @@ def test_predictor_horizon_inputs_and_update(both, delays):
     for f in predictor.PredictorState.FIELDS:
         if f == "nu_pred":     # the reference's 3 x 3 products go through BLAS (fused multiply-adds)
             assert rel(ref.nu_pred, got.nu_pred) < 1e-14
+        elif f == "x_hat":     # the robustness filter's one-step prediction: _end_state (held above)
+            assert rel(ref.x_hat, got.x_hat) < 1e-13, rel(ref.x_hat, got.x_hat)
         else:
             assert np.array_equal(getattr(ref, f), getattr(got, f)), f
 
