@@ -190,13 +190,16 @@ class Allocation:
 
     f : (2n,) body-frame thruster forces [N]; tau : (3,) achieved generalized force B f [N, N, N m];
     feasible : the command was met (fast path, or a weighted force error below FEASIBLE_TOL T_ref);
-    iterations : Newton iterations (0 on the fast path).
+    iterations : Newton iterations (0 on the fast path; with the continuation, all of them);
+    converged : the dual's Newton iteration met its tolerance (False only if the continuation's last
+    stage also ran out of iterations, never seen: f is then still inside every disc).
     """
 
     f: np.ndarray
     tau: np.ndarray
     feasible: bool
     iterations: int
+    converged: bool = True
 
 
 class Allocator:
@@ -217,6 +220,20 @@ class Allocator:
     piecewise C^2; Newton's method on it, with a backtracking line search, converges in a few
     iterations (3 x 3 systems). The fast path: when the least-norm solution A^+ t of A g = t is
     inside every disc it is the optimum (mu -> 0) and is taken as it is.
+
+    Continuation. On an infeasible command whose nearest feasible force leaves one thruster below
+    its limit, the dual optimum has |w| ~ |A g - t| / mu ~ 1e6 while that thruster's v_i = A_i^T w
+    lies in the unit disc: D is almost a sum of norms |A_i^T w| (homogeneous, curvature only mu
+    along w) with a kink of width 1 at 1e6, and Newton can cycle there (2 in 6000 constructed
+    worst cases, none in 9000 random or near-boundary commands; e.g. [1.6e5, 3.97e6, -7.5e7]:
+    period ~84 iterations, never converging). When Newton at mu has not converged in 100
+    iterations, the dual is maximised again for mu_k = 1e-2, 1e-3, ..., mu, each stage from the
+    previous optimum times mu_(k-1) / mu_k (the dual optimum scales as 1 / mu): at mu_k = 1e-2 the
+    kink is wide against |w| ~ 1 to 10, and each stage starts near its optimum (7 stages, 29
+    iterations on that command, at most 71 on 6000 constructed worst cases; 0 on a stage where
+    the same thrusters stay saturated in the same directions). It is only a fallback: on commands
+    far outside it costs 2.5 x the direct Newton.
+    Commands on which Newton converges get the same result as before, bit for bit.
 
     Parameters
     ----------
@@ -249,10 +266,10 @@ class Allocator:
     # The dual on Python floats: 3 dual variables and 6 thrusters, where numpy's per-call cost would
     # dominate (an iteration is ~40 small operations). Thruster i: A_i = T_i [[s0, 0], [0, s0],
     # [-y_i s2, x_i s2]] (S = diag(s0, s0, s2)), so v_i = A_i^T w and A_i g_i are a few products.
-    def _dual(self, w, t):
-        """(D(w), g as a list of (gx, gy), per-thruster (vx, vy, |v|))."""
+    def _dual(self, w, t, mu):
+        """(D(w), g as a list of (gx, gy), per-thruster (vx, vy, |v|)) for the weight ``mu``."""
         w0, w1, w2 = w
-        D = w0 * t[0] + w1 * t[1] + w2 * t[2] - 0.5 * self._mu * (w0 * w0 + w1 * w1 + w2 * w2)
+        D = w0 * t[0] + w1 * t[1] + w2 * t[2] - 0.5 * mu * (w0 * w0 + w1 * w1 + w2 * w2)
         g, pieces = [], []
         for T, ay, ax in self._geom:                      # ay = -y s2, ax = x s2 (times s0 below)
             vx = T * (self._s0 * w0 + ay * w2)
@@ -267,13 +284,14 @@ class Allocator:
             pieces.append((vx, vy, nv))
         return D, g, pieces
 
-    def _newton(self, t, tol=1e-10, max_iter=100):
-        """Maximise the dual D(w) by Newton's method with backtracking (class docstring); returns
-        (g (n, 2) ndarray, iterations)."""
-        mu, s0 = self._mu, self._s0
+    def _newton(self, t, mu, w=None, tol=1e-10, max_iter=100):
+        """Maximise the dual D(w) for the weight ``mu`` by Newton's method with backtracking (class
+        docstring), from ``w`` (default: the dual of the least-norm solution, (A A^T)^-1 t);
+        returns (g (n, 2) ndarray, iterations, converged, w)."""
+        s0 = self._s0
         t = [float(v) for v in t]
-        w = (self._AAinv @ np.array(t)).tolist()
-        Dw, g, pieces = self._dual(w, t)
+        w = (self._AAinv @ np.array(t)).tolist() if w is None else [float(v) for v in w]
+        Dw, g, pieces = self._dual(w, t, mu)
         scale = tol * (1.0 + math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]))
         for iteration in range(1, max_iter + 1):
             # gradient t - mu w - sum A_i g_i, and K = mu I + sum A_i H_i A_i^T (the -Hessian),
@@ -307,7 +325,7 @@ class Allocator:
                 k02 += c * p02
                 k12 += c * p12
             if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) <= scale:
-                return np.array(g), iteration - 1
+                return np.array(g), iteration - 1, True, w
             # K dw = r by Cramer's rule (K symmetric positive definite, 3 x 3)
             c00 = k11 * k22 - k12 * k12
             c01 = k02 * k12 - k01 * k22
@@ -323,15 +341,29 @@ class Allocator:
             a = 1.0
             while True:
                 trial = [w[0] + a * d0, w[1] + a * d1, w[2] + a * d2]
-                D2, g2, pieces2 = self._dual(trial, t)
+                D2, g2, pieces2 = self._dual(trial, t, mu)
                 if D2 >= Dw + 1e-4 * a * slope or a < 1e-10:
                     break
                 a *= 0.5
             step = a * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if a < 1e-10 or step <= 1e-14 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]):
-                return np.array(g), iteration     # no ascent left at double precision: optimal
+                return np.array(g), iteration, True, w    # no ascent left at double precision: optimal
             w, Dw, g, pieces = trial, D2, g2, pieces2
-        raise RuntimeError(f"thrust allocation did not converge in {max_iter} iterations (t = {t})")
+        return np.array(g), max_iter, False, w
+
+    def _continuation(self, t, spent):
+        """Newton by continuation in mu, for a command on which Newton at mu fails (class docstring):
+        maximise the dual for mu_k = 1e-2, 1e-3, ... down to mu, each from the previous optimum
+        scaled by mu_(k-1) / mu_k; returns (g, iterations including ``spent``, converged)."""
+        mus = [10.0 ** -k for k in range(2, 17) if 10.0 ** -k > self._mu] + [self._mu]
+        w, iterations, prev = None, spent, None
+        for mu_k in mus:
+            if w is not None:
+                w = [v * (prev / mu_k) for v in w]       # the dual optimum scales as 1 / mu
+            g, it, converged, w = self._newton(t, mu_k, w)
+            iterations += it
+            prev = mu_k
+        return g, iterations, converged
 
     def allocate(self, tau):
         """Thruster forces for the commanded generalized force ``tau`` [N, N, N m] (an
@@ -342,12 +374,14 @@ class Allocator:
         gg = g.reshape(-1, 2)
         if self.unlimited or np.max(gg[:, 0] ** 2 + gg[:, 1] ** 2) <= 1.0:
             return Allocation(self._D * g, tau.copy(), True, 0)
-        g, iterations = self._newton(t)
+        g, iterations, converged, w = self._newton(t, self._mu)
+        if not converged:
+            g, iterations, converged = self._continuation(t, iterations)
         g = g.ravel()
         f = self._D * g
         achieved = self.B @ f
         feasible = bool(np.linalg.norm(self._S * (achieved - tau)) <= FEASIBLE_TOL)
-        return Allocation(f, achieved, feasible, iterations)
+        return Allocation(f, achieved, feasible, iterations, converged)
 
     def saturate(self, tau):
         """The generalized force the layout delivers for ``tau`` once its set-points are reached:

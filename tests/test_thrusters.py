@@ -129,6 +129,134 @@ def test_infeasible_command_gets_the_least_error_force(alloc):
     assert alloc.saturate(a.tau) == pytest.approx(a.tau, rel=1e-6)
 
 
+#: infeasible commands on which Newton at mu = 1e-8 cycles (it raised before the continuation): the
+#: one that crashed a co-simulation run, and two of the constructed ones below (seed 1, 6000 drawn)
+CYCLING = [np.array([160161.20619808, 3971887.48524048, -75150127.06684792]),
+           np.array([-5.80404686e+02, -3.41721391e+06, -9.64303549e+07]),
+           np.array([-2.90764270e+03, 3.71885985e+06, -1.29957855e+08])]
+
+
+def _check_against_scipy(alloc, tau, a):
+    err = np.linalg.norm(alloc._S * (a.tau - tau))
+    ref, _ = _scipy_least_error(alloc, tau)
+    assert err <= ref + 1e-6, (tau, err, ref)
+    assert np.all(np.hypot(a.f[0::2], a.f[1::2]) <= alloc.t_max * (1 + 1e-12))
+    assert a.tau == pytest.approx(alloc.B @ a.f, rel=1e-12, abs=1e-6)
+    return err - ref
+
+
+@pytest.mark.parametrize("tau", CYCLING, ids=["crash", "built1", "built2"])
+def test_commands_where_newton_cycles_are_allocated(alloc, tau):
+    """Newton at mu fails on these (so the test goes through the continuation); the allocation is
+    scipy's optimum to 1e-6, inside the discs, in a bounded number of iterations."""
+    t = alloc._S * tau
+    assert not alloc._newton(t, alloc._mu)[2]               # the direct Newton does not converge
+    a = alloc.allocate(tau)
+    assert a.converged and not a.feasible
+    assert a.iterations <= 100 + 150                          # 100 failed + the continuation's
+    _check_against_scipy(alloc, tau, a)
+
+
+def _constructed(alloc, rng, log_r=(-5.0, 1.5)):
+    """A command with a known allocation, of the kind on which Newton cycles: pick thruster j below
+    its limit (g_j in the disc) and a dual w = s n + A_j (A_j^T A_j)^-1 g_j, n spanning the null
+    space of A_j^T, |w| = r / mu (r: the force error, 10^log_r T_ref); the others get
+    g_i = v_i / |v_i| (at full thrust, v_i = A_i^T w) and t = A g + mu w. These are the optimality
+    conditions of the allocation problem (class docstring of Allocator), so g is its solution."""
+    A, mu = alloc._A, alloc._mu
+    j = rng.integers(6)
+    Aj = A[:, 2 * j:2 * j + 2]
+    n = np.linalg.svd(Aj.T)[2][-1]
+    gj = rng.normal(size=2)
+    gj *= rng.uniform(0.0, 0.999) / np.linalg.norm(gj)
+    w = n * 10 ** rng.uniform(*log_r) / mu * rng.choice([-1, 1]) + Aj @ np.linalg.solve(Aj.T @ Aj, gj)
+    v = (A.T @ w).reshape(-1, 2)
+    g = (v / np.maximum(1.0, np.hypot(*v.T))[:, None]).ravel()
+    return (A @ g + mu * w) / alloc._S, g
+
+
+def test_constructed_worst_cases_give_the_known_allocation(alloc):
+    """1000 commands whose nearest feasible force leaves one thruster below its limit (the
+    structure of the cycling commands): the force error equals the known optimum's to 1e-6 and
+    every allocation converged; iterations bounded."""
+    rng = np.random.default_rng(3)
+    worst, iters = 0.0, []
+    for _ in range(1000):
+        tau, g = _constructed(alloc, rng)
+        a = alloc.allocate(tau)
+        assert a.converged
+        exact = np.linalg.norm(alloc._A @ g - alloc._S * tau)
+        err = np.linalg.norm(alloc._S * (a.tau - tau))
+        assert abs(err - exact) <= 1e-6, (tau, err, exact)
+        assert np.all(np.hypot(a.f[0::2], a.f[1::2]) <= alloc.t_max * (1 + 1e-12))
+        worst = max(worst, abs(err - exact))
+        iters.append(a.iterations)
+    print(f"constructed: largest |error - known optimum| {worst:.1e}, iterations max {max(iters)}")
+    assert max(iters) <= 250
+
+
+def test_adversarial_commands_match_scipy(alloc):
+    """300 commands against scipy (SLSQP, same problem): infeasible ones dominated by one axis (a
+    large yaw moment with small surge and sway, and so on), commands just outside the capability
+    in random directions (most thrusters saturate) and constructed worst cases with a force error of
+    1e-3 to 30 T_ref. (Closer to the boundary the problem solved, with its mu term, trades up to
+    ~mu / error of force error for thrust by design: 1.06e-5 against scipy's 7.3e-6 at 7e-6 T_ref
+    outside; those are held to the known optimum of that problem in the test above.)"""
+    rng = np.random.default_rng(4)
+    cap = th.axis_capacity(alloc)
+    worst = 0.0
+    for k in range(300):
+        kind = k % 3
+        if kind == 0:
+            tau = rng.normal(size=3) * cap * rng.uniform(0.001, 0.1)
+            axis = k // 3 % 3
+            tau[axis] = cap[axis] * rng.uniform(1.0, 30.0) * rng.choice([-1, 1])
+        elif kind == 1:
+            d = rng.normal(size=3)
+            tau = d / np.linalg.norm(d / cap) * rng.uniform(1.0, 1.3)
+        else:
+            tau, _ = _constructed(alloc, rng, (-3.0, 1.5))
+        a = alloc.allocate(tau)
+        assert a.converged and a.iterations <= 250
+        worst = max(worst, _check_against_scipy(alloc, tau, a))
+    print(f"adversarial: largest force error above scipy's optimum: {worst:.2e}")
+
+
+def test_continuation_agrees_with_newton_where_newton_converges(alloc):
+    """The fallback alone (continuation from mu = 1e-2) gives the direct Newton's force error, to
+    1e-6, where that converges: the random commands beyond the fast path among 600 drawn."""
+    rng = np.random.default_rng(5)
+    n, worst = 0, 0.0
+    for _ in range(600):
+        t = alloc._S * rng.normal(size=3) * np.array([5e6, 5e6, 3e8])
+        if np.hypot(*(alloc._Apinv @ t).reshape(-1, 2).T).max() <= 1.0:
+            continue
+        g, _, ok, _ = alloc._newton(t, alloc._mu)
+        gc, _, okc = alloc._continuation(t, 0)
+        assert ok and okc
+        # the force errors agree to the test bar; the share of a thruster below its limit, far
+        # outside (|w| ~ error / mu ~ 1e8), is fixed by either path only to the dual tolerance:
+        # 7.8e-4 apart at [2.5e6, 4.0e6, -6.0e8], 6 T_ref outside, errors 7e-8 apart
+        err, errc = (np.linalg.norm(alloc._A @ x.ravel() - t) for x in (g, gc))
+        assert abs(errc - err) < 1e-6
+        assert np.abs(gc - g).max() < 1e-2
+        worst = max(worst, abs(errc - err))
+        n += 1
+    print(f"continuation against Newton on {n} commands: force errors at most {worst:.1e} apart")
+    assert n > 200
+
+
+def test_allocation_never_raises_when_newton_runs_out(alloc, monkeypatch):
+    """With every Newton run cut to 2 iterations (the continuation cannot finish either) the
+    allocation still returns, flagged not converged, every thruster inside its disc."""
+    al = th.Allocator()
+    newton = al._newton
+    monkeypatch.setattr(al, "_newton", lambda t, mu, w=None: newton(t, mu, w, max_iter=2))
+    a = al.allocate(CYCLING[0])
+    assert not a.converged
+    assert np.all(np.hypot(a.f[0::2], a.f[1::2]) <= al.t_max * (1 + 1e-12))
+
+
 def test_delivered_never_exceeds_capability_per_axis(alloc):
     cap = th.axis_capacity(alloc)
     t_sum = alloc.t_max.sum()
