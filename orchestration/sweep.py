@@ -69,6 +69,24 @@ PLANT = "plant."                                         # orchestration.system.
 
 
 # ---- the sweep's definition ----------------------------------------------------------------------
+
+def close_quietly(own):
+    """Close a client and cluster this module started (``own = (client, cluster or None)``).
+
+    Workers may still send a heartbeat while the cluster closes; its "Stream is closed" traceback
+    says nothing about the runs, so the shutdown is kept quiet."""
+    quiet = [logging.getLogger(n) for n in ("distributed", "tornado")]
+    levels = [q.level for q in quiet]
+    for q in quiet:
+        q.setLevel(logging.CRITICAL)
+    try:
+        own[0].close()
+        if own[1] is not None:
+            own[1].close()
+    finally:
+        for q, level in zip(quiet, levels):
+            q.setLevel(level)
+
 def _value(text):
     """A parameter value: a float when it reads as one, else the string (like cosim.py --set)."""
     text = text.strip()
@@ -563,19 +581,7 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
         writer.close()
         writer.rewrite([finished[r] for r in ids if r in finished])
         if own:
-            # Workers may still send a heartbeat while the cluster closes; its "Stream is closed"
-            # traceback says nothing about the sweep, so the shutdown is kept quiet.
-            quiet = [logging.getLogger(n) for n in ("distributed", "tornado")]
-            levels = [q.level for q in quiet]
-            for q in quiet:
-                q.setLevel(logging.CRITICAL)
-            try:
-                own[0].close()
-                if own[1] is not None:
-                    own[1].close()
-            finally:
-                for q, level in zip(quiet, levels):
-                    q.setLevel(level)
+            close_quietly(own)
     planned = dict(zip(ids, runs))
     rows = [_parsed(finished[r]) for r in ids if r in finished]
     for r in rows:

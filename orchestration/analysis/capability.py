@@ -46,7 +46,6 @@ import csv
 from datetime import datetime, timezone
 import hashlib
 import json
-import logging
 import math
 import os
 import socket
@@ -593,17 +592,7 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
         wall = t_end - t0 if t0 is not None else 0.0
         writer.close()
         if own:
-            quiet = [logging.getLogger(n) for n in ("distributed", "tornado")]
-            levels = [q.level for q in quiet]
-            for q in quiet:
-                q.setLevel(logging.CRITICAL)
-            try:
-                own[0].close()
-                if own[1] is not None:
-                    own[1].close()
-            finally:
-                for q, level in zip(quiet, levels):
-                    q.setLevel(level)
+            sweep.close_quietly(own)
 
     rows = []
     for h, q in zip(headings, qs):
