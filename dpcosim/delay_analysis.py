@@ -317,15 +317,18 @@ UNSTABLE = 1.0 + 1e-9
 
 
 def _first_unstable(f, x0, x_max, dx, tol=1e-6):
-    """Smallest x in (x0, x_max] with f(x) > UNSTABLE (spectral radius), by scan and bisection;
-    f(x0) stable is assumed. inf if none found."""
+    """First x from x0 towards x_max (either side of x0) with f(x) > UNSTABLE (spectral radius),
+    by a scan in steps of dx and bisection to ``tol``; f(x0) stable is assumed. inf if none found."""
+    sign = 1.0 if x_max >= x0 else -1.0
     lo = x0
     x = x0
-    while x < x_max:
-        x = min(x + dx, x_max)
+    while sign * (x_max - x) > 0:
+        x = x + sign * dx
+        if sign * (x - x_max) > 0:
+            x = x_max
         if f(x) > UNSTABLE:
             hi = x
-            while hi - lo > tol:
+            while abs(hi - lo) > tol:
                 mid = 0.5 * (lo + hi)
                 if f(mid) > UNSTABLE:
                     hi = mid
@@ -648,21 +651,8 @@ def compensated_spectral_radius(cdes, dofs, c=1.0, latency_steps=0, M_true=None,
 def _edge(f, x_stable, x_far, dx, tol):
     """First x from ``x_stable`` towards ``x_far`` with f(x) > UNSTABLE (scan by dx, then
     bisection to ``tol``); None when f stays stable up to ``x_far``."""
-    sign = 1.0 if x_far > x_stable else -1.0
-    lo, x = x_stable, x_stable
-    while sign * (x_far - x) > 1e-12:
-        x = x_far if sign * (x_far - (x + sign * dx)) < 0 else x + sign * dx
-        if f(x) > UNSTABLE:
-            hi = x
-            while abs(hi - lo) > tol:
-                mid = 0.5 * (lo + hi)
-                if f(mid) > UNSTABLE:
-                    hi = mid
-                else:
-                    lo = mid
-            return 0.5 * (lo + hi)
-        lo = x
-    return None
+    x = _first_unstable(f, x_stable, x_far, dx, tol)
+    return None if math.isinf(x) else x
 
 
 def compensated_ranges(cdes, M_true=None, D_true=None, h=0.1, c_min=0.5, c_max=1.5, dc=0.1, tol=2e-3,
