@@ -157,3 +157,16 @@ def slave(fmu_dirs):
         except Exception:
             pass
         fmu.freeInstance()
+
+
+@pytest.fixture(scope="module")
+def client(fmus):
+    """A Dask client on a 2-worker LocalCluster (worker processes), one per test module (sweeps,
+    robustness maps)."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()

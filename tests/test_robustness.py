@@ -207,17 +207,6 @@ MAP_STOP = 30.0
 
 
 @pytest.fixture(scope="module")
-def client(fmus):
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
-    c = Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
-
-
-@pytest.fixture(scope="module")
 def tiny_map(client, tmp_path_factory):
     out = tmp_path_factory.mktemp("maps") / "bcfaa_svd"
     return rob.run_map("bcfaa_svd", out, (0.9, 1.0), (0.0, 0.5), ("nominal", "mismatch"), stop_time=MAP_STOP,

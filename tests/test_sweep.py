@@ -30,17 +30,6 @@ FAILING = ["environment.disturbance=svd,bogus", "vessel.x0=-10,5000"]
 
 
 @pytest.fixture(scope="module")
-def client(fmus):
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
-    c = Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
-
-
-@pytest.fixture(scope="module")
 def wind_sweep(client, tmp_path_factory):
     out = tmp_path_factory.mktemp("wind_sweep")
     return sweep.run_sweep(SYSTEM, WIND, out, stop_time=STOP, client=client, progress=False)
