@@ -280,18 +280,14 @@ class FMUPack:
         return folder
 
 
-def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=False, fixed=None):
-    """Run one co-simulation of the sweep and return its sweep.csv row (never raises for a run error).
-
-    ``experiment``: ``{'stop_time', 'step_size', 'algorithm'}`` overrides (None = the system's);
-    ``fixed``: start values common to every run of the sweep (``--set``). ``fmus``: an :class:`FMUPack` (the client built the FMUs once before submitting): the run uses
-    exactly those files, and a worker never builds FMUs, so that workers never race to write them.
-    Without it, run_system's own build-if-stale applies (single process use only).
-    """
+def execute(system, out, start, experiment=None, fmus=None, plot=False, row=None):
+    """Run one co-simulation of a Dask task (a sweep's, a robustness map's, a capability search's):
+    one at a time per worker process, on the client's FMUs (an :class:`FMUPack`) when given, never
+    raising for the run's own error. Adds ``wall_time_s``, ``status``, ``error`` and
+    ``finished_at`` to ``row`` (a dict); returns ``(result or None, error or None)``."""
     from orchestration import run as run_mod
 
     experiment = experiment or {}
-    row = {"run_id": run_id, **params, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     t0 = time.perf_counter()
     result = None
     with _ONE_AT_A_TIME:
@@ -300,19 +296,32 @@ def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=Fa
             if fmus is not None:
                 folder = fmus.materialize()
                 kwargs["fmus"] = {n: folder / f"{n}.fmu" for n in fmus.files}
-            result = run_mod.run_system(system, out=Path(out_dir) / "runs" / run_id,
-                                        stop_time=experiment.get("stop_time"),
+            result = run_mod.run_system(system, out=out, stop_time=experiment.get("stop_time"),
                                         step_size=experiment.get("step_size"),
-                                        algorithm=experiment.get("algorithm"), start={**(fixed or {}), **params},
-                                        plot=plot,
+                                        algorithm=experiment.get("algorithm"), start=start, plot=plot,
                                         raise_errors=False, **kwargs)
             error = result.error
-        except Exception as exc:   # a run's failure is its row's status, never the sweep's
+        except Exception as exc:   # a run's failure is its row's status, never the caller's
             error = exc
-    row["wall_time_s"] = time.perf_counter() - t0
-    row["status"] = "ok" if error is None else type(error).__name__
-    row["error"] = " ".join(str(error or "").split())
-    row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    if row is not None:
+        row["wall_time_s"] = time.perf_counter() - t0
+        row["status"] = "ok" if error is None else type(error).__name__
+        row["error"] = " ".join(str(error or "").split())
+        row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    return result, error
+
+
+def run_one(run_id, system, params, out_dir, experiment=None, fmus=None, plot=False, fixed=None):
+    """Run one co-simulation of the sweep and return its sweep.csv row (never raises for a run error).
+
+    ``experiment``: ``{'stop_time', 'step_size', 'algorithm'}`` overrides (None = the system's);
+    ``fixed``: start values common to every run of the sweep (``--set``). ``fmus``: an :class:`FMUPack` (the client built the FMUs once before submitting): the run uses
+    exactly those files, and a worker never builds FMUs, so that workers never race to write them.
+    Without it, run_system's own build-if-stale applies (single process use only).
+    """
+    row = {"run_id": run_id, **params, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    result, error = execute(system, Path(out_dir) / "runs" / run_id, {**(fixed or {}), **params},
+                            experiment, fmus, plot, row)
     if result is not None:
         row["sim_wall_time_s"] = result.metadata.get("wall_time_s")
         row.update(flatten(result.metrics))

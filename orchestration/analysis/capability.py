@@ -313,28 +313,12 @@ def run_id(system, experiment, fixed, criterion, params):
 
 def capability_run(rid, system, params, out_dir, experiment, fmus, fixed, criterion):
     """One co-simulation of the analysis; its runs.csv row (never raises for a run's error)."""
-    from orchestration import run as run_mod
     from orchestration import sweep
 
     row = {"run_id": rid, "worker": f"{socket.gethostname()}:{os.getpid()}"}
-    t0 = time.perf_counter()
-    result = None
-    with sweep._ONE_AT_A_TIME:
-        try:
-            kwargs = {}
-            if fmus is not None:
-                folder = fmus.materialize()
-                kwargs["fmus"] = {n: folder / f"{n}.fmu" for n in fmus.files}
-            result = run_mod.run_system(system, out=Path(out_dir) / "runs" / rid,
-                                        stop_time=experiment["stop_time"], step_size=experiment["step_size"],
-                                        start={**fixed, **params}, plot=False, raise_errors=False, **kwargs)
-            error = result.error
-        except Exception as exc:        # a run's failure is its row's status
-            error = exc
-    row["wall_time_s"] = time.perf_counter() - t0
-    row["status"] = "ok" if error is None else type(error).__name__
-    row["error"] = " ".join(str(error or "").split())
-    row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    experiment = {"stop_time": experiment["stop_time"], "step_size": experiment["step_size"]}
+    result, error = sweep.execute(system, Path(out_dir) / "runs" / rid, {**fixed, **params}, experiment,
+                                  fmus, False, row)
     if result is not None and result.results is not None and len(result.results):
         row["t_end"] = float(result.results["time"][-1])
         ev = criterion.evaluate(result.results, sweep._eta_d(result))
