@@ -20,7 +20,8 @@ counts against it. Equivalent mutants are listed in ``tests/mutation/equivalent/
 with the text its mutation introduces (checked against mutmut's diff, so a stale entry after a
 code change is reported, not silently trusted) and the reason no test can tell it apart.
 
-Output: a table per target (printed, and ``build/mutation/report.md``), ``build/mutation/report.json``,
+Output: a table per target (printed, and ``build/mutation/report.md``, which keeps the targets of
+earlier invocations with the time each was measured), ``build/mutation/report.json``,
 and ``build/mutation/<key>/survivors.txt`` with the diff of every mutant that still survives.
 The exit status is 1 when a gated module is below its threshold or an equivalence entry is stale.
 """
@@ -216,13 +217,24 @@ def collect(target: Target, work: Path) -> tuple[Outcome, dict[str, str]]:
     return out, diffs
 
 
-def report(outcomes: list[Outcome]) -> str:
-    lines = ["| target | module | mutants | killed | timeout | survived | no tests | equivalent | score | gate |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for o in outcomes:
-        gate = "-" if o.target.threshold is None else f"{'pass' if o.passed else 'FAIL'} (>= {o.target.threshold:.0%})"
-        lines.append(f"| {o.target.key} | `{o.target.module}` | {o.total} | {o.killed} | {o.timeout} | "
-                     f"{len(o.survived)} | {len(o.no_tests)} | {len(o.equivalent)} | {o.score:.1%} | {gate} |")
+def row(o: Outcome) -> dict:
+    """One target's result as report.json keeps it."""
+    return {"target": o.target.key, "module": o.target.module, "mutants": o.total, "killed": o.killed,
+            "timeout": o.timeout, "survived": o.survived, "no_tests": o.no_tests,
+            "equivalent": o.equivalent, "stale": o.stale, "other": o.other, "score": o.score,
+            "threshold": o.target.threshold, "passed": o.passed, "wall_s": round(o.wall_s, 1),
+            "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+
+def report(rows: list[dict]) -> str:
+    lines = ["| target | module | mutants | killed | timeout | survived | no tests | equivalent | score | gate | measured |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        thr = r["threshold"]
+        gate = "-" if thr is None else f"{'pass' if r.get('passed') else 'FAIL'} (>= {thr:.0%})"
+        lines.append(f"| {r['target']} | `{r['module']}` | {r['mutants']} | {r['killed']} | {r['timeout']} | "
+                     f"{len(r['survived'])} | {len(r['no_tests'])} | {len(r['equivalent'])} | {r['score']:.1%} | "
+                     f"{gate} | {r.get('measured', '?')} |")
     return "\n".join(lines)
 
 
@@ -249,6 +261,10 @@ def main(argv=None) -> int:
         p.error(f"unknown target(s) {', '.join(unknown)}; {TARGETS} has: {', '.join(targets)}")
     chosen = [targets[k] for k in (args.targets or targets)]
     args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        previous = json.loads((args.out / "report.json").read_text())
+    except (OSError, ValueError):
+        previous = []
     outcomes = []
     for i, t in enumerate(chosen, 1):
         work = args.out / t.key
@@ -264,15 +280,14 @@ def main(argv=None) -> int:
               f"{', STALE equivalence entries: ' + ', '.join(o.stale) if o.stale else ''}) "
               f"in {o.wall_s:.0f} s; survivors: {work / 'survivors.txt'}", flush=True)
         outcomes.append(o)
-        # written after every target, so an interrupted run keeps what it measured
-        table = report(outcomes)
-        (args.out / "report.md").write_text(table + "\n")
-        (args.out / "report.json").write_text(json.dumps([
-            {"target": o.target.key, "module": o.target.module, "mutants": o.total, "killed": o.killed,
-             "timeout": o.timeout, "survived": o.survived, "no_tests": o.no_tests,
-             "equivalent": o.equivalent, "stale": o.stale, "other": o.other, "score": o.score,
-             "threshold": o.target.threshold, "wall_s": round(o.wall_s, 1)} for o in outcomes], indent=1))
-    print("\n" + report(outcomes))
+        # written after every target, so an interrupted run keeps what it measured; targets run
+        # in earlier invocations stay in the report (each row says when it was measured)
+        rows = {r["target"]: r for r in previous}
+        rows.update({r["target"]: r for r in map(row, outcomes)})
+        ordered = [rows[k] for k in targets if k in rows]
+        (args.out / "report.md").write_text(report(ordered) + "\n")
+        (args.out / "report.json").write_text(json.dumps(ordered, indent=1))
+    print("\n" + report([row(o) for o in outcomes]))
     return 0 if all(o.passed for o in outcomes) else 1
 
 
