@@ -30,21 +30,85 @@ A_0 = 2.152 - 5.0 * aL + 0.243 * aT - 0.164 * LB              # = 1.7526077179
 #                 C0 = 0.2627, C5 = -0.508
 A_90 = 0.355 - 0.247 * SL + 0.018 * 1                         # = -0.2278108108
 B_90 = 0.889 + 0.138 * aT - 0.66 * CL                         # = 0.8159078199
-C_90 = 0.2627 - 0.508 * CL                                    # = 0.0018351351
+C_90 = 0.2627 - 0.508 * CL                                    # = 0.00183513514
 # gamma = 120 deg (the only rows with B6, the A_SS / A_L term):
 A_120 = 0.564 + 2.54 * aL - 0.748 * SL - 0.024 * 1            # = -1.2319620161
 B_120 = 0.996 + 0.184 * aT - 0.212 * SL - 0.66 * CL + 0.34 * SS   # = 3.8204035572
-C_120 = 0.0801 - 0.0311 * aT + 0.074 * SL - 0.396 * CL        # = -0.0031586816
+C_120 = 0.0801 - 0.0311 * aT + 0.074 * SL - 0.396 * CL        # = -0.00315868163
 # gamma = 180 deg: A = (-2.529, 3.76, -0.174, 0.128, 0, 1.55, 0); B, C rows are all zero.
 A_180 = -2.529 + 3.76 * aL - 0.174 * aT + 0.128 * LB + 1.55 * CL   # = -1.3938340900
 
 
-def test_hand_sums_are_what_the_comments_say():
-    # guards against a typo in the expressions above
-    np.testing.assert_allclose(
-        [A_0, A_90, B_90, C_90, A_120, B_120, C_120, A_180],
-        [1.7526077179, -0.2278108108, 0.8159078199, 0.0018351351, -1.2319620161, 3.8204035572,
-         -0.0031586816, -1.3938340900], atol=1e-9)
+def test_wind_load_at_hand_computed_states():
+    """dpcosim.environment.wind_load (eq. 33-35) at states whose relative wind falls on a tabulated row,
+    against q C A worked out by hand from the regression sums of the module docstring (the decimals,
+    to 1e-8 relative, not the expressions above): A_90 = -0.2278108108, B_90 = 0.8159078199, C_90 = 0.00183513514,
+    A_120 = -1.2319620161, B_120 = 3.8204035572, C_120 = -0.00315868163, A_180 = -1.3938340900."""
+    # heading 30 deg, wind from 150 deg at 8 m/s, ship at rest: from starboard, gamma = +120 deg.
+    # q = 0.5 * 1.226 * 64 = 39.232 Pa; X = q (1.2319620161) 1480, Y = q (-3.8204035572) 320,
+    # N = q (0.00315868163) 320 * 185
+    q = 39.232
+    np.testing.assert_allclose(wind(150.0, psi=math.radians(30.0), speed=8.0),
+                               [q * 1.2319620161 * 1480, q * -3.8204035572 * 320, q * 0.00315868163 * 320 * 185],
+                               rtol=1e-8)
+    # heading east (90 deg), wind from north at 6 m/s: from port, gamma = -90 deg; q = 0.5 * 1.226 * 36
+    # = 22.068 Pa; X = q (0.2278108108) 1480, Y = q (+0.8159078199) 320, N = q (+0.00183513514) 320 * 185
+    q = 22.068
+    np.testing.assert_allclose(wind(0.0, psi=math.pi / 2, speed=6.0),
+                               [q * 0.2278108108 * 1480, q * 0.8159078199 * 320, q * 0.00183513514 * 320 * 185],
+                               rtol=1e-8)
+    # still air, ship going astern at 4 m/s: the air comes from astern, gamma = 180 deg;
+    # q = 0.5 * 1.226 * 16 = 9.808 Pa, X = q (1.3938340900) 1480 = +20232.67 N (drag against the motion)
+    np.testing.assert_allclose(wind(0.0, nu=(-4.0, 0.0, 0.0), speed=0.0), [9.808 * 1.39383409 * 1480, 0.0, 0.0],
+                               rtol=1e-8, atol=1e-9)
+    assert 9.808 * 1.39383409 * 1480 == pytest.approx(20232.67, abs=0.01)
+    # exactly 1 m/s of relative wind is no special case: 1/100 of the 10 m/s load
+    np.testing.assert_allclose(wind(90.0, speed=1.0), 0.01 * wind(90.0), rtol=1e-12)
+    # no relative wind: a zero load of the right shape
+    assert wind(0.0, speed=0.0).shape == (3,)
+
+
+def test_isherwood_table_loader_reads_the_published_rows():
+    """The CSV loader (run at import) called again: 19 rows 0, 10, ..., 180 deg and the figures of
+    Isherwood's table (Fossen 2011) typed from the rows used above."""
+    for loaded in (env._load_isherwood(), env._load_isherwood(env.DATA)):
+        gamma, A, B, C = loaded
+        np.testing.assert_array_equal(gamma, np.arange(0.0, 181.0, 10.0))
+        assert A.shape == (19, 7) and B.shape == (19, 7) and C.shape == (19, 6)
+        np.testing.assert_array_equal(A[0], [2.152, -5.0, 0.243, -0.164, 0.0, 0.0, 0.0])
+        np.testing.assert_array_equal(A[9], [0.355, 0.0, 0.0, 0.0, -0.247, 0.0, 0.018])
+        np.testing.assert_array_equal(B[9], [0.889, 0.0, 0.138, 0.0, 0.0, -0.66, 0.0])
+        np.testing.assert_array_equal(C[9], [0.2627, 0.0, 0.0, 0.0, 0.0, -0.508])
+        np.testing.assert_array_equal(A[12], [0.564, 2.54, 0.0, 0.0, -0.748, 0.0, -0.024])
+        np.testing.assert_array_equal(B[12], [0.996, 0.0, 0.184, 0.0, -0.212, -0.66, 0.34])
+        np.testing.assert_array_equal(C[12], [0.0801, 0.0, -0.0311, 0.0, 0.074, -0.396])
+        np.testing.assert_array_equal(A[18], [-2.529, 3.76, -0.174, 0.128, 0.0, 1.55, 0.0])
+        np.testing.assert_array_equal(B[[0, 18]], 0.0)
+        np.testing.assert_array_equal(C[[0, 18]], 0.0)
+
+
+def test_isherwood_tables_are_computed_once_per_ship_and_work_without_the_cache():
+    from types import SimpleNamespace
+    import dataclasses
+
+    p = EnvironmentParams(L=170.0, B=32.0, C=80.0)          # a ship no other test uses
+    env._isherwood_tables.cache_clear()
+    first = [env.isherwood_coefficients(math.radians(g), p) for g in (20.0, 75.0, -140.0)]
+    info = env._isherwood_tables.cache_info()
+    assert (info.misses, info.hits) == (1, 2)
+    # an unhashable parameter object (no cache possible) gives the same coefficients
+    q = SimpleNamespace(**dataclasses.asdict(p))
+    with pytest.raises(TypeError):
+        hash(q)
+    again = [env.isherwood_coefficients(math.radians(g), q) for g in (20.0, 75.0, -140.0)]
+    np.testing.assert_array_equal(again, first)
+    # and they are the regression of eq. 34 at the 20 deg row, by hand:
+    # CX = -(1.818 - 3.97 * 2 A_L / L^2 + 0.211 * 2 A_T / B^2 - 0.143 L / B + 0.033 M)
+    cx = -(1.818 - 3.97 * 640 / 170**2 + 0.211 * 2960 / 32**2 - 0.143 * 170 / 32 + 0.033)
+    # CY = -(0.176 + 0.71 * 2 A_L / L^2), CN = -(0.1106 + 0.204 * 2 A_L / L^2 - 0.17 * C / L) (from starboard)
+    cy = -(0.176 + 0.71 * 640 / 170**2)
+    cn = -(0.1106 + 0.204 * 640 / 170**2 - 0.17 * 80 / 170)
+    np.testing.assert_allclose(first[0], [cx, cy, cn], rtol=1e-12)
 
 
 def test_data_file_carries_the_published_figures():
@@ -52,8 +116,12 @@ def test_data_file_carries_the_published_figures():
     import csv
     from pathlib import Path
 
-    shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "isherwood1972_wind_coefficients.csv"
-    if not shared.exists():
+    here = Path(__file__).resolve()
+    # /work/main/tests -> /work/shared; a worktree /work/wt/<name>/tests -> /work/shared as well
+    candidates = [here.parents[k] / "shared" / "data" / "isherwood1972_wind_coefficients.csv"
+                  for k in (2, 3) if k < len(here.parents)]
+    shared = next((c for c in candidates if c.exists()), None)
+    if shared is None:
         pytest.skip("shared CSV not available")
 
     def read(path):
@@ -264,7 +332,7 @@ def test_none_is_zero():
 
 @pytest.mark.parametrize("name", ["SVD", "wind", "", "sinus"])
 def test_unknown_disturbance_raises(name):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=rf"^disturbance must be one of \('svd', 'sf', 'none'\), got {name!r}$"):
         env.load(name, 0.0, np.zeros(3), np.zeros(3), EnvironmentParams())
 
 
@@ -305,8 +373,17 @@ def test_beaufort_table_carries_the_published_figures():
 
 @pytest.mark.parametrize("bad", [0, 12, 5.5, -1])
 def test_beaufort_number_outside_the_table_is_refused(bad):
-    with pytest.raises(ValueError, match="Beaufort number"):
+    with pytest.raises(ValueError, match=rf"^Beaufort number must be an integer in 1-11 \(DNV-ST-0111 Table 2-1\), "
+                                         rf"got {bad!r}$"):
         env.beaufort_sea_state(bad)
+
+
+def test_beaufort_table_loader():
+    """The CSV loader (run at import) called again, against the table typed above."""
+    for table in (env._load_beaufort(), env._load_beaufort(env.BEAUFORT_DATA)):
+        assert table == {n: env.SeaState(*row) for n, row in DNV_TABLE.items()}
+        assert all(type(s.wind_speed) is float and type(s.current_speed) is float for s in table.values())
+    assert env.BEAUFORT_NUMBERS == tuple(range(1, 12))
 
 
 def test_sea_state_along_the_table():
@@ -315,13 +392,18 @@ def test_sea_state_along_the_table():
         assert (s.hs, s.tp, s.current_speed) == pytest.approx((hs, tp, vc), abs=1e-12)
     # halfway between BF 7 (17.1 m/s) and BF 8 (20.7 m/s): the mean of the two rows
     s = env.sea_state_at_wind(18.9)
+    assert s.wind_speed == 18.9
     assert (s.hs, s.tp, s.current_speed) == pytest.approx((4.95, 9.5, 0.75), abs=1e-12)
+    # halfway between BF 1 (1.5 m/s) and BF 2 (3.4 m/s): the mean of the two rows
+    s = env.sea_state_at_wind(2.45)
+    assert (s.wind_speed, s.hs, s.tp, s.current_speed) == pytest.approx((2.45, 0.25, 4.0, 0.375), abs=1e-12)
     # below BF 1: Hs and current fall linearly to calm, Tp stays BF 1's
     s = env.sea_state_at_wind(0.75)
     assert (s.hs, s.tp, s.current_speed) == pytest.approx((0.05, 3.5, 0.125), abs=1e-12)
     assert env.sea_state_at_wind(0.0) == env.SeaState(0.0, 0.0, 3.5, 0.0)
     for bad in (-0.1, 32.7, math.nan):
-        with pytest.raises(ValueError, match="wind speed"):
+        with pytest.raises(ValueError, match=rf"^wind speed must be in \[0, 32.6\] m/s \(DNV-ST-0111 Table 2-1, "
+                                             rf"BF 0-11\), got {bad!r}$"):
             env.sea_state_at_wind(bad)
 
 
@@ -334,6 +416,13 @@ def test_regular_wave_of_equal_energy_and_deep_water_length():
     assert (a_h, lam_h) == (2.0, lam)
     with pytest.raises(ValueError, match="rule"):
         env.regular_wave(4.0, 10.0, rule="crest")
+    # calm and small seas are valid (a = 0 m, lambda = 0 m are the limits), negative ones are not
+    assert env.regular_wave(0.0, 5.0) == (0.0, pytest.approx(9.81 * 25 / (2 * math.pi), rel=1e-14))
+    assert env.regular_wave(2.0, 0.0) == (pytest.approx(2.0 / (2 * math.sqrt(2)), rel=1e-14), 0.0)
+    assert env.regular_wave(0.5, 0.5, rule="height") == (0.25, pytest.approx(9.81 * 0.25 / (2 * math.pi), rel=1e-14))
+    for hs, tp in ((-0.1, 5.0), (1.0, -2.0), (math.nan, 5.0)):
+        with pytest.raises(ValueError, match=rf"^Hs and Tp must be >= 0, got hs={hs!r}, tp={tp!r}$"):
+            env.regular_wave(hs, tp)
 
 
 def test_eq36_dimensional_form_is_g_times_the_print_and_N_carries_L():
@@ -364,13 +453,38 @@ def test_resolve_sea_state():
     assert (q.wave_amplitude, q.wave_length) == pytest.approx((a, lam), rel=1e-14)
     assert q.wind_direction_deg == q.wave_direction_deg == q.current_direction_deg == 135.0
     assert (q.A_L, q.L, q.wave_drift_g) == (p.A_L, p.L, p.wave_drift_g)
+    # the Beaufort sea with the "height" rule: a = Hs / 2
+    q = env.resolve_sea_state(p, beaufort=8, rule="height")
+    assert (q.wave_amplitude, q.wind_direction_deg) == (5.7 / 2, p.wind_direction_deg)
+    # small seas are valid
+    small = env.resolve_sea_state(p, hs=0.5, tp=0.8)
+    assert (small.wave_amplitude, small.wave_length) == pytest.approx(
+        (0.5 / (2 * math.sqrt(2)), 9.81 * 0.64 / (2 * math.pi)), rel=1e-14)
     r = env.resolve_sea_state(p, hs=3.0, tp=8.0, rule="height")
     assert (r.wave_amplitude, r.wave_length) == pytest.approx((1.5, 9.81 * 64 / (2 * math.pi)), rel=1e-14)
     assert (r.wind_speed, r.wind_direction_deg, r.current_direction_deg) == (p.wind_speed, 30.0, 60.0)
-    for kwargs, msg in (({"beaufort": 3, "hs": 1.0, "tp": 5.0}, "not both"), ({"hs": 1.0}, "tp > 0"),
+    for kwargs, msg in (({"beaufort": 3, "hs": 1.0, "tp": 5.0}, "not both"), ({"beaufort": 3, "hs": 1.0}, "not both"),
+                        ({"beaufort": 3, "tp": 5.0}, "not both"), ({"hs": 1.0}, "tp > 0"), ({"hs": -1.0, "tp": 5.0}, "tp > 0"),
                         ({"tp": 5.0}, "without hs"), ({"rule": "x"}, "rule"), ({"direction_deg": math.inf}, "finite")):
         with pytest.raises(ValueError, match=msg):
             env.resolve_sea_state(p, **kwargs)
+
+
+def test_with_sea_state_sets_a_collinear_environment():
+    # BF 6 of DNV-ST-0111: 13.8 m/s, Hs 3.1 m, Tp 8.5 s, 0.75 m/s; all from 200 deg
+    p = EnvironmentParams(wave_drift_g=1.0, L=170.0)
+    q = env.with_sea_state(p, env.SeaState(13.8, 3.1, 8.5, 0.75), 200.0)
+    assert (q.wind_speed, q.current_speed) == (13.8, 0.75)
+    assert q.wind_direction_deg == q.wave_direction_deg == q.current_direction_deg == 200.0
+    assert (q.wave_amplitude, q.wave_length) == pytest.approx((3.1 / (2 * math.sqrt(2)), 9.81 * 8.5**2 / (2 * math.pi)),
+                                                              rel=1e-14)
+    # ship data and the eq. 36 form are kept; every other field as well
+    assert (q.L, q.B, q.A_L, q.draft, q.wave_drift_g, q.current_cx) == (170.0, 39.2, 320.0, 11.0, 1.0, 0.6)
+    # the "height" rule: a = Hs / 2
+    h = env.with_sea_state(p, env.SeaState(13.8, 3.1, 8.5, 0.75), 200.0, rule="height")
+    assert (h.wave_amplitude, h.wave_length) == (1.55, q.wave_length)
+    with pytest.raises(ValueError, match="rule"):
+        env.with_sea_state(p, env.SeaState(13.8, 3.1, 8.5, 0.75), 200.0, rule="x")
 
 
 def test_environment_fmu_sea_state_inputs_equal_pure_model(slave):

@@ -68,6 +68,27 @@ def test_ssa_on_arrays_stays_in_interval_and_is_congruent():
     np.testing.assert_array_equal(ssa(np.array([-math.pi, math.pi])), [math.pi, math.pi])
 
 
+def test_ssa_keeps_angles_just_inside_the_interval():
+    # the smallest float above -pi and the largest below pi are already in (-pi, pi]: they stay where
+    # they are, to the last bit at -pi and to one ulp at pi (hi + pi rounds to 2 pi), and are not sent
+    # to the other end of the interval by a rounding at the wrap
+    lo, hi = np.nextafter(-math.pi, 0.0), np.nextafter(math.pi, 0.0)
+    assert ssa(lo) == lo
+    assert ssa(hi) == pytest.approx(hi, abs=1e-15)
+    np.testing.assert_allclose(ssa(np.array([lo, hi])), [lo, hi], rtol=0, atol=1e-15)
+
+
+def test_ssa_computes_in_double_precision_whatever_the_input_type():
+    # float32 and integer inputs are wrapped as float64 numbers (numpy would keep float32 arithmetic)
+    a32 = np.array([3.0, -4.0, 7.5, 100.25], dtype=np.float32)
+    w = ssa(a32)
+    assert w.dtype == np.float64
+    np.testing.assert_array_equal(w, ssa(a32.astype(np.float64)))
+    np.testing.assert_allclose(w, [3.0, 2 * math.pi - 4.0, 7.5 - 2 * math.pi, 100.25 - 32 * math.pi], rtol=0, atol=1e-13)
+    assert ssa(np.float32(5.0)) == ssa(5.0) == 5.0 - 2 * math.pi
+    np.testing.assert_array_equal(ssa(np.array([4, -7])), ssa(np.array([4.0, -7.0])))
+
+
 def test_ssa_does_not_mutate_input():
     a = np.array([4.0, -4.0])
     ssa(a)
