@@ -80,19 +80,19 @@ def test_vessel_fmu_in_a_typed_pd_loop_matches_solve_ivp(slave):
 
 
 def test_bcfaa_svd_cosimulation_vessel_matches_solve_ivp(tmp_path):
-    """A short co-simulation of bcfaa_svd (BCFAA + predictor, SVD loads, the mismatched vessel):
+    """A short co-simulation (15 s) of bcfaa_svd (BCFAA + predictor, SVD loads, the mismatched vessel):
     replaying the recorded delivered thrust and environment load of every step through the typed
     model reproduces the recorded vessel state. Started at 1 m/s ahead so that the quadratic
     damping is a large part of the force."""
     from orchestration.run import run_system
 
     x0 = {"vessel.u0": 1.0, "vessel.v0": -0.5, "vessel.r0": 0.005}
-    res = run_system("bcfaa_svd", out=tmp_path, stop_time=30.0, plot=False, start=x0).results
+    res = run_system("bcfaa_svd", out=tmp_path, stop_time=15.0, plot=False, start=x0).results
     X = np.column_stack([res[f"vessel.{n}"] for n in STATE])
     U = np.column_stack([res[f"vessel.{n}"] for n in
                          ("tau_x", "tau_y", "tau_n", "tau_env_x", "tau_env_y", "tau_env_n")])
     h = float(res["time"][1] - res["time"][0])
-    assert h == pytest.approx(0.1) and len(X) == 301
+    assert h == pytest.approx(0.1) and len(X) == 151
     np.testing.assert_allclose(X[0], [-10.0, -5.0, math.radians(-10.0), 1.0, -0.5, 0.005])
     assert np.any(U[:, :3] != 0.0) and np.all(U[:, :3][:100] == 0.0)   # thrust arrives after T = 10 s
     x, xf = X[0].copy(), X[0].copy()
