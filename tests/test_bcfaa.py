@@ -11,8 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from bcfaa_typed import backstepping_typed, bcfaa_typed, xi_typed
 from conftest import PAPER, R_typed
-from dpcosim import bcfaa, vessel
+from dpcosim import bcfaa, closed_loop, vessel
 from dpcosim.bcfaa import BCFAAParams
 from dpcosim.fuzzy import FuzzyBasis
 
@@ -26,28 +27,6 @@ def random_states(n, rng=RNG):
         nu = rng.uniform([-2, -2, -0.3], [2, 2, 0.3])
         out.append((eta, nu))
     return out
-
-
-def wrap(a):
-    """(-pi, pi], typed again."""
-    a = math.fmod(a + math.pi, 2 * math.pi)
-    if a <= 0:
-        a += 2 * math.pi
-    return a - math.pi
-
-
-def backstepping_typed(eta, nu, tau_ff, K1=PAPER.K1, K2=PAPER.K2, eta_d=np.zeros(3)):
-    """Eq. 7, 8 and 14 with Delta = 0 and eta_d_dot = 0, typed from the paper."""
-    psi, r = eta[2], nu[2]
-    z1 = np.array([eta[0] - eta_d[0], eta[1] - eta_d[1], wrap(eta[2] - eta_d[2])])
-    R = R_typed(psi)
-    alpha1 = R.T @ (-K1 * z1)                                   # eq. 8
-    z2 = nu - alpha1                                            # eq. 7
-    c, s = math.cos(psi), math.sin(psi)
-    RT_dot = r * np.array([[-s, c, 0.0], [-c, -s, 0.0], [0.0, 0.0, 0.0]])   # d/dt R(psi)^T
-    alpha1_dot = RT_dot @ (-K1 * z1) + R.T @ (-K1 * (R @ nu))   # z1_dot = eta_dot = R nu
-    tau = PAPER.M @ alpha1_dot + PAPER.D @ nu - R.T @ z1 - K2 * z2 - tau_ff   # eq. 14, R^T b -> tau_ff
-    return tau, z1, alpha1, z2, alpha1_dot
 
 
 # ---- parameters ---------------------------------------------------------------------------------
@@ -255,3 +234,29 @@ def test_closed_loop_bcfaa_converges_calm_water_no_delay(paper):
     assert np.abs(x[:2]).max() < 1e-3               # m, after 600 s
     assert abs(x[2]) < 1e-3                         # rad
     assert np.abs(x[3:]).max() < 1e-4
+
+
+def test_closed_loop_adaptive_run_equals_eq_27_30_typed_on_mismatched_vessel():
+    """closed_loop.simulate (BCFAA, adaptation on, no delay) against the same loop built in the test
+    from eq. 14/27 and eq. 30 typed here, with the fuzzy basis of eq. 24 typed here (centres -3..3,
+    width 1.5): 20 s on a vessel the nominal model does not match, so theta grows and the fuzzy term
+    xi^T theta is a real part of the thrust. The plant (vessel.step) is the same on both sides."""
+    vp = vessel.VesselParams(mass_scale=1.1, damping_scale=0.8, bias=np.array([2e5, -2e5, 1e7]))
+    h, K = 0.1, 200
+    run = closed_loop.simulate(closed_loop.BCFAAController(), "none", delays=(0.0, 0.0, 0.0),
+                               vessel_params=vp, stop_time=K * h, h=h)
+    assert not run["diverged"]
+    gamma = np.array([1e9, 1e9, 1e11])           # the law's default adaptation gains (the paper gives none)
+    x = np.concatenate((PAPER.eta0, np.zeros(3)))
+    theta = np.zeros((15625, 3))
+    fuzzy = np.zeros((K + 1, 3))
+    for k in range(K + 1):
+        np.testing.assert_allclose(run["x"][k], x, rtol=1e-9, atol=1e-10, err_msg=f"state at step {k}")
+        eta, nu = x[:3], x[3:]
+        tau, theta_dot = bcfaa_typed(eta, nu, theta, np.zeros(3), gamma)
+        fuzzy[k] = theta.T @ xi_typed(x)
+        np.testing.assert_allclose(run["tau_cmd"][k], tau, rtol=1e-9, atol=1e-3, err_msg=f"tau at step {k}")
+        theta = theta + h * theta_dot            # explicit Euler over [t_k, t_k + h)
+        x = vessel.step(x, np.concatenate((tau, np.zeros(3))), h, vp)
+    # the fuzzy term mattered: far above the tolerance of the comparison, in every channel
+    assert np.all(np.abs(fuzzy).max(axis=0) > np.array([1e5, 1e5, 1e7]))
