@@ -38,9 +38,14 @@ def test_default_params_are_paper(paper):
     np.testing.assert_array_equal(p.M, paper.M)
     np.testing.assert_array_equal(p.D, paper.D)
     assert p.basis.n_sets == 5
+    # Gamma is not in the paper: the documented choice (docs/notes.md, docs/reproduction.md)
+    np.testing.assert_array_equal(p.gamma, [1e9, 1e9, 1e11])
     theta = bcfaa.initial_theta(p)
     assert theta.shape == (15625, 3)
     np.testing.assert_array_equal(theta, 0.0)
+    # column-major: each channel's weights contiguous (eq. 30 updates, and the compiled kernels read,
+    # one column at a time)
+    assert theta.flags.f_contiguous and theta[:, 1].flags.c_contiguous
 
 
 # ---- errors, alpha1, alpha1_dot ---------------------------------------------------------------------
@@ -62,6 +67,42 @@ def test_heading_error_is_wrapped():
     p2 = BCFAAParams(eta_d=np.array([0.0, 0.0, math.radians(170.0)]))
     z1, _, _ = bcfaa.errors(np.array([0.0, 0.0, math.radians(-170.0)]), np.zeros(3), p2)
     assert z1[2] == pytest.approx(math.radians(20.0), abs=1e-12)
+
+
+@pytest.mark.parametrize("psi", [math.pi, -math.pi, 3 * math.pi, -3 * math.pi])
+def test_heading_error_of_half_a_turn_is_plus_pi_in_the_law(psi):
+    # (-pi, pi] is half-open: an error of exactly +-pi (or an odd multiple) is +pi, in the law's
+    # float path (eq. 8's K1 z1 and eq. 14's R^T z1) as in errors()
+    p = BCFAAParams()
+    eta, nu = np.array([2.0, -1.0, psi]), np.array([0.1, -0.2, 0.01])
+    tau_t, z1_t, _, z2_t, _ = backstepping_typed(eta, nu, np.zeros(3))
+    assert z1_t[2] == math.pi
+    assert bcfaa.errors(eta, nu, p)[0][2] == math.pi
+    np.testing.assert_allclose(bcfaa.z2_of(eta, nu, p), z2_t, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(bcfaa.control(eta, nu, bcfaa.initial_theta(p), np.zeros(3), p), tau_t,
+                               rtol=1e-10)
+
+
+def test_float_heading_wrap_is_gnc_ssa_bit_for_bit():
+    # the law's float path wraps the heading error with the arithmetic of gnc.ssa (its docstring),
+    # so the pure law, the FMU and the compiled kernels agree to the last bit
+    from dpcosim import gnc
+
+    angles = np.concatenate((np.linspace(-20.0, 20.0, 4001), [math.pi, -math.pi, 2 * math.pi, 1e-17]))
+    for a in angles:
+        assert bcfaa._ssa(float(a)) == gnc.ssa(float(a)), a
+
+
+def test_integer_inputs_are_taken_as_floats():
+    # a set point and a state given as integers (e.g. from a hand-written script): the heading error
+    # 4 rad wraps to 4 - 2 pi, it is not truncated to an integer
+    p = BCFAAParams(eta_d=np.array([0, 0, 0]))
+    eta, nu = np.array([1, 2, 4]), np.array([0, 1, 0])
+    z1, a1, z2 = bcfaa.errors(eta, nu, p)
+    _, z1_t, a1_t, z2_t, _ = backstepping_typed(eta.astype(float), nu.astype(float), np.zeros(3))
+    assert z1[2] == pytest.approx(4.0 - 2 * math.pi, rel=1e-15)
+    np.testing.assert_allclose(z1, z1_t, rtol=1e-14)
+    np.testing.assert_allclose(z2, z2_t, rtol=1e-13)
 
 
 @pytest.mark.parametrize("eta, nu", random_states(8))
@@ -130,6 +171,21 @@ def test_feedforward_enters_with_minus_sign():
                                -ff, rtol=1e-9)
 
 
+@pytest.mark.parametrize("eta, nu", random_states(3))
+def test_control_channel_is_one_channel_of_eq_27_typed(eta, nu):
+    # what the compensated law evaluates per predicted state: channel j of eq. 27 alone
+    p = BCFAAParams(basis=FuzzyBasis(n_sets=3))
+    theta = RNG.normal(size=(729, 3)) * np.array([1e6, 1e6, 1e8])
+    ff = RNG.normal(size=3) * np.array([1e5, 1e5, 1e7])
+    tau_t, _ = bcfaa_typed(eta, nu, theta, ff, p.gamma, n_sets=3)
+    xi = xi_typed(np.concatenate((eta, nu)), n_sets=3)
+    fuzzy = theta.T @ xi
+    for j in range(3):
+        got = bcfaa.control_channel(eta, nu, theta, ff, p, j, xi)
+        assert isinstance(got, float)
+        assert got == pytest.approx(tau_t[j], rel=1e-10, abs=1e-6 * abs(fuzzy[j]))
+
+
 # ---- adaptive law, eq. 30 -------------------------------------------------------------------------
 def test_theta_dot_is_eq_30():
     gamma = np.array([2e9, 3e9, 4e11])
@@ -147,6 +203,71 @@ def test_theta_dot_is_eq_30():
     assert np.all(rate * z2 < 0)
     # gamma = 0 freezes theta
     np.testing.assert_array_equal(bcfaa.theta_dot(eta, nu, BCFAAParams(gamma=np.zeros(3))), 0.0)
+
+
+def test_theta_step_inplace_is_euler_step_of_eq_30_bit_for_bit():
+    # theta <- theta + h theta_dot with theta_dot = -Gamma xi z2^T typed here, to the last bit,
+    # in place, with and without the caller's scratch buffer
+    gamma = np.array([2e9, 3e9, 4e11])
+    p = BCFAAParams(gamma=gamma, basis=FuzzyBasis(n_sets=3))
+    eta, nu = np.array([3.0, -4.0, 0.2]), np.array([0.5, 0.1, 0.01])
+    xi = xi_typed(np.concatenate((eta, nu)), n_sets=3)
+    z2 = tuple(backstepping_typed(eta, nu, np.zeros(3))[3])
+    theta0 = np.asfortranarray(RNG.normal(size=(729, 3)) * 1e6)
+    h = 0.1
+    expected = theta0 + h * -np.outer(xi, gamma * np.array(z2))
+    for tmp in (None, np.empty(729)):
+        theta = theta0.copy(order="F")
+        out = bcfaa.theta_step_inplace(theta, xi, p, z2, h, tmp=tmp)
+        assert out is theta
+        np.testing.assert_array_equal(theta, expected)
+
+
+def test_theta_step_inplace_uses_the_given_scratch_buffer():
+    # the buffer is there so that the numpy step allocates no (N,) temporaries: with it, the step's
+    # peak allocation stays far below one column of 15625 floats (125 kB); without it, one column
+    from dpcosim import kernels
+
+    previous = kernels.set_enabled(False)      # the numpy reference (the compiled one allocates nothing)
+    try:
+        _scratch_buffer_peaks()
+    finally:
+        kernels.set_enabled(previous)
+
+
+def _scratch_buffer_peaks():
+    import tracemalloc
+
+    p = BCFAAParams()
+    xi = xi_typed(np.zeros(6))
+    theta, tmp = bcfaa.initial_theta(p), np.empty(15625)
+    bcfaa.theta_step_inplace(theta, xi, p, (0.1, 0.2, 0.3), 0.1, tmp=tmp)      # warm-up
+    tracemalloc.start()
+    try:
+        bcfaa.theta_step_inplace(theta, xi, p, (0.1, 0.2, 0.3), 0.1, tmp=tmp)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        bcfaa.theta_step_inplace(theta, xi, p, (0.1, 0.2, 0.3), 0.1)
+        peak_own = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20_000 and peak_own > 15625 * 8
+
+
+@pytest.mark.parametrize("z2, raw, sat, expected", [
+    # surge saturated high and eq. 30 pushing it higher (z2 < 0): frozen; sway saturated high with
+    # z2 > 0 (pulls back): adapts; yaw unsaturated: adapts
+    ((-1.0, 0.5, -0.2), (5e7, 5e7, 1e6), (4e6, 4e6, 1e6), (0.0, 0.5, -0.2)),
+    # saturated low: z2 > 0 would lower further (frozen), z2 < 0 raises (adapts); unsaturated z2 < 0
+    ((0.3, -0.3, -0.4), (-5e7, -5e7, -2e6), (-4e6, -4e6, -2e6), (0.0, -0.3, -0.4)),
+    # a tiny excess and a tiny error still freeze (the test is the sign, not a size)
+    ((-0.1, 0.1, 0.0), (4e6 + 0.5, -4e6 - 0.5, 3e6), (4e6, -4e6, 2e6), (0.0, 0.0, 0.0)),
+    # nothing saturated: unchanged
+    ((-1.0, 2.0, -3.0), (1e6, -1e6, 2e6), (1e6, -1e6, 2e6), (-1.0, 2.0, -3.0)),
+])
+def test_antiwindup_z2_freezes_only_what_winds_up(z2, raw, sat, expected):
+    out = bcfaa.antiwindup_z2(z2, np.array(raw), np.array(sat))
+    assert isinstance(out, tuple) and out == expected
 
 
 # ---- fuzzy basis, eq. 19-24 -----------------------------------------------------------------------
