@@ -58,14 +58,15 @@ def control(eta, nu, integral, tau_env_ff, params):
     """Commanded body-frame thrust [N, N, N m]; ``integral`` is int_0^t e dt [m s, m s, rad s]."""
     R = rotation(eta[2])
     e = error(eta, params)
-    e_dot = R @ np.asarray(nu, dtype=float)
+    # the numeric inputs meet float arrays (R, the gains): numpy promotes them to float64
+    e_dot = R @ np.asarray(nu)
     tau_earth = params.KP * e + params.KI * np.asarray(integral) + params.KD * e_dot
-    return -R.T @ tau_earth - np.asarray(tau_env_ff, dtype=float)
+    return -R.T @ tau_earth - np.asarray(tau_env_ff)
 
 
 def integral_step(integral, eta, params, h):
     """Integrator update over one communication step of length ``h`` [s]."""
-    return np.asarray(integral, dtype=float) + h * error(eta, params)
+    return np.asarray(integral) + h * error(eta, params)     # error() is float: the sum is too
 
 
 def antiwindup(integral_new, integral_old, psi, tau_raw, tau_sat, params):
@@ -88,9 +89,9 @@ def antiwindup(integral_new, integral_old, psi, tau_raw, tau_sat, params):
         Command before and after saturation [N, N, N m].
     params : PIDParams
     """
-    new = np.array(integral_new, dtype=float)
-    old = np.asarray(integral_old, dtype=float)
-    excess = np.asarray(tau_raw, dtype=float) - np.asarray(tau_sat, dtype=float)
+    new = np.array(integral_new, dtype=float)     # a float copy: components are reset in place
+    old = np.asarray(integral_old)
+    excess = np.asarray(tau_raw) - np.asarray(tau_sat)
     if not excess.any():
         return new
     RT = rotation(psi).T

@@ -151,3 +151,95 @@ def test_surge_only_matches_linear_closed_form():
     # observed decay: successive extrema of the same sign shrink by exp(-0.027229 * 79 s)
     peaks = [np.abs(X[(t > a) & (t < b), 0]).max() for a, b in zip(crossings[:-1], crossings[1:])]
     assert peaks[2] / peaks[0] == pytest.approx(math.exp(-0.027229 * 2 * math.pi / 0.079547), rel=0.05)
+
+
+def test_error_of_an_integer_pose_is_wrapped_in_floating_point():
+    # a pose and set-point given as integers (e.g. typed in a system file): psi = 4 rad is
+    # 4 - 2 pi = -2.2832 rad from psi_d = 0, not the -2 an integer array would keep
+    p = PIDParams(eta_d=np.array([1, 2, 0]))
+    e = pid.error([3, 1, 4], p)
+    np.testing.assert_allclose(e, [2.0, -1.0, 4.0 - 2.0 * math.pi], rtol=0, atol=1e-15)
+
+
+# ---- anti-windup (conditional integration under saturation) -----------------------------------
+# Component i of the integral contributes -R(psi)^T (KI_i d_i) e_i to the body command, d = new - old.
+# It is frozen (new_i := old_i) exactly when that contribution has a positive dot product with the
+# excess tau_raw - tau_sat. Gains KI = [10, 0.5, 0.4] (eq. 43), typed.
+KI43 = PIDParams(KI=np.array([10.0, 0.5, 0.4]))
+
+
+def test_antiwindup_without_saturation_returns_the_new_integral_as_floats():
+    new = [1, 2, 3]
+    out = pid.antiwindup(new, [0, 0, 0], 0.3, [1e6, 2e6, 3e8], [1e6, 2e6, 3e8], KI43)
+    assert out.dtype == np.float64
+    np.testing.assert_array_equal(out, [1.0, 2.0, 3.0])
+
+
+def test_antiwindup_freezes_only_the_component_pushing_into_the_limit():
+    # heading north (psi = 0): a growing x integral (d_x = +0.1 m s) adds -KI_x d_x = -1 N to X.
+    # The command X was saturated from -3e6 to -2e6 N: excess -1e6 N along X, the same direction ->
+    # frozen. The y and psi integrals grow too, but Y and N are not saturated (dot product 0) -> kept.
+    old = np.array([5.0, -2.0, 0.25])
+    new = old + [0.1, 0.1, 0.01]
+    out = pid.antiwindup(new, old, 0.0, [-3e6, 1e5, 1e7], [-2e6, 1e5, 1e7], KI43)
+    np.testing.assert_array_equal(out, [5.0, -1.9, 0.26])
+    # the x integral unwinding (d_x = -0.1: +1 N on X, against the excess) is kept
+    new = old - [0.1, 0.0, 0.0]
+    out = pid.antiwindup(new, old, 0.0, [-3e6, 1e5, 1e7], [-2e6, 1e5, 1e7], KI43)
+    np.testing.assert_array_equal(out, new)
+    # d_x = -0.1 against a positive excess (+3e6 saturated to +2e6): the -(-1 N) = +1 N is along it
+    out = pid.antiwindup(new, old, 0.0, [3e6, 1e5, 1e7], [2e6, 1e5, 1e7], KI43)
+    np.testing.assert_array_equal(out, old)
+
+
+def test_antiwindup_freezes_even_a_tiny_contribution_along_the_excess():
+    # d_x = 1e-3 m s: the contribution is only -KI_x d_x = -0.01 N; excess -1 N -> dot 0.01 > 0: frozen
+    old = np.array([1.0, 1.0, 1.0])
+    new = old + [1e-3, 0.0, 0.0]
+    out = pid.antiwindup(new, old, 0.0, [-11.0, 0.0, 0.0], [-10.0, 0.0, 0.0], KI43)
+    np.testing.assert_array_equal(out, old)
+
+
+def test_antiwindup_uses_the_body_frame_of_the_heading():
+    # heading east (psi = pi/2): the x (north) integral enters the body command along
+    # -R^T e_x = -[cos psi, -sin psi, 0] = [0, +1, 0]: a growing x integral (d_x = +0.2)
+    # adds +KI_x d_x = +2 N to Y. Excess along +Y -> frozen; the same excess along +X -> kept.
+    old = np.zeros(3)
+    new = np.array([0.2, 0.0, 0.0])
+    psi = math.pi / 2
+    np.testing.assert_array_equal(pid.antiwindup(new, old, psi, [0.0, 5e6, 0.0], [0.0, 4e6, 0.0], KI43), old)
+    np.testing.assert_array_equal(pid.antiwindup(new, old, psi, [5e6, 0.0, 0.0], [4e6, 0.0, 0.0], KI43), new)
+    # and the y (east) integral at psi = pi/2: -R^T e_y = -[sin psi, cos psi, 0] = [-1, 0, 0]:
+    # a growing y integral pushes -X; excess -X -> frozen, excess +Y -> kept
+    new = np.array([0.0, 0.2, 0.0])
+    np.testing.assert_array_equal(pid.antiwindup(new, old, psi, [-5e6, 0.0, 0.0], [-4e6, 0.0, 0.0], KI43), old)
+    np.testing.assert_array_equal(pid.antiwindup(new, old, psi, [0.0, 5e6, 0.0], [0.0, 4e6, 0.0], KI43), new)
+
+
+def test_antiwindup_decides_on_the_change_not_the_value():
+    # the integral is large and positive, but it moves down (d_x = -0.1): +KI_x 0.1 = +1 N on X.
+    # Excess along +X -> frozen at the old value (the sum new + old would point the other way).
+    old = np.array([5.0, 0.0, 0.0])
+    new = np.array([4.9, 0.0, 0.0])
+    out = pid.antiwindup(new, old, 0.0, [3e6, 0.0, 0.0], [2e6, 0.0, 0.0], KI43)
+    np.testing.assert_array_equal(out, old)
+
+
+def test_antiwindup_of_an_integer_integral_keeps_the_fractional_old_value():
+    # new given as integers, old fractional: the frozen component is 0.5, not int(0.5) = 0
+    out = pid.antiwindup([1, 0, 0], [0.5, 0.0, 0.0], 0.0, [-3e6, 0.0, 0.0], [-2e6, 0.0, 0.0], KI43)
+    np.testing.assert_array_equal(out, [0.5, 0.0, 0.0])
+
+
+def test_antiwindup_without_integral_gain_never_freezes_and_stays_warning_free():
+    # KI_x = 0 (a PD channel): the x integral contributes nothing to the command, so it is never
+    # frozen whatever the excess; components that did not move (d = 0) raise no floating-point warning
+    import warnings
+
+    p = PIDParams(KI=np.array([0.0, 0.5, 0.4]))
+    old = np.array([1.0, 2.0, 3.0])
+    new = np.array([1.5, 2.0, 3.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = pid.antiwindup(new, old, 0.0, [-3e6, 5e6, 1e9], [-2e6, 4e6, 9e8], p)
+    np.testing.assert_array_equal(out, new)
