@@ -118,10 +118,19 @@ def test_catalogue_systems_load_with_the_papers_delay(name):
     assert all(c.delay is None for c in s.connections if c.name != "thrust")
 
 
-def test_delayed_pid_systems_use_the_eq43_gains():
-    s = system_mod.load("pid_svd")
-    assert s.components["controller"].start["KP_y"] == 14.2e5
-    assert s.components["controller"].start["KD_psi"] == 3.5e9
+DELAYED_PID = sorted(p.stem for p in system_mod.CATALOGUE.glob("pid_*.toml") if "nodelay" not in p.stem)
+
+
+@pytest.mark.parametrize("name", DELAYED_PID)
+def test_delayed_pid_systems_use_the_eq43_gains(name, paper):
+    """All nine gains of every delayed PID system against eq. 43 as typed from the paper
+    (tests/conftest.py); pid_svd_nodelay sets none (the FMU's defaults, eq. 42)."""
+    s = system_mod.load(name)
+    assert [c.delay for c in s.connections if c.name == "thrust"] == [15.0, 10.0, 12.0]
+    start = s.components["controller"].start
+    typed = {"KP": paper.KP_delay, "KI": paper.KI_delay, "KD": paper.KD_delay}
+    got = {f"{g}_{a}": start.get(f"{g}_{a}") for g in typed for a in ("x", "y", "psi")}
+    assert got == {f"{g}_{a}": float(v) for g in typed for a, v in zip(("x", "y", "psi"), typed[g])}
     assert "KP_y" not in system_mod.load("pid_svd_nodelay").components["controller"].start
 
 
