@@ -169,8 +169,11 @@ KI43 = PIDParams(KI=np.array([10.0, 0.5, 0.4]))
 
 
 def test_antiwindup_without_saturation_returns_the_new_integral_as_floats():
+    # every integral component grows and pushes the command the way it already points
+    # (-R^T KI d is along tau_raw): without saturation nothing is frozen all the same
     new = [1, 2, 3]
-    out = pid.antiwindup(new, [0, 0, 0], 0.3, [1e6, 2e6, 3e8], [1e6, 2e6, 3e8], KI43)
+    tau = [-1e6, -2e6, -3e8]
+    out = pid.antiwindup(new, [0, 0, 0], 0.3, tau, tau, KI43)
     assert out.dtype == np.float64
     np.testing.assert_array_equal(out, [1.0, 2.0, 3.0])
 
