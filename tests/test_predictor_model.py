@@ -403,6 +403,38 @@ def test_future_from_the_law_continues_the_prediction_with_the_law():
     assert np.max(np.abs(ep_h[0] - ep[0])) > 1e-8        # 1.3e-7 m: 1e4 x the tolerance above
 
 
+def test_future_from_the_law_over_longer_segments_and_its_law_evaluations():
+    """n = 5, 1, 3: the yaw level continues steps 1, 2 (sway's law at step 2 only: at step 1 = n_y
+    the input is sway's command just computed), the surge level steps 3, 4 (sway's, then sway's
+    and yaw's laws). The law is evaluated 3 times for the levels and once per step where some
+    channel's input is a future command: 6 in all."""
+    rng = np.random.default_rng(19)
+    delays = (0.5, 0.1, 0.3)
+    pr = P.Predictor(delays, H, observer_time_constant=None, filter_time_constant=0.0, future="law")
+    commands = list(rng.normal(size=(6, 3)) * U_SCALE)
+    st = filled(pr, commands)
+    K = np.array([1e5, -2e5, 3e7])
+    calls = []
+
+    def law(e, v):
+        calls.append(1)
+        return K * e + np.array([1e6, 1e6, 1e8]) * v
+
+    tau, ep, _ = pr.command(st, ETA, NU, law)
+    assert len(calls) == 6
+    n = pr.n
+    x = np.concatenate((ETA, NU))
+    states = [x]
+    for m in range(5):
+        u = np.array([commands[len(commands) + m - n[i]][i] if m < n[i] else law(x[:3], x[3:])[i]
+                      for i in range(3)])
+        x = plant_step(x, u)
+        states.append(x)
+    for j in range(3):
+        np.testing.assert_allclose(ep[j], states[n[j]][:3], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(tau, [law(states[n[j]][:3], states[n[j]][3:])[j] for j in range(3)], rtol=1e-10)
+
+
 # ---- observer, update, filter ----------------------------------------------------------------------
 def test_update_pushes_the_command_and_predicts_nu_one_step():
     rng = np.random.default_rng(17)
@@ -543,6 +575,15 @@ def test_bcfaa_theta_step_is_eq30_per_column_at_each_prediction(bc):
     th = theta.copy(order="F")
     assert P.bcfaa_theta_step(th, eta_p, nu_p, params, 0.1, out=th) is th
     np.testing.assert_array_equal(th, out)
+    # the basis and z2 the caller gives are the ones used (zero basis or zero z2: no adaptation)
+    zeros_xi = [np.zeros_like(x) for x in xi]
+    np.testing.assert_array_equal(P.bcfaa_theta_step(theta, eta_p, nu_p, params, 0.1, xi=zeros_xi), theta)
+    np.testing.assert_array_equal(P.bcfaa_theta_step(theta, eta_p, nu_p, params, 0.1, z2=[(0.0, 0.0, 0.0)] * 3),
+                                  theta)
+    # an integer theta (all zeros) gets the floating-point update, in a new column-major array
+    got = P.bcfaa_theta_step(np.zeros(theta.shape, dtype=int), eta_p, nu_p, params, 0.1)
+    assert got.dtype == np.float64 and got.flags.f_contiguous
+    np.testing.assert_allclose(got, out - theta, rtol=1e-9, atol=1e-9)
     # all rows the measurement: theta + h theta_dot at the measurement (the uncompensated law)
     same = np.tile(eta_p[0], (3, 1)), np.tile(nu_p[0], (3, 1))
     np.testing.assert_allclose(P.bcfaa_theta_step(theta, *same, params, 0.1),
@@ -562,6 +603,39 @@ def test_bcfaa_law_is_eq16_per_channel_and_keeps_the_basis(bc):
         np.testing.assert_array_equal(law.xi_at(eta_p[j], nu_p[j]),
                                       params.basis.xi(np.concatenate((eta_p[j], nu_p[j]))))
         assert law.z2_at(eta_p[j], nu_p[j]) == pytest.approx(bcfaa.z2_of(eta_p[j], nu_p[j], params), rel=1e-15)
+
+
+def test_bcfaa_law_evaluates_the_basis_once_per_state(bc):
+    params, theta, eta_p, nu_p = bc
+    count = []
+
+    class Counting:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def xi(self, x):
+            count.append(1)
+            return self.inner.xi(x)
+
+    class Params:
+        basis = Counting(params.basis)
+
+        def __getattr__(self, name):
+            return getattr(params, name)
+
+    law = P.BCFAALaw(theta, np.zeros(3), Params())
+    tau = law(eta_p[0], nu_p[0], [0])
+    tau1 = law(eta_p[0], nu_p[0], [1])
+    xi = law.xi_at(eta_p[0], nu_p[0])
+    law.z2_at(eta_p[0], nu_p[0])
+    assert len(count) == 1 and law.xi_at(eta_p[0], nu_p[0]) is xi
+    law(eta_p[1], nu_p[1])
+    assert len(count) == 2
+    ref = bcfaa.control(eta_p[0], nu_p[0], theta, np.zeros(3), params)
+    assert tau[0] == pytest.approx(ref[0], rel=1e-13) and tau1[1] == pytest.approx(ref[1], rel=1e-13)
 
 
 def test_bcfaa_compensated_is_the_command_of_the_bcfaa_law(bc):
