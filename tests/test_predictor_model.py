@@ -316,6 +316,37 @@ def test_measured_load_enters_the_prediction_only_when_asked():
     np.testing.assert_allclose(ep[0], without[3, :3], rtol=0, atol=1e-11)
 
 
+def test_prediction_and_command_use_the_observers_current_estimate():
+    """Dead-beat observer, nominal plant with an unknown constant load w: after one residual the
+    estimate is w, and both predict and command continue the plant with it (at the measurement
+    where the estimate is formed: w_hat + a Gamma_nu^-1 (nu - nu_pred))."""
+    w = np.array([2e5, -1.5e5, 1e7])
+    pr = P.Predictor(SHORT, H, observer_time_constant=0.0, filter_time_constant=0.0)
+    x0 = np.concatenate((ETA, NU))
+    st = pr.update(pr.initial_state(), x0[:3], x0[3:], np.zeros(3))
+    x1 = plant_step(x0, w)                                   # no command delivered yet: the load only
+    current = np.array([3e5, -2e5, 1e7])
+    truth = plant_trajectory(x1[:3], x1[3:], hand_inputs(pr.n, [np.zeros(3)], current, pr.N), w)
+    ep, _ = pr.predict(st, x1[:3], x1[3:], current=current)
+    for j in range(3):
+        np.testing.assert_allclose(ep[j], truth[pr.n[j], :3], rtol=0, atol=1e-9)
+    # command with a law that ignores the state: the same inputs, the same predictions
+    tau, ep_c, _ = pr.command(st, x1[:3], x1[3:], lambda e, v: current)
+    for j in range(3):
+        np.testing.assert_allclose(ep_c[j], truth[pr.n[j], :3], rtol=0, atol=1e-9)
+
+
+def test_command_adds_the_measured_load_when_asked():
+    load = np.array([3e5, -2e5, 4e7])
+    current = np.array([1e5, 2e5, 3e6])
+    U = hand_inputs((3, 1, 2), [], current, 3)
+    truth = plant_trajectory(ETA, NU, U, load)
+    pr = P.Predictor(SHORT, H, observer_time_constant=None, filter_time_constant=0.0, use_measured_load=True)
+    _, ep, _ = pr.command(pr.initial_state(), ETA, NU, lambda e, v: current, load=load)
+    for j in range(3):
+        np.testing.assert_allclose(ep[j], truth[pr.n[j], :3], rtol=0, atol=1e-11)
+
+
 # ---- the compensated command --------------------------------------------------------------------------
 def test_command_evaluates_the_law_at_each_channels_prediction_in_ascending_delay():
     """n = 3, 1, 2: sway (1 step) from history only; yaw (2 steps) with sway's new command held from
