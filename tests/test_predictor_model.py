@@ -534,6 +534,13 @@ def test_filter_step_closed_form():
     assert ef[2] == pytest.approx(math.pi - 0.3 + 0.75 * 0.2, abs=1e-14)
 
 
+def test_filter_step_of_integer_arrays_wraps_in_floating_point():
+    # predicted heading 0, measured 4 rad: 4 - 2 pi = -2.2832 rad the short way (not int(-2.28) = -2)
+    ef, vf = P.filter_step(np.zeros(6, dtype=int), np.array([2, 0, 4]), np.array([1, 0, 0]), 0.5)
+    np.testing.assert_allclose(ef, [1.0, 0.0, 4.0 - 0.5 * (4.0 - 2 * math.pi)], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(vf, [0.5, 0.0, 0.0], rtol=0, atol=1e-15)
+
+
 def test_filtered_state_and_its_one_step_model_prediction():
     pr = P.Predictor(SHORT, H, observer_time_constant=None, filter_time_constant=2.0)
     beta = 1 - math.exp(-H / 2.0)
