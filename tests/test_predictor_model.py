@@ -480,7 +480,12 @@ def test_update_pushes_the_command_and_predicts_nu_one_step():
                                   [u_now[0], commands[-1][1], commands[-2][2]])
     delivered = np.array([commands[-3][0], u_now[1] * 0 + commands[-1][1], commands[-2][2]])
     np.testing.assert_allclose(st2.nu_pred, plant_step(np.concatenate((ETA, NU)), delivered)[3:], rtol=0, atol=1e-13)
-    np.testing.assert_array_equal(st2.x_hat, st.x_hat)                  # no filter: untouched
+    # no filter: x_hat stays the initial zeros (a (6,) array, saved with the FMU state)
+    assert isinstance(st2.x_hat, np.ndarray) and st2.x_hat is not st.x_hat
+    np.testing.assert_array_equal(st2.x_hat, np.zeros(6))
+    # a measured load is not used unless asked for
+    st3 = pr.update(st, ETA, NU, u_now, load=np.array([1e6, 1e6, 1e8]))
+    np.testing.assert_array_equal(st3.nu_pred, st2.nu_pred)
     assert st2.history is not st.history and not np.array_equal(st.history[st2.head], u_now)
 
 
@@ -494,6 +499,9 @@ def test_update_with_measured_load_and_zero_delay_channel():
     delivered = np.array([1e6, u_now[1], -3e7])              # u_x[k-2], u_y[k] (no delay), u_n[k-1]
     np.testing.assert_allclose(st2.nu_pred, plant_step(np.concatenate((ETA, NU)), delivered + load)[3:],
                                rtol=0, atol=1e-13)
+    # asked for, but none given: nothing added
+    st3 = pr.update(st, ETA, NU, u_now)
+    np.testing.assert_allclose(st3.nu_pred, plant_step(np.concatenate((ETA, NU)), delivered)[3:], rtol=0, atol=1e-13)
 
 
 def test_dead_beat_observer_finds_a_constant_load_in_one_step():
@@ -545,10 +553,14 @@ def test_filtered_state_and_its_one_step_model_prediction():
     pr = P.Predictor(SHORT, H, observer_time_constant=None, filter_time_constant=2.0)
     beta = 1 - math.exp(-H / 2.0)
     st = pr.initial_state()
-    # not primed: the measurement itself
+    # not primed: the measurement itself, as floats (also for an integer measurement)
     ef, vf = pr.filtered(st, ETA, NU)
     np.testing.assert_array_equal(ef, ETA)
     np.testing.assert_array_equal(vf, NU)
+    for p in (pr, P.Predictor(SHORT, H, filter_time_constant=0.0)):
+        ef, vf = p.filtered(st, [1, 2, 3], [0, 1, 0])
+        assert ef.dtype == np.float64 and vf.dtype == np.float64
+        np.testing.assert_array_equal(np.concatenate((ef, vf)), [1.0, 2.0, 3.0, 0.0, 1.0, 0.0])
     st = filled(pr, [np.array([1e6, 2e6, 3e7]), np.array([-1e6, 5e5, -3e7])])
     x_hat = np.array([2.9, -2.1, 0.38, 0.25, -0.12, 0.012])
     st = dataclasses.replace(st, x_hat=x_hat)
