@@ -150,38 +150,40 @@ def test_initial_state_is_empty():
 
 # ---- refusals name the field and value -----------------------------------------------------------------
 def test_bad_arguments_are_refused_with_the_value():
-    with pytest.raises(ValueError, match=r"future must be 'hold' or 'law', got 'soon'"):
+    with pytest.raises(ValueError, match=r"^future must be 'hold' or 'law', got 'soon'$"):
         P.Predictor(SHORT, H, future="soon")
     for bad in (-1.0, math.nan):
-        with pytest.raises(ValueError, match=r"observer_time_constant must be >= 0 \(inf or None: off\), got"):
+        with pytest.raises(ValueError, match=r"^observer_time_constant must be >= 0 \(inf or None: off\), got (-1.0|nan)$"):
             P.Predictor(SHORT, H, observer_time_constant=bad)
     for bad in (-1.0, math.inf, math.nan):
-        with pytest.raises(ValueError, match=r"filter_time_constant must be finite and >= 0 \(0: off\), got " + str(bad)):
+        with pytest.raises(ValueError, match=r"^filter_time_constant must be finite and >= 0 \(0: off\), got " + str(bad) + "$"):
             P.Predictor(SHORT, H, filter_time_constant=bad)
-    with pytest.raises(ValueError, match=r"expm needs a square matrix, got shape \(2, 3\)"):
+    with pytest.raises(ValueError, match=r"^expm needs a square matrix, got shape \(2, 3\)$"):
         P.expm(np.ones((2, 3)))
-    with pytest.raises(ValueError, match=r"expm needs a square matrix, got shape \(3,\)"):
+    with pytest.raises(ValueError, match=r"^expm needs a square matrix, got shape \(3,\)$"):
         P.expm(np.ones(3))
-    with pytest.raises(ValueError, match="expm: matrix has non-finite entries"):
+    with pytest.raises(ValueError, match="^expm: matrix has non-finite entries$"):
         P.expm([[1.0, math.inf], [0.0, 1.0]])
-    with pytest.raises(ValueError, match="expm: matrix has non-finite entries"):
+    with pytest.raises(ValueError, match="^expm: matrix has non-finite entries$"):
         P.expm([[1.0, math.nan], [0.0, 1.0]])
     pr = P.Predictor(SHORT, H)
-    with pytest.raises(ValueError, match="horizon 4 steps exceeds the predictor's 3"):
+    with pytest.raises(ValueError, match="^horizon 4 steps exceeds the predictor's 3$"):
         pr.trajectory(ETA, NU, np.zeros((4, 3)), np.zeros(3))
 
 
 def test_delay_steps_refusals_and_tolerance():
-    with pytest.raises(ValueError, match=r"need three delays \(surge, sway, yaw\), got array\(\[1\., 2\.\]\)"):
-        P.delay_steps([1.0, 2.0], 0.1)
+    with pytest.raises(ValueError, match=r"^need three delays \(surge, sway, yaw\), got array\(\[1\., 2\.\]\)$"):
+        P.delay_steps([1, 2], 0.1)
     for h in (0.0, -0.1, math.inf, math.nan):
-        with pytest.raises(ValueError, match=f"step h must be positive and finite, got {h}"):
+        with pytest.raises(ValueError, match=f"^step h must be positive and finite, got {h}$"):
             P.delay_steps([1.0, 1.0, 1.0], h)
+    with pytest.raises(ValueError, match=r"^delays must be finite and >= 0, got array\(\[-1\., 10\., 12\.\]\)$"):
+        P.delay_steps([-1, 10, 12], 0.1)                    # integer seconds, shown as floats
     for d in ([-0.1, 1.0, 1.0], [math.inf, 1.0, 1.0], [math.nan, 1.0, 1.0]):
-        with pytest.raises(ValueError, match=r"delays must be finite and >= 0, got array"):
+        with pytest.raises(ValueError, match=r"^delays must be finite and >= 0, got array\(\[.*\]\)$"):
             P.delay_steps(d, 0.1)
-    with pytest.raises(ValueError, match=r"delays \[15.0, 10.05, 12.0\] s are not integer multiples of the "
-                                         r"step h = 0.1 s; the predictor needs T_i = n_i h exactly"):
+    with pytest.raises(ValueError, match=r"^delays \[15.0, 10.05, 12.0\] s are not integer multiples of the "
+                                         r"step h = 0.1 s; the predictor needs T_i = n_i h exactly$"):
         P.delay_steps([15.0, 10.05, 12.0], 0.1)
     # tolerance 1e-9 relative, 1e-9 absolute below 1 s
     n = P.delay_steps([15.0 + 1.2e-8, 10.0, 0.5 + 0.9e-9], 0.1)
