@@ -101,14 +101,20 @@ LEVEL_FILES = (
     "tests/test_*closed_loop*.py",
 )
 # ... and in the other (unit-level) files, the tests whose name says they run a closed loop, an FMU
-# or a co-simulation (substrings of the test function's name, case-insensitive).
-LEVEL_NAMES = ("closed_loop", "fmu", "cosim", "co_simulation", "catalogue", "settles")
+# or a co-simulation (substrings of the test function's name, case-insensitive) ...
+LEVEL_NAMES = ("closed_loop", "cosim", "co_simulation", "settles", "fmu")
+# ... except in these files, whose tests check values and files only (a name with "fmu" there reads
+# a modelDescription or a system file, it runs nothing)
+STATIC_FILES = ("tests/test_paper_numbers.py", "tests/test_system_file.py")
 
 
 def is_level(nodeid: str) -> bool:
+    """True for a closed-loop or FMU-level test (LEVEL_FILES, or LEVEL_NAMES outside STATIC_FILES)."""
     path, _, name = nodeid.partition("::")
     if any(fnmatch.fnmatch(path, pat) for pat in LEVEL_FILES):
         return True
+    if path in STATIC_FILES:
+        return False
     return any(s in name.lower() for s in LEVEL_NAMES)
 
 
@@ -187,7 +193,8 @@ def main(argv=None) -> int:
             for old, new in b.substitutions:
                 print(f"    - {old.strip()}\n    + {new.strip()}")
         print("closed-loop / FMU-level: files " + " ".join(LEVEL_FILES)
-              + "; elsewhere test names containing " + ", ".join(LEVEL_NAMES))
+              + "; elsewhere (not in " + " ".join(STATIC_FILES) + ") test names containing "
+              + ", ".join(LEVEL_NAMES))
         return 0
     unknown = [k for k in args.bugs if k not in BUGS]
     if unknown:
