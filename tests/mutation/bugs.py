@@ -8,6 +8,7 @@ Usage::
     python tests/mutation/bugs.py --numba                # with the compiled kernels on
     python tests/mutation/bugs.py --baseline             # also run the clean copy, to tell failures
                                                          # the bug causes from ones already there
+    python tests/mutation/bugs.py --baseline-only --tests tests/test_x.py::test_y   # the clean copy only
     python tests/mutation/bugs.py --list                 # the bugs and their substitutions
 
 Each bug is a set of exact text substitutions in one file. It is planted in a fresh working copy
@@ -165,7 +166,7 @@ def failing_tests(junit: Path) -> tuple[int, list[str]]:
 def run_suite(work: Path, tests: list[str], numba: bool, log: Path) -> tuple[int, list[str], float, int]:
     env = dict(os.environ, DPCOSIM_NUMBA="1" if numba else "0", PYTHONDONTWRITEBYTECODE="1")
     env.pop("DPCOSIM_FMU_DIR", None)      # the copy builds its own FMUs from its own (planted) code
-    junit = work / "junit.xml"
+    junit = work.resolve() / "junit.xml"    # pytest runs in the copy: an absolute path
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={junit}", *tests]
     t0 = time.monotonic()
     with open(log, "w") as f:
@@ -184,6 +185,8 @@ def main(argv=None) -> int:
     p.add_argument("--numba", action="store_true", help="run with the compiled kernels on (DPCOSIM_NUMBA=1)")
     p.add_argument("--baseline", action="store_true",
                    help="also run the unplanted copy; failures it has are reported apart")
+    p.add_argument("--baseline-only", action="store_true",
+                   help="run the unplanted copy only (with --tests: are these failures there without a bug?)")
     p.add_argument("--out", type=Path, default=ROOT / "build" / "bugs", help="working folder")
     p.add_argument("--list", action="store_true", help="print the bugs and their substitutions and exit")
     args = p.parse_args(argv)
@@ -205,8 +208,9 @@ def main(argv=None) -> int:
     except PlantError as e:
         print(f"bugs.py: {e}", file=sys.stderr)
         return 2
+    args.out = args.out.resolve()
     args.out.mkdir(parents=True, exist_ok=True)
-    runs = ([None] if args.baseline else []) + chosen
+    runs = ([None] if args.baseline or args.baseline_only else []) + ([] if args.baseline_only else chosen)
     results, baseline_failed = [], set()
     for i, bug in enumerate(runs, 1):
         key = "baseline" if bug is None else bug.key
