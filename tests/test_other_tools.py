@@ -419,6 +419,10 @@ def libpython():
 
 
 CLEAN_ENV = {"PATH": "/usr/bin:/bin"}   # what `env -i PATH=/usr/bin:/bin ...` leaves
+# ... plus the kernel switch of this run, so that the clean host computes with the same kernels
+# (numpy or compiled) as the in-process reference it is compared with bit for bit
+if "DPCOSIM_NUMBA" in os.environ:
+    CLEAN_ENV["DPCOSIM_NUMBA"] = os.environ["DPCOSIM_NUMBA"]
 
 
 def _has_loader(fmu):
