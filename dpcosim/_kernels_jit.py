@@ -397,3 +397,92 @@ def bcfaa_command(history, head, lag, n, levels, Phi, Gamma, PhiC, GammaC, gw, h
                 nu_p[j, i] = v[i]
                 z2_p[j, i] = terms[3, i]
     return tau
+
+
+# ---- the predictor's observer and robustness filter (reference: Predictor.observe, filter_step) ----------
+@njit(cache=True)
+def observe(w_hat, nu_pred, primed, alpha, Ginv, nu, out):
+    """Predictor.observe into ``out``: w_hat + alpha Gamma_nu^-1 (nu - nu_pred) once primed (and
+    alpha != 0), else w_hat itself."""
+    if not primed or alpha == 0.0:
+        for i in range(3):
+            out[i] = w_hat[i]
+        return out
+    r0, r1, r2 = nu[0] - nu_pred[0], nu[1] - nu_pred[1], nu[2] - nu_pred[2]
+    for i in range(3):
+        out[i] = w_hat[i] + alpha * (Ginv[i, 0] * r0 + Ginv[i, 1] * r1 + Ginv[i, 2] * r2)
+    return out
+
+
+@njit(cache=True)
+def filter_state(x_hat, eta, nu, beta, eta_f, nu_f):
+    """predictor.filter_step into ``eta_f``, ``nu_f``: x_hat + beta (measurement - x_hat), the
+    heading difference wrapped to [-pi, pi) with numpy's float mod, as the reference."""
+    g = 1.0 - beta
+    d0 = eta[0] - x_hat[0]
+    d1 = eta[1] - x_hat[1]
+    d2 = _mod((eta[2] - x_hat[2]) + math.pi, 2.0 * math.pi) - math.pi
+    eta_f[0] = eta[0] - g * d0
+    eta_f[1] = eta[1] - g * d1
+    eta_f[2] = eta[2] - g * d2
+    for i in range(3):
+        nu_f[i] = nu[i] - g * (nu[i] - x_hat[3 + i])
+
+
+@njit(cache=True)
+def start_state(w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load, use_load, w, eta_f, nu_f):
+    """What Predictor.command starts from: the known load w (observer, plus the measured load when
+    used: Predictor._known_load) and the filtered state (Predictor.filtered)."""
+    observe(w_hat, nu_pred, primed, alpha, Ginv, nu, w)
+    if use_load:
+        for i in range(3):
+            w[i] = w[i] + load[i]
+    if beta == 1.0 or not primed:
+        for i in range(3):
+            eta_f[i] = eta[i]
+            nu_f[i] = nu[i]
+    else:
+        filter_state(x_hat, eta, nu, beta, eta_f, nu_f)
+
+
+@njit(cache=True)
+def predictor_update(history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_hat, beta, eta, nu, u_now,
+                     load, use_load, Phi_nu, Gamma_nu, Phi, Gamma, PhiC, GammaC, gw, h):
+    """Predictor.update: the observer, the delivered input u_i[k - n_i], the one-step prediction of
+    nu, the robustness filter's one-step prediction x_hat (when the filter is on), and the history
+    with u_now pushed (a new array: the state is immutable). Returns (history, head, w_hat,
+    nu_pred, x_hat)."""
+    L = history.shape[0]
+    w_new = np.empty(3)
+    observe(w_hat, nu_pred, primed, alpha, Ginv, nu, w_new)
+    w = np.empty(3)
+    for i in range(3):
+        w[i] = w_new[i] + (load[i] if use_load else 0.0)
+    delivered = np.empty((1, 3))
+    for i in range(3):
+        if n[i] == 0:
+            delivered[0, i] = u_now[i]
+        else:
+            delivered[0, i] = history[(head - n[i] + 1) % L, i]
+    nu_next = one_step_nu(Phi_nu, Gamma_nu, nu, delivered[0], w)
+    if beta == 1.0:
+        x_next = x_hat.copy()
+    else:
+        eta_f = np.empty(3)
+        nu_f = np.empty(3)
+        if primed:
+            filter_state(x_hat, eta, nu, beta, eta_f, nu_f)
+        else:
+            for i in range(3):
+                eta_f[i] = eta[i]
+                nu_f[i] = nu[i]
+        e1, v1 = end_state(Phi, Gamma, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
+        x_next = np.empty(6)
+        for i in range(3):
+            x_next[i] = e1[i]
+            x_next[3 + i] = v1[i]
+    head_next = (head + 1) % L
+    hist = history.copy()
+    for i in range(3):
+        hist[head_next, i] = u_now[i]
+    return hist, head_next, w_new, nu_next, x_next

@@ -256,7 +256,7 @@ def _predictor_arrays(pred):
                np.ascontiguousarray(GAUSS_WEIGHTS, dtype=float),
                np.ascontiguousarray(pred.Phi[1:, 1:]), np.ascontiguousarray(pred.Gamma[1:, :]),
                np.ascontiguousarray(pred.lag, dtype=np.int64), np.ascontiguousarray(pred.n, dtype=np.int64),
-               np.ascontiguousarray(pred.levels, dtype=np.int64))
+               np.ascontiguousarray(pred.levels, dtype=np.int64), np.ascontiguousarray(pred.Gamma_nu_inv))
         pred.__dict__["_kernel_arrays"] = got
     return got
 
@@ -297,16 +297,20 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``. The
     known load w (observer, measured load) is the predictor's own Python code; the horizons, the
     basis and the law run in one kernel."""
-    eta = np.asarray(eta, dtype=float)
-    nu = np.asarray(nu, dtype=float)
-    ff = np.asarray(ff, dtype=float)
-    w = np.asarray(pred._known_load(state, nu, ff if load is None else load), dtype=float)
-    # the prediction starts from the robustness filter's state (Predictor.filtered; the measurement
-    # itself without the filter), the observer above from the measurement, as in Predictor.command
-    eta, nu = (np.ascontiguousarray(a, dtype=float) for a in pred.filtered(state, eta, nu))
+    eta = np.ascontiguousarray(eta, dtype=float)
+    nu = np.ascontiguousarray(nu, dtype=float)
+    ff = np.ascontiguousarray(ff, dtype=float)
     arrays = _predictor_arrays(pred)
     Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
-    lag, n, levels = arrays[7:10]
+    lag, n, levels, Ginv = arrays[7:11]
+    # the known load (Predictor._known_load: the observer from the measurement, plus the measured
+    # load when used) and the state the prediction starts from (Predictor.filtered), in one kernel
+    w, eta_f, nu_f = np.empty(3), np.empty(3), np.empty(3)
+    use = pred.use_measured_load
+    _jit.start_state(state.w_hat, state.nu_pred, bool(state.primed), pred.alpha, Ginv, state.x_hat, pred.beta,
+                     eta, nu, ff if load is None else np.ascontiguousarray(load, dtype=float), use, w,
+                     eta_f, nu_f)
+    eta, nu = eta_f, nu_f
     K1, K2, eta_d, M, D, scale, centres, width = _law_arrays(params)
     tau = np.empty(3)
     eta_p = np.empty((3, 3))
@@ -320,3 +324,19 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     z2 = z2_p.tolist()
     aux = {"xi": [xi_p[0], xi_p[1], xi_p[2]], "z2": [tuple(r) for r in z2]}
     return tau, eta_p, nu_p, aux
+
+
+def predictor_update(pred, state, eta, nu, u_now, load=None):
+    """Predictor.update: the same new PredictorState."""
+    from .predictor import PredictorState
+
+    arrays = _predictor_arrays(pred)
+    use = pred.use_measured_load and load is not None
+    nu = np.ascontiguousarray(nu, dtype=float)
+    load = np.ascontiguousarray(load, dtype=float) if use else nu
+    history, head, w_hat, nu_pred, x_hat = _jit.predictor_update(
+        state.history, int(state.head), arrays[8], pred.alpha, arrays[10], state.w_hat, state.nu_pred,
+        bool(state.primed), state.x_hat, pred.beta, np.ascontiguousarray(eta, dtype=float), nu,
+        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[5], arrays[6], arrays[0], arrays[1],
+        arrays[2], arrays[3], arrays[4], pred.h)
+    return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True, x_hat=x_hat)

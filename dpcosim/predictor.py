@@ -546,6 +546,8 @@ class Predictor:
         PredictorState
             The state for t_{k+1}.
         """
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
+            return _kernels.predictor_update(self, state, eta, nu, u_now, load)
         nu = np.asarray(nu, dtype=float)
         u_now = np.asarray(u_now, dtype=float)
         w_hat = self.observe(state, nu)
