@@ -17,11 +17,199 @@ predictor horizon) the kernel rounds differently: equal to rounding (~1e-16 rela
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 UNIVERSE = 3.0
 TWO_PI = 2.0 * math.pi
 RAD2DEG = 180.0 / math.pi      # CPython's math.degrees multiplies by this constant
+
+
+# ---- numpy's own routines, called from the kernels (so that they round as the reference does) ---------
+# ``fp`` (int64 array, dpcosim.kernels.numpy_routines) holds the addresses, found at run time in this
+# process: [numpy's float64 exp inner loop, its data pointer, cblas_dgemv, cblas_ddot, cblas_dgemm] of
+# the BLAS numpy is linked with; 0 where not found (the kernels then use their own loops: equal to
+# rounding only). The addresses are arguments, never constants, so numba's cache stays valid.
+@intrinsic
+def _call_loop(typingctx, fn, args, dims, steps, data):
+    """A numpy ufunc inner loop: fn(char **args, npy_intp *dims, npy_intp *steps, void *data)."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, a):
+        p = ir.IntType(8).as_pointer()
+        f = builder.inttoptr(a[0], ir.FunctionType(ir.VoidType(), [p, p, p, p]).as_pointer())
+        builder.call(f, [builder.inttoptr(v, p) for v in a[1:]])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
+@intrinsic
+def _call_dgemv(typingctx, fn, order, trans, M, N, alpha, A, lda, X, incx, beta, Y, incy):
+    """cblas_dgemv (64-bit integers): enum order, enum trans, M, N, alpha, A, lda, X, incx, beta, Y, incy."""
+    i64, f64 = types.int64, types.float64
+    sig = types.void(i64, i64, i64, i64, i64, f64, i64, i64, i64, i64, f64, i64, i64)
+
+    def codegen(context, builder, signature, a):
+        I32, I64, D = ir.IntType(32), ir.IntType(64), ir.DoubleType()
+        dp = D.as_pointer()
+        fty = ir.FunctionType(ir.VoidType(), [I32, I32, I64, I64, D, dp, I64, dp, I64, D, dp, I64])
+        f = builder.inttoptr(a[0], fty.as_pointer())
+        builder.call(f, [builder.trunc(a[1], I32), builder.trunc(a[2], I32), a[3], a[4], a[5],
+                         builder.inttoptr(a[6], dp), a[7], builder.inttoptr(a[8], dp), a[9], a[10],
+                         builder.inttoptr(a[11], dp), a[12]])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
+@intrinsic
+def _call_dgemm(typingctx, fn, order, ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc):
+    """cblas_dgemm (64-bit integers)."""
+    i64, f64 = types.int64, types.float64
+    sig = types.void(i64, i64, i64, i64, i64, i64, i64, f64, i64, i64, i64, i64, f64, i64, i64)
+
+    def codegen(context, builder, signature, a):
+        I32, I64, D = ir.IntType(32), ir.IntType(64), ir.DoubleType()
+        dp = D.as_pointer()
+        fty = ir.FunctionType(ir.VoidType(), [I32, I32, I32, I64, I64, I64, D, dp, I64, dp, I64, D, dp, I64])
+        f = builder.inttoptr(a[0], fty.as_pointer())
+        builder.call(f, [builder.trunc(a[1], I32), builder.trunc(a[2], I32), builder.trunc(a[3], I32),
+                         a[4], a[5], a[6], a[7], builder.inttoptr(a[8], dp), a[9], builder.inttoptr(a[10], dp),
+                         a[11], a[12], builder.inttoptr(a[13], dp), a[14]])
+        return context.get_dummy_value()
+    return sig, codegen
+
+
+@intrinsic
+def _call_ddot(typingctx, fn, n, X, incx, Y, incy):
+    """cblas_ddot (64-bit integers) -> double."""
+    i64 = types.int64
+    sig = types.float64(i64, i64, i64, i64, i64, i64)
+
+    def codegen(context, builder, signature, a):
+        I64, D = ir.IntType(64), ir.DoubleType()
+        dp = D.as_pointer()
+        f = builder.inttoptr(a[0], ir.FunctionType(D, [I64, dp, I64, dp, I64]).as_pointer())
+        return builder.call(f, [a[1], builder.inttoptr(a[2], dp), a[3], builder.inttoptr(a[4], dp), a[5]])
+    return sig, codegen
+
+
+@njit(cache=True)
+def _addr(a):
+    return np.int64(a.ctypes.data)
+
+
+@njit(cache=True)
+def np_exp(fp, x, out, iw):
+    """out = numpy.exp(x) (contiguous float64, n = x.size) with numpy's own inner loop (its SIMD exp
+    rounds differently from libm's); ``iw`` an int64 scratch of 5. libm's exp without ``fp``."""
+    n = x.size
+    if fp[0] == 0:
+        xf = x.ravel()
+        of = out.ravel()
+        for i in range(n):
+            of[i] = math.exp(xf[i])
+        return
+    iw[0] = _addr(x)
+    iw[1] = _addr(out)
+    iw[2] = n
+    iw[3] = 8
+    iw[4] = 8
+    _call_loop(fp[0], _addr(iw), _addr(iw) + 16, _addr(iw) + 24, fp[1])
+
+
+@njit(cache=True)
+def gemv_rows(fp, A, off, lda, rows, cols, x, y):
+    """y[:rows] = A[:rows, :cols] @ x for a C-ordered block of row stride ``lda`` starting at element
+    ``off`` of A's buffer, as numpy's matmul calls BLAS for it: cblas_dgemv(ColMajor, Trans, cols,
+    rows, 1, A, lda, x, 1, 0, y, 1). Without BLAS: a plain loop."""
+    if fp[2] == 0:
+        Af = A.ravel()
+        for i in range(rows):
+            acc = 0.0
+            for k in range(cols):
+                acc += Af[off + i * lda + k] * x[k]
+            y[i] = acc
+        return
+    _call_dgemv(fp[2], 102, 112, cols, rows, 1.0, _addr(A) + 8 * off, lda, _addr(x), 1, 0.0, _addr(y), 1)
+
+
+@njit(cache=True)
+def ddot(fp, n, a, b):
+    """numpy.dot of two contiguous float64 vectors of length n (cblas_ddot), or a plain loop."""
+    if fp[3] == 0:
+        s = 0.0
+        for i in range(n):
+            s += a[i] * b[i]
+        return s
+    return 0.0 + _call_ddot(fp[3], n, _addr(a), 1, _addr(b), 1)
+
+
+@njit(cache=True)
+def _pairwise_block(a, off, n):
+    """numpy's pairwise summation below 129 elements: a plain loop below 8, else 8 accumulators."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[off + i]
+        return res
+    r0, r1, r2, r3 = a[off], a[off + 1], a[off + 2], a[off + 3]
+    r4, r5, r6, r7 = a[off + 4], a[off + 5], a[off + 6], a[off + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[off + i]
+        r1 += a[off + i + 1]
+        r2 += a[off + i + 2]
+        r3 += a[off + i + 3]
+        r4 += a[off + i + 4]
+        r5 += a[off + i + 5]
+        r6 += a[off + i + 6]
+        r7 += a[off + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[off + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def pairwise_sum(a, off, n):
+    """numpy's pairwise summation of a[off:off + n] (contiguous), as np.add.reduce does it: blocks of
+    up to 128 (_pairwise_block), longer runs split in halves at a multiple of 8 and the two sums
+    added. The recursion of the reference as an explicit stack (numba's cache does not keep
+    recursive functions)."""
+    if n <= 128:
+        return _pairwise_block(a, off, n)
+    so = np.empty(64, np.int64)
+    sn = np.empty(64, np.int64)
+    st = np.zeros(64, np.int64)
+    vals = np.empty(64)
+    nv = 0
+    top = 0
+    so[0], sn[0], st[0] = off, n, 0
+    while top >= 0:
+        o, k = so[top], sn[top]
+        if k <= 128:
+            vals[nv] = _pairwise_block(a, o, k)
+            nv += 1
+            top -= 1
+            continue
+        n2 = k // 2
+        n2 -= n2 % 8
+        if st[top] == 0:                 # the first half
+            st[top] = 1
+            top += 1
+            so[top], sn[top], st[top] = o, n2, 0
+        elif st[top] == 1:               # the second half
+            st[top] = 2
+            top += 1
+            so[top], sn[top], st[top] = o + n2, k - n2, 0
+        else:                            # both done: first + second
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
 
 
 @njit(cache=True)
@@ -32,21 +220,24 @@ def warm():
 
 # ---- fuzzy basis, eq. 21-24 (reference: fuzzy.FuzzyBasis.xi) ---------------------------------------
 @njit(cache=True)
-def basis(x, scale, centres, width, out):
+def basis(x, scale, centres, width, out, fp, iw):
     """xi(x) of eq. 24 into ``out`` (n_sets^d,): normalised Gaussian memberships (eq. 21) of the
     inputs scaled to [-3, 3] and saturated, and their Kronecker product, taken from the last input
-    backwards (element = m_0 (m_1 (... (m_{d-2} m_{d-1})))), as the reference does."""
+    backwards (element = m_0 (m_1 (... (m_{d-2} m_{d-1})))), as the reference does: exp by numpy's
+    own loop, each row's sum by numpy's pairwise summation, so the same bits."""
     d = scale.shape[0]
     ns = centres.shape[0]
+    e = np.empty((d, ns))
     m = np.empty((d, ns))
     for i in range(d):
         s = min(max(x[i] * scale[i], -UNIVERSE), UNIVERSE)
-        tot = 0.0
         for k in range(ns):
             a = (s - centres[k]) / width
-            mu = math.exp(-(a * a))                              # eq. 21
-            m[i, k] = mu
-            tot += mu
+            e[i, k] = -(a * a)
+    np_exp(fp, e, m, iw)                                         # eq. 21
+    mf = m.ravel()
+    for i in range(d):
+        tot = pairwise_sum(mf, i * ns, ns)
         for k in range(ns):
             m[i, k] = m[i, k] / tot                              # eq. 24's normalisation
     size = out.shape[0]
@@ -75,17 +266,6 @@ def basis(x, scale, centres, width, out):
         for j in range(cur):
             out[o + j] = a * A[j]
     return out
-
-
-@njit(cache=True, fastmath={"reassoc"})
-def dot(a, b):
-    """sum_i a_i b_i (the fuzzy term theta_j^T xi of eq. 21/25). The one kernel compiled with
-    reassociation allowed, so that LLVM vectorises the sum: its order is then fixed by the CPU's
-    vector width, as the reference's BLAS ddot is (both equal the exact sum to ~1e-16 relative)."""
-    s = 0.0
-    for i in range(a.shape[0]):
-        s += a[i] * b[i]
-    return s
 
 
 # ---- eq. 30 (reference: bcfaa.theta_step_inplace, predictor.bcfaa_theta_step) ---------------------
@@ -245,12 +425,95 @@ def svd_load(eta, nu, c, gtab, cxt, cyt, cnt):
 
 # ---- predictor horizon (reference: predictor.Predictor._end_state) ---------------------------------------
 @njit(cache=True)
-def end_state(Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w, U):
+def gemm_nt(fp, A, lda, B, ldb, M, N, K, C):
+    """C (M, N) = A (M, K; row stride lda) @ B.T, B (N, K; row stride ldb), both C-ordered, as numpy's
+    matmul calls BLAS for ``A @ B.T``: cblas_dgemm(RowMajor, NoTrans, Trans, M, N, K, 1, A, lda, B,
+    ldb, 0, C, N). Without BLAS: a plain loop."""
+    if fp[4] == 0:
+        Af = A.ravel()
+        Bf = B.ravel()
+        Cf = C.ravel()
+        for i in range(M):
+            for j in range(N):
+                acc = 0.0
+                for k in range(K):
+                    acc += Af[i * lda + k] * Bf[j * ldb + k]
+                Cf[i * N + j] = acc
+        return
+    _call_dgemm(fp[4], 101, 111, 112, M, N, K, 1.0, _addr(A), lda, _addr(B), ldb, 0.0, _addr(C), N)
+
+
+@njit(cache=True)
+def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
+    """State at the end of a horizon of m = U.shape[0] steps, Predictor._end_state's arithmetic in
+    its order, with numpy's BLAS calls made the same way: z_0..z_m = [Phi^m | K_w | K] [z0, w, U]
+    (one dgemv on the leading block of ``big``), z at the Gauss nodes of each step (PhiC z_l +
+    GammaC (U_l + w): two dgemm, or dgemv for one step, as numpy's matmul chooses), x and y by
+    3-point Gauss-Legendre quadrature of R(psi) [u, v] (numpy's pairwise sums over the steps, the
+    weights by ddot). Returns (eta_end, nu_end)."""
+    m = U.shape[0]
+    lda = big.shape[1]
+    rows, cols = (m + 1) * 4, 7 + 3 * m
+    vec = np.empty(cols)
+    vec[0] = eta[2]
+    for i in range(3):
+        vec[1 + i] = nu[i]
+        vec[4 + i] = w[i]
+    for l in range(m):
+        for j in range(3):
+            vec[7 + 3 * l + j] = U[l, j]
+    Z = np.empty(rows)
+    gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+    sx = np.empty(3)
+    sy = np.empty(3)
+    if m == 0:
+        for c in range(3):
+            sx[c] = 0.0
+            sy[c] = 0.0
+    else:
+        UW = np.empty((m, 3))
+        for l in range(m):
+            for j in range(3):
+                UW[l, j] = U[l, j] + w[j]
+        A = np.empty((9, m))
+        B = np.empty((9, m))
+        if m == 1:
+            gemv_rows(fp, PhiC, 0, 4, 9, 4, Z, A.ravel())
+            gemv_rows(fp, GammaC, 0, 3, 9, 3, UW.ravel(), B.ravel())
+        else:
+            gemm_nt(fp, PhiC, 4, Z, 4, 9, m, 4, A)
+            gemm_nt(fp, GammaC, 3, UW, 3, 9, m, 3, B)
+        X = np.empty(m)
+        Y = np.empty(m)
+        for c in range(3):
+            for l in range(m):
+                p = A[c, l] + B[c, l]
+                uu = A[3 + c, l] + B[3 + c, l]
+                vv = A[6 + c, l] + B[6 + c, l]
+                co, si = math.cos(p), math.sin(p)
+                X[l] = co * uu - si * vv
+                Y[l] = si * uu + co * vv
+            sx[c] = pairwise_sum(X, 0, m)
+            sy[c] = pairwise_sum(Y, 0, m)
+    dx = ddot(fp, 3, gw, sx)
+    dy = ddot(fp, 3, gw, sy)
+    eta_end = np.empty(3)
+    nu_end = np.empty(3)
+    eta_end[0] = eta[0] + h * dx
+    eta_end[1] = eta[1] + h * dy
+    eta_end[2] = Z[4 * m]
+    nu_end[0], nu_end[1], nu_end[2] = Z[4 * m + 1], Z[4 * m + 2], Z[4 * m + 3]
+    return eta_end, nu_end
+
+
+@njit(cache=True)
+def end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w, U):
     """State at the end of a horizon of U.shape[0] steps: z = [psi, u, v, r] by the exact ZOH
     recursion z_{l+1} = Phi z_l + Gamma (U_l + w), z at the three Gauss nodes of each step
     (row 3 q + c of PhiC / GammaC: variable q of (psi, u, v) at node c), and x, y by 3-point
-    Gauss-Legendre quadrature of R(psi) [u, v]. The reference evaluates the same samples from the
-    dense kernel [Phi^m | K_w | K]; equal to rounding. Returns (eta_end, nu_end)."""
+    Gauss-Legendre quadrature of R(psi) [u, v]: O(m) work, where the reference (and
+    :func:`end_state`) evaluates the same samples from the dense kernel [Phi^m | K_w | K], O(m^2),
+    70 % zeros; equal to rounding only (the default, fast mode). Returns (eta_end, nu_end)."""
     m = U.shape[0]
     z = np.empty(4)
     zn = np.empty(4)
@@ -315,17 +578,19 @@ def inputs_range(history, head, lag, current):
 
 # ---- predictor update (reference: predictor.Predictor.update, observe) --------------------------------
 @njit(cache=True)
-def one_step_nu(Phi_nu, Gamma_nu, nu, delivered, w):
-    """nu predicted one step ahead: Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w)."""
+def one_step_nu(fp, Phi, Gamma, nu, delivered, w):
+    """nu predicted one step ahead: Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w), the two 3 x 3
+    products by BLAS as numpy calls it (``Phi``, ``Gamma``: the C-ordered 4 x 4 and 4 x 3)."""
+    a = np.empty(3)
+    b = np.empty(3)
+    dw = np.empty(3)
+    for k in range(3):
+        dw[k] = delivered[k] + w[k]
+    gemv_rows(fp, Phi, 5, 4, 3, 3, nu, a)
+    gemv_rows(fp, Gamma, 3, 3, 3, 3, dw, b)
     out = np.empty(3)
     for i in range(3):
-        a = 0.0
-        for k in range(3):
-            a += Phi_nu[i, k] * nu[k]
-        b = 0.0
-        for k in range(3):
-            b += Gamma_nu[i, k] * (delivered[k] + w[k])
-        out[i] = a + b
+        out[i] = a[i] + b[i]
     return out
 
 
@@ -356,7 +621,7 @@ def bcfaa_terms(eta, nu, K1, K2, eta_d, M, D, out):
 
 
 @njit(cache=True)
-def bcfaa_command(history, head, lag, n, levels, Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w,
+def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h, eta, nu, w,
                   thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, tau, eta_p, nu_p, xi_p, z2_p):
     """Compensated BCFAA command at t_k (Predictor.command with BCFAALaw, future "hold"): the
     distinct delays ``levels`` in ascending order; for each, the horizon continued from the previous
@@ -375,7 +640,10 @@ def bcfaa_command(history, head, lag, n, levels, Phi, Gamma, PhiC, GammaC, gw, h
         nl = levels[li]
         if nl > n_prev:
             U = inputs_range(history, head, lag[n_prev:nl], tau)
-            e, v = end_state(Phi, Gamma, PhiC, GammaC, gw, h, e, v, w, U)
+            if exact or nl - n_prev <= 1:
+                e, v = end_state(fp, big, PhiC, GammaC, gw, h, e, v, w, U)
+            else:
+                e, v = end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, e, v, w, U)
             n_prev = nl
         bcfaa_terms(e, v, K1, K2, eta_d, M, D, terms)
         first = -1
@@ -386,11 +654,11 @@ def bcfaa_command(history, head, lag, n, levels, Phi, Gamma, PhiC, GammaC, gw, h
                 for i in range(3):
                     x6[i] = e[i]
                     x6[3 + i] = v[i]
-                basis(x6, scale, centres, width, xi_p[j])
+                basis(x6, scale, centres, width, xi_p[j], fp, iw)
                 first = j
             else:
                 xi_p[j, :] = xi_p[first, :]
-            fz = dot(thetaT[j], xi_p[j])
+            fz = ddot(fp, xi_p.shape[1], thetaT[j], xi_p[j])
             tau[j] = terms[0, j] + fz - terms[1, j] - terms[2, j] - ff[j]
             for i in range(3):
                 eta_p[j, i] = e[i]
@@ -401,16 +669,20 @@ def bcfaa_command(history, head, lag, n, levels, Phi, Gamma, PhiC, GammaC, gw, h
 
 # ---- the predictor's observer and robustness filter (reference: Predictor.observe, filter_step) ----------
 @njit(cache=True)
-def observe(w_hat, nu_pred, primed, alpha, Ginv, nu, out):
+def observe(fp, w_hat, nu_pred, primed, alpha, Ginv, nu, out):
     """Predictor.observe into ``out``: w_hat + alpha Gamma_nu^-1 (nu - nu_pred) once primed (and
-    alpha != 0), else w_hat itself."""
+    alpha != 0), else w_hat itself; the 3 x 3 product by BLAS as numpy calls it."""
     if not primed or alpha == 0.0:
         for i in range(3):
             out[i] = w_hat[i]
         return out
-    r0, r1, r2 = nu[0] - nu_pred[0], nu[1] - nu_pred[1], nu[2] - nu_pred[2]
+    r = np.empty(3)
+    g = np.empty(3)
     for i in range(3):
-        out[i] = w_hat[i] + alpha * (Ginv[i, 0] * r0 + Ginv[i, 1] * r1 + Ginv[i, 2] * r2)
+        r[i] = nu[i] - nu_pred[i]
+    gemv_rows(fp, Ginv, 0, 3, 3, 3, r, g)
+    for i in range(3):
+        out[i] = w_hat[i] + alpha * g[i]
     return out
 
 
@@ -430,10 +702,10 @@ def filter_state(x_hat, eta, nu, beta, eta_f, nu_f):
 
 
 @njit(cache=True)
-def start_state(w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load, use_load, w, eta_f, nu_f):
+def start_state(fp, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load, use_load, w, eta_f, nu_f):
     """What Predictor.command starts from: the known load w (observer, plus the measured load when
     used: Predictor._known_load) and the filtered state (Predictor.filtered)."""
-    observe(w_hat, nu_pred, primed, alpha, Ginv, nu, w)
+    observe(fp, w_hat, nu_pred, primed, alpha, Ginv, nu, w)
     if use_load:
         for i in range(3):
             w[i] = w[i] + load[i]
@@ -446,15 +718,15 @@ def start_state(w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load,
 
 
 @njit(cache=True)
-def predictor_update(history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_hat, beta, eta, nu, u_now,
-                     load, use_load, Phi_nu, Gamma_nu, Phi, Gamma, PhiC, GammaC, gw, h):
+def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_hat, beta, eta, nu, u_now,
+                     load, use_load, Phi, Gamma, big, PhiC, GammaC, gw, h):
     """Predictor.update: the observer, the delivered input u_i[k - n_i], the one-step prediction of
     nu, the robustness filter's one-step prediction x_hat (when the filter is on), and the history
     with u_now pushed (a new array: the state is immutable). Returns (history, head, w_hat,
     nu_pred, x_hat)."""
     L = history.shape[0]
     w_new = np.empty(3)
-    observe(w_hat, nu_pred, primed, alpha, Ginv, nu, w_new)
+    observe(fp, w_hat, nu_pred, primed, alpha, Ginv, nu, w_new)
     w = np.empty(3)
     for i in range(3):
         w[i] = w_new[i] + (load[i] if use_load else 0.0)
@@ -464,7 +736,7 @@ def predictor_update(history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_ha
             delivered[0, i] = u_now[i]
         else:
             delivered[0, i] = history[(head - n[i] + 1) % L, i]
-    nu_next = one_step_nu(Phi_nu, Gamma_nu, nu, delivered[0], w)
+    nu_next = one_step_nu(fp, Phi, Gamma, nu, delivered[0], w)
     if beta == 1.0:
         x_next = x_hat.copy()
     else:
@@ -476,7 +748,7 @@ def predictor_update(history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_ha
             for i in range(3):
                 eta_f[i] = eta[i]
                 nu_f[i] = nu[i]
-        e1, v1 = end_state(Phi, Gamma, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
+        e1, v1 = end_state(fp, big, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
         x_next = np.empty(6)
         for i in range(3):
             x_next[i] = e1[i]

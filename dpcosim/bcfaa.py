@@ -130,8 +130,7 @@ def control(eta, nu, theta, tau_env_ff, params, xi=None):
     terms, _ = _terms(eta, nu, params)
     if xi is None:
         xi = params.basis.xi(np.concatenate((eta, nu)))
-    fuzzy = (theta.T @ xi).tolist() if not _kernels.ENABLED else [             # eq. 21/25
-        _kernels.dot(theta[:, j], xi) for j in range(3)]                         # (compiled)
+    fuzzy = (theta.T @ xi).tolist()                                              # eq. 21/25
     ff = np.asarray(tau_env_ff, dtype=float).tolist()
     return np.array([known + fz - rtz1 - k2z2 - f
                      for (known, rtz1, k2z2), fz, f in zip(terms, fuzzy, ff)])
@@ -165,7 +164,7 @@ def theta_step_inplace(theta, xi, params, z2, h, tmp=None):
     (``theta + h (-(xi g z2)) == theta - h (xi g z2)`` exactly), column by column without the
     (N, 3) temporaries. ``z2`` is the 3-tuple of :func:`z2_of`; ``tmp`` an optional (N,) buffer."""
     g = params.gamma
-    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference
+    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
         return _kernels.theta_step(theta, (xi, xi, xi), [float(g[j] * z2[j]) for j in range(3)], h)
     tmp = np.empty(theta.shape[0]) if tmp is None else tmp
     for j in range(3):

@@ -227,7 +227,7 @@ def current_load(eta, p):
 
 def svd_load(eta, nu, p):
     """Slowly varying disturbance b = tau_wind + tau_wave + tau_current (eq. 32), body frame."""
-    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference
+    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
         return _kernels.svd_load(eta, nu, p)
     return wind_load(eta, nu, p) + wave_load(eta, p) + current_load(eta, p)
 

@@ -69,7 +69,7 @@ class FuzzyBasis:
 
     def xi(self, x):
         """Fuzzy basis vector xi(x) of eq. 22/24, shape (N,), as a Kronecker product."""
-        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
             return _kernels.xi(self, x)
         m = self.memberships(x)
         out = m[-1]

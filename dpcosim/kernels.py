@@ -43,8 +43,12 @@ from pathlib import Path
 import numpy as np
 
 ENABLED = False
+#: exact mode (``DPCOSIM_NUMBA=exact``): the predictor's horizons by numpy's own dense product too
+EXACT = False
 REASON = ""
 _jit = None
+ROUTINES = np.zeros(5, dtype=np.int64)
+_IW = np.zeros(5, dtype=np.int64)
 _SOURCE = Path(__file__).with_name("_kernels_jit.py")
 _STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
 
@@ -127,29 +131,91 @@ def _wanted():
     return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-if _wanted():
+def _exact_wanted():
+    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() == "exact"
+
+
+def _find_routines():
+    """Addresses of numpy's own float64 exp inner loop and of the BLAS numpy calls (cblas_dgemv,
+    cblas_ddot, cblas_dgemm of its OpenBLAS), as an int64 array for the kernels (_kernels_jit,
+    "numpy's own routines"); 0 for what is not found, where the kernels then use their own loops.
+
+    The exp loop is the one numpy's float64 exp dispatches to (the ufunc's registered loop for
+    "d->d"; PyUFuncObject's ``functions``, ``data``, ``ntypes`` and ``types`` fields); the BLAS is
+    the library numpy's wheel bundles (``numpy.libs/libscipy_openblas*``, 64-bit integers), the
+    one its matmul and dot call. Each is checked against numpy on sample data before use."""
+    import ctypes
+    import glob
+
+    fp = np.zeros(5, dtype=np.int64)
     try:
-        _jit = _load()
-        _start_numba(_jit)
-        ENABLED = True
-    except ImportError as exc:
-        REASON = f"numba is not importable ({exc}): numpy fallback"
-    except Exception as exc:       # an unusable cache folder, a broken numba: never fatal
-        REASON = f"compiled kernels unavailable ({type(exc).__name__}: {exc}): numpy fallback"
-else:
-    REASON = "disabled by DPCOSIM_NUMBA"
+        u = np.exp
+        base = id(u)
+        functions = ctypes.c_void_p.from_address(base + 32).value
+        data = ctypes.c_void_p.from_address(base + 40).value
+        ntypes = ctypes.c_int.from_address(base + 48).value
+        tps = ctypes.string_at(ctypes.c_void_p.from_address(base + 64).value, 2 * ntypes)
+        d = np.dtype(float).num
+        if u.nin == 1 and u.nout == 1 and len(u.types) == ntypes:
+            i = next(i for i in range(ntypes) if tps[2 * i] == d and tps[2 * i + 1] == d)
+            fp[0] = ctypes.c_void_p.from_address(functions + 8 * i).value or 0
+            fp[1] = ctypes.c_void_p.from_address(data + 8 * i).value or 0
+    except Exception:
+        fp[0] = fp[1] = 0
+    try:
+        libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
+        if libs:
+            lib = ctypes.CDLL(libs[0])
+            for k, name in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
+                fp[k] = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0
+    except Exception:
+        fp[2:] = 0
+    return fp
 
 
-def set_enabled(flag):
+def _check_routines(fp):
+    """Keep only the routines that reproduce numpy on sample data (else 0: the kernels' own loops)."""
+    rng = np.random.default_rng(16)
+    iw = np.zeros(5, dtype=np.int64)
+    try:
+        x = -rng.uniform(0.0, 3.0, (6, 5)) ** 2
+        out = np.empty((6, 5))
+        if fp[0]:
+            _jit.np_exp(fp, x, out, iw)
+            if not np.array_equal(out, np.exp(x)):
+                fp[0] = fp[1] = 0
+        if fp[2] and fp[3] and fp[4]:
+            A = rng.normal(size=(40, 37))
+            v = rng.normal(size=37)
+            y = np.empty(40)
+            _jit.gemv_rows(fp, A, 0, 37, 40, 37, v, y)
+            B = rng.normal(size=(9, 4))
+            Zt = rng.normal(size=(20, 4))
+            C = np.empty((9, 20))
+            _jit.gemm_nt(fp, B, 4, Zt, 4, 9, 20, 4, C)
+            if not (np.array_equal(y, A @ v) and np.array_equal(C, B @ Zt.T)
+                    and _jit.ddot(fp, 37, v, A[0]) == float(np.dot(v, A[0]))):
+                fp[2:] = 0
+        else:
+            fp[2:] = 0
+    except Exception:
+        fp[:] = 0
+    return fp
+
+
+def set_enabled(flag, exact=None):
     """Switch the compiled kernels on or off at run time in this copy of dpcosim *and* in every
     FMU's private copy loaded in this process (``dp_<fmu>_lib.dpcosim.kernels``); a copy whose
-    kernels could not be loaded stays off. Returns the previous state of this copy. Used by the
-    tests and benchmarks/run.py to run both implementations side by side in one process."""
+    kernels could not be loaded stays off. ``exact`` (True / False; None: unchanged) switches the
+    exact mode the same way. Returns the previous state of this copy. Used by the tests and
+    benchmarks/run.py to run the implementations side by side in one process."""
     previous = ENABLED
     for name, mod in list(sys.modules.items()):
         if name == __name__ or name == "dpcosim.kernels" or name.endswith(".dpcosim.kernels"):
             if hasattr(mod, "_jit"):
                 mod.ENABLED = bool(flag) and mod._jit is not None
+                if exact is not None:
+                    mod.EXACT = bool(exact)
     return previous
 
 
@@ -157,7 +223,9 @@ def status():
     """One line saying which implementation runs (for logs and benchmarks)."""
     if ENABLED:
         import numba
-        return f"compiled kernels (numba {numba.__version__}, {_jit.__file__})"
+        mode = "exact mode: numpy's bits" if EXACT else "fast horizons"
+        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm"), ROUTINES) if n and a)
+        return f"compiled kernels ({mode}; numpy routines: {found or 'none'}; numba {numba.__version__}, {_jit.__file__})"
     return f"numpy ({REASON})"
 
 
@@ -165,13 +233,15 @@ def status():
 def xi(basis, x):
     """fuzzy.FuzzyBasis.xi."""
     out = np.empty(basis.size)
-    _jit.basis(np.asarray(x, dtype=float), basis._scale, basis.centres, float(basis.width), out)
+    _jit.basis(np.asarray(x, dtype=float), basis._scale, basis.centres, float(basis.width), out, ROUTINES, _IW)
     return out
 
 
 def dot(a, b):
-    """theta[:, j] . xi."""
-    return _jit.dot(a, b)
+    """theta[:, j] . xi (numpy.dot: cblas_ddot on contiguous vectors)."""
+    if a.flags.c_contiguous and b.flags.c_contiguous and a.shape == b.shape:
+        return _jit.ddot(ROUTINES, a.shape[0], a, b)
+    return float(np.dot(a, b))
 
 
 def theta_step(theta, xis, coefs, h):
@@ -256,15 +326,22 @@ def _predictor_arrays(pred):
                np.ascontiguousarray(GAUSS_WEIGHTS, dtype=float),
                np.ascontiguousarray(pred.Phi[1:, 1:]), np.ascontiguousarray(pred.Gamma[1:, :]),
                np.ascontiguousarray(pred.lag, dtype=np.int64), np.ascontiguousarray(pred.n, dtype=np.int64),
-               np.ascontiguousarray(pred.levels, dtype=np.int64), np.ascontiguousarray(pred.Gamma_nu_inv))
+               np.ascontiguousarray(pred.levels, dtype=np.int64), np.ascontiguousarray(pred.Gamma_nu_inv),
+               pred._big)
         pred.__dict__["_kernel_arrays"] = got
     return got
 
 
 def end_state(pred, eta, nu, U, w):
-    """Predictor._end_state."""
-    Phi, Gamma, PhiC, GammaC, gw = _predictor_arrays(pred)[:5]
-    return _jit.end_state(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
+    """Predictor._end_state: numpy's dense product in exact mode and for one step, else the fast
+    recursion (equal to rounding)."""
+    arrays = _predictor_arrays(pred)
+    if not EXACT and U.shape[0] > 1:
+        Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
+        return _jit.end_state_fast(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
+                                   np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
+                                   np.ascontiguousarray(U, dtype=float))
+    return _jit.end_state(ROUTINES, arrays[11], arrays[2], arrays[3], arrays[4], pred.h, np.asarray(eta, dtype=float),
                           np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
                           np.ascontiguousarray(U, dtype=float))
 
@@ -278,8 +355,8 @@ def inputs_range(pred, state, current, m0, m1):
 def one_step_nu(pred, nu, delivered, w):
     """Predictor.update's nu_pred = Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w)."""
     arrays = _predictor_arrays(pred)
-    return _jit.one_step_nu(arrays[5], arrays[6], nu, np.asarray(delivered, dtype=float),
-                            np.broadcast_to(np.asarray(w, dtype=float), (3,)).copy())
+    return _jit.one_step_nu(ROUTINES, arrays[0], arrays[1], np.ascontiguousarray(nu, dtype=float),
+                            np.asarray(delivered, dtype=float), np.broadcast_to(np.asarray(w, dtype=float), (3,)).copy())
 
 
 def _law_arrays(params):
@@ -295,8 +372,8 @@ def _law_arrays(params):
 
 def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``. The
-    known load w (observer, measured load) is the predictor's own Python code; the horizons, the
-    basis and the law run in one kernel."""
+    known load w (observer, measured load) and the filtered start state in one kernel, the
+    horizons, the basis and the law in another."""
     eta = np.ascontiguousarray(eta, dtype=float)
     nu = np.ascontiguousarray(nu, dtype=float)
     ff = np.ascontiguousarray(ff, dtype=float)
@@ -307,7 +384,7 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     # load when used) and the state the prediction starts from (Predictor.filtered), in one kernel
     w, eta_f, nu_f = np.empty(3), np.empty(3), np.empty(3)
     use = pred.use_measured_load
-    _jit.start_state(state.w_hat, state.nu_pred, bool(state.primed), pred.alpha, Ginv, state.x_hat, pred.beta,
+    _jit.start_state(ROUTINES, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha, Ginv, state.x_hat, pred.beta,
                      eta, nu, ff if load is None else np.ascontiguousarray(load, dtype=float), use, w,
                      eta_f, nu_f)
     eta, nu = eta_f, nu_f
@@ -317,8 +394,12 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     nu_p = np.empty((3, 3))
     xi_p = np.empty((3, params.basis.size))
     z2_p = np.empty((3, 3))
+    # theta is column-major (bcfaa.initial_theta): its columns, the reference's np.dot operands, are
+    # the contiguous rows of theta.T (a row-major theta is copied: the sums are then those of
+    # contiguous vectors, equal to the reference's strided ddot to rounding)
     thetaT = theta.T if theta.flags.f_contiguous else np.ascontiguousarray(theta.T)
-    _jit.bcfaa_command(state.history, int(state.head), lag, n, levels, Phi, Gamma, PhiC, GammaC, gw,
+    _jit.bcfaa_command(ROUTINES, _IW, EXACT, state.history, int(state.head), lag, n, levels, Phi, Gamma, arrays[11],
+                       PhiC, GammaC, gw,
                        pred.h, eta, nu, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
                        tau, eta_p, nu_p, xi_p, z2_p)
     z2 = z2_p.tolist()
@@ -335,8 +416,26 @@ def predictor_update(pred, state, eta, nu, u_now, load=None):
     nu = np.ascontiguousarray(nu, dtype=float)
     load = np.ascontiguousarray(load, dtype=float) if use else nu
     history, head, w_hat, nu_pred, x_hat = _jit.predictor_update(
-        state.history, int(state.head), arrays[8], pred.alpha, arrays[10], state.w_hat, state.nu_pred,
+        ROUTINES, state.history, int(state.head), arrays[8], pred.alpha, arrays[10], state.w_hat, state.nu_pred,
         bool(state.primed), state.x_hat, pred.beta, np.ascontiguousarray(eta, dtype=float), nu,
-        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[5], arrays[6], arrays[0], arrays[1],
+        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[0], arrays[1], arrays[11],
         arrays[2], arrays[3], arrays[4], pred.h)
     return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True, x_hat=x_hat)
+
+
+# ---- load (at the end: the routine checks above need the wrappers' helpers) ------------------------------
+if _wanted():
+    try:
+        _jit = _load()
+        _start_numba(_jit)
+        #: numpy's own exp loop and BLAS routines for the kernels (see _find_routines)
+        ROUTINES = _check_routines(_find_routines())
+        _IW = np.zeros(5, dtype=np.int64)
+        ENABLED = True
+        EXACT = _exact_wanted()
+    except ImportError as exc:
+        REASON = f"numba is not importable ({exc}): numpy fallback"
+    except Exception as exc:       # an unusable cache folder, a broken numba: never fatal
+        REASON = f"compiled kernels unavailable ({type(exc).__name__}: {exc}): numpy fallback"
+else:
+    REASON = "disabled by DPCOSIM_NUMBA"

@@ -415,7 +415,7 @@ class Predictor:
         """The last sample of :meth:`trajectory` (what :meth:`command` needs), computed with one
         matrix-vector product for z and the Gauss-node values without the intermediate poses;
         the same model and quadrature, summed in another order (equal to rounding)."""
-        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
             return _kernels.end_state(self, eta, nu, U, w)
         m = U.shape[0]
         vec = np.concatenate(((eta[2],), nu, w, U.ravel()))
@@ -430,7 +430,7 @@ class Predictor:
 
     def _inputs_range(self, state, current, m0, m1):
         """Rows m0..m1-1 of :meth:`inputs` (the same values)."""
-        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
             return _kernels.inputs_range(self, state, current, m0, m1)
         lag = self.lag[m0:m1]
         U = state.history[np.mod(state.head - np.maximum(lag, 1) + 1, self.L), self._cols3]
@@ -553,8 +553,7 @@ class Predictor:
         w_hat = self.observe(state, nu)
         w = w_hat + (np.asarray(load, dtype=float) if (self.use_measured_load and load is not None) else 0.0)
         delivered = self.delivered_now(state, u_now)
-        nu_pred = (self.Phi[1:, 1:] @ nu + self.Gamma[1:, :] @ (delivered + w) if not _kernels.ENABLED
-                   else _kernels.one_step_nu(self, nu, delivered, w))      # (compiled)
+        nu_pred = self.Phi[1:, 1:] @ nu + self.Gamma[1:, :] @ (delivered + w)
         if self.beta == 1.0:
             x_hat = state.x_hat.copy()
         else:
@@ -639,7 +638,7 @@ def bcfaa_theta_step(theta, eta_p, nu_p, params, h, xi=None, out=None, z2=None):
         out = np.array(theta, dtype=float, order="F")
     elif out is not theta:
         out[...] = theta
-    if _kernels.ENABLED and xi is not None:     # compiled (dpcosim/kernels.py); the loop below is the reference
+    if _kernels.ENABLED and xi is not None:     # compiled (dpcosim/kernels.py); the loop below is the reference  # pragma: no mutate
         return _kernels.theta_step(out, xi, [float(params.gamma[j] * z2[j][j]) for j in range(3)], h)
     tmp = np.empty(out.shape[0])
     for j in range(3):
@@ -696,7 +695,7 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     ``xi`` and the ``z2`` at the three predicted states (keyword arguments of
     :func:`bcfaa_theta_step`). ``ff`` is the law's feedforward, ``load`` the measured load for the
     predictor (default ``ff``)."""
-    if _kernels.ENABLED and pred.future == "hold":     # compiled (dpcosim/kernels.py); below: the reference
+    if _kernels.ENABLED and pred.future == "hold":     # compiled (dpcosim/kernels.py); below: the reference  # pragma: no mutate
         return _kernels.bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load)
     law = BCFAALaw(theta, ff, params)
     tau, eta_p, nu_p = pred.command(state, eta, nu, law, load=ff if load is None else load)

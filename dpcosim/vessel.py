@@ -129,7 +129,7 @@ def step(x, u, h, params):
         raise ValueError(f"step size must be positive, got {h!r}")
     n = max(1, math.ceil(h / params.max_substep - 1e-9))
     dt = h / n
-    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference
+    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
         return _kernels.vessel_step(x, u, n, dt, params)
     (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = params._Minv_rows
     (d11, d12, d13), (d21, d22, d23), (d31, d32, d33) = params._D_rows
