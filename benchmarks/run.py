@@ -262,30 +262,43 @@ def _worst(got, ref, cols):
     return worst, where
 
 
-def catalogue_equality(fmus, stop, report=print, names=None):
-    """Each catalogue system co-simulated compiled, then numpy (the FMUs' kernels switched in this
-    process); per system the largest scale-relative difference over all recorded signals. For a run
-    that diverges (an unstable loop amplifies any rounding difference) the same numpy run is repeated
-    with the initial x nudged by one ulp: the sensitivity of the loop itself, for comparison."""
+def catalogue_equality(fmus, stop, report=print, names=None, exact=True):
+    """Each catalogue system co-simulated compiled (fast horizons), compiled in exact mode (with
+    ``exact``) and with numpy (the FMUs' kernels switched in this process); per system the largest
+    scale-relative difference over all recorded signals of each compiled run from the numpy run, and
+    whether the exact run has numpy's bits. For a run that diverges (an unstable loop amplifies any
+    rounding difference) the same numpy run is repeated with the initial x nudged by one ulp: the
+    sensitivity of the loop itself, for comparison."""
     out = []
+    exact0 = kernels.EXACT
     for name in names or system_mod.catalogue_names():
-        kernels.set_enabled(True)          # compiled first: it loads the FMUs' modules
+        kernels.set_enabled(True, exact=False)    # compiled first: it loads the FMUs' modules
         got, cols, e1 = _catalogue_run(name, fmus, stop)
+        if exact:
+            kernels.set_enabled(True, exact=True)
+            gx, _, ex = _catalogue_run(name, fmus, stop)
         kernels.set_enabled(False)
         ref, _, e2 = _catalogue_run(name, fmus, stop)
         worst, where = _worst(got, ref, cols)
         r = {"system": name, "rows": [len(got), len(ref)], "status": [e1 or "ok", e2 or "ok"],
              "max_rel_diff": worst, "signal": where}
-        if e2 is not None:
+        if exact:
+            r["exact"] = {"rows": len(gx), "status": ex or "ok", "same_bits": bool(gx.shape == ref.shape
+                                                                                 and np.array_equal(gx, ref)),
+                          "max_rel_diff": _worst(gx, ref, cols)[0]}
+        if e2 is not None or worst >= 1e-12:
             x0 = ref[0, cols.index("vessel.x")]
             nudged, _, _ = _catalogue_run(name, fmus, stop, start={"vessel.x0": float(np.nextafter(x0, np.inf))})
             r["numpy_vs_numpy_1ulp_x0"] = _worst(nudged, ref, cols)[0]
-        kernels.set_enabled(True)
+        kernels.set_enabled(True, exact=exact0)
         status = r["status"][0] if r["status"][0] == r["status"][1] else "/".join(r["status"])
         extra = (f"; numpy vs numpy with x0 one ulp off: {r['numpy_vs_numpy_1ulp_x0']:.2g}"
                  if "numpy_vs_numpy_1ulp_x0" in r else "")
-        report(f"  {name:30s} rows {r['rows'][0]:5d}/{r['rows'][1]:5d}  {status:16s} "
-               f"{worst:9.2g}  ({where}){extra}")
+        xm = ""
+        if exact:
+            xm = "  exact: " + ("same bits" if r["exact"]["same_bits"] else f"{r['exact']['max_rel_diff']:.2g}")
+        report(f"  {name:34s} rows {r['rows'][0]:5d}/{r['rows'][1]:5d}  {status:16s} "
+               f"fast: {worst:9.2g}  ({where}){xm}{extra}")
         out.append(r)
     return out
 
@@ -346,6 +359,8 @@ def main(argv=None):
     ap.add_argument("--no-loops", action="store_true", help="skip the side-by-side loops (implies --no-breakdown, "
                     "--no-libcosim)")
     ap.add_argument("--systems", nargs="*", help="catalogue systems to compare (default: all)")
+    ap.add_argument("--no-exact", action="store_true", help="leave out the compiled exact mode "
+                    "(DPCOSIM_NUMBA=exact) in the loops and the catalogue")
     ap.add_argument("--sweep-stop", type=float, help="stop time of each sweep run [s] (default --stop)")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
@@ -357,8 +372,13 @@ def main(argv=None):
           + "  (orchestration/__init__.py; set them before running to compare)")
     print(f"kernels: {kernels.status()}")
     have_jit = kernels.ENABLED
-    modes = (True, False) if have_jit else (False,)
-    label = {True: "compiled", False: "numpy fallback"}
+    exact0 = kernels.EXACT
+    # True: compiled (fast horizons), False: numpy, "exact": compiled in exact mode (numpy's bits)
+    modes = ((True, False) if args.no_exact else (True, False, "exact")) if have_jit else (False,)
+    label = {True: "compiled", False: "numpy fallback", "exact": "compiled, exact mode"}
+
+    def switch(mode):
+        kernels.set_enabled(bool(mode), exact=(mode == "exact"))
 
     if args.no_loops:
         args.no_breakdown = args.no_libcosim = True
@@ -376,7 +396,7 @@ def main(argv=None):
     last = {}
     for _ in range(args.reps_loops):     # interleaved, so that all four see the same machine load
         for mode in modes:
-            kernels.set_enabled(mode)
+            switch(mode)
             timing, rows, columns, _ = cosim(fmus, stop)
             loops[mode].append(timing["loop_s"])
             setups[mode].append(timing["setup_s"])
@@ -385,7 +405,7 @@ def main(argv=None):
             inproc[mode].append(wall)
             inproc_cpu[mode].append(run["cpu_s"])
             last[mode] = (rows, run)
-    kernels.set_enabled(have_jit)
+    kernels.set_enabled(have_jit, exact=exact0)
     figures = {"steps": n_steps, "kernels": kernels.status()}
     idx = {c: i for i, c in enumerate(columns)} if not args.no_loops else None
     if not args.no_loops:
@@ -398,7 +418,7 @@ def main(argv=None):
             rows, run = last[mode]
             dx = np.abs(rows[:, xcols] - run["x"]).max()
             dcmd = (np.abs(rows[:, ccols] - run["tau_cmd"]).max(axis=0) / np.abs(run["tau_cmd"]).max(axis=0)).max()
-            tag = "" if mode == modes[0] else ", numpy fallback"
+            tag = "" if mode == modes[0] else f", {label[mode]}"
             print(f"[{label[mode]}]")
             print(f"co-simulation loop (median of {args.reps}): {loop:.3f} s  "
                   f"(runs {', '.join(f'{v:.3f}' for v in loops[mode])}; setup {statistics.median(setups[mode]):.3f} s apart)")
@@ -437,10 +457,26 @@ def main(argv=None):
                   f"commands {d_cmd:.2g}, all recorded signals {d_all:.2g} (scale: each signal's largest magnitude)")
             figures.update({"speedup_cosim": sp_loop, "speedup_cosim_pairwise": pair, "speedup_inprocess": sp_ip,
                             "compiled_vs_numpy_rel": {"state": d_state, "commands": d_cmd, "all": d_all}})
+            if "exact" in modes:
+                ex = "exact"
+                sp_x = statistics.median(loops[False]) / statistics.median(loops[ex])
+                pair_x = statistics.median(f / c for f, c in zip(loops[False], loops[ex]))
+                sp_x_ip = statistics.median(inproc[False]) / statistics.median(inproc[ex])
+                sp_x_cpu = statistics.median(loops_cpu[False]) / statistics.median(loops_cpu[ex])
+                (rx, _) = last[ex]
+                same = bool(np.array_equal(rx, rf))
+                print(f"speed-up compiled exact mode / numpy fallback: co-simulation loop {sp_x:.2f}x (medians; "
+                      f"per-repetition {pair_x:.2f}x), in-process loop {sp_x_ip:.2f}x, CPU time {sp_x_cpu:.2f}x")
+                print(f"compiled exact mode vs numpy fallback over {stop:g} s: "
+                      + ("the same bits (every recorded value)" if same else
+                         f"max relative difference, all recorded signals {_max_rel(rx[:, 1:], rf[:, 1:]):.2g}"))
+                figures.update({"speedup_cosim_exact": sp_x, "speedup_cosim_exact_pairwise": pair_x,
+                                "speedup_inprocess_exact": sp_x_ip, "speedup_cosim_exact_cpu": sp_x_cpu,
+                                "exact_same_bits": same})
 
     # ---- 3. per-step breakdown
     for mode in modes if not args.no_breakdown else ():
-        kernels.set_enabled(mode)
+        switch(mode)
         timing_i, _, _, calls = cosim(fmus, stop, instrument=True)
         _, _, costs = in_process(stop, instrument=True)
         print()
@@ -467,7 +503,7 @@ def main(argv=None):
         figures[label[mode]]["breakdown_us"] = {f"{n}.{m}": tot / n_steps * 1e6 for (n, m), (tot, _) in calls.items()}
         figures[label[mode]]["breakdown_us"]["master"] = master_own / n_steps * 1e6
         figures[label[mode]]["components_us"] = {k: v[0] / n_steps * 1e6 for k, v in costs.items()}
-    kernels.set_enabled(have_jit)
+    kernels.set_enabled(have_jit, exact=exact0)
     loop = statistics.median(loops[modes[0]]) if not args.no_loops else None
 
     # ---- 4. libcosim
@@ -512,10 +548,15 @@ def main(argv=None):
         print()
         print(f"every catalogue system, {stop:g} s, compiled vs numpy fallback (max over all recorded signals of "
               f"max|compiled - numpy| / max|numpy|):")
-        cat = catalogue_equality(fmus, stop, report=lambda line: print(line, flush=True), names=args.systems)
+        cat = catalogue_equality(fmus, stop, report=lambda line: print(line, flush=True), names=args.systems,
+                                 exact=not args.no_exact)
         ok = [r["max_rel_diff"] for r in cat if r["status"] == ["ok", "ok"]]
-        print(f"largest catalogue difference: {max(r['max_rel_diff'] for r in cat):.2g}; over the runs that "
-              f"do not diverge: {max(ok) if ok else float('nan'):.2g}")
+        print(f"largest catalogue difference, fast horizons: {max(r['max_rel_diff'] for r in cat):.2g}; over the "
+              f"runs that do not diverge: {max(ok) if ok else float('nan'):.2g}; within 1e-12: "
+              f"{sum(r['max_rel_diff'] < 1e-12 for r in cat)} of {len(cat)}")
+        if not args.no_exact:
+            print(f"exact mode: the same bits as numpy in {sum(r['exact']['same_bits'] for r in cat)} of {len(cat)} "
+                  f"systems; largest difference {max(r['exact']['max_rel_diff'] for r in cat):.2g}")
         figures["catalogue"] = cat
 
     # ---- 8. sweep

@@ -1,11 +1,15 @@
 """The compiled kernels (dpcosim/kernels.py, numba) against their numpy reference (issue 16).
 
 Every public function with a kernel hook is called twice on the same inputs, with the kernels off
-(the numpy code: the reference) and on, through ``kernels.set_enabled``. Where the reference is
-float arithmetic the kernel repeats in the same order (vessel RK4, SVD loads, eq. 30, the
-ring-buffer inputs) the results must be the same bits; where the reference rounds differently
-(BLAS dot products, numpy's SIMD exp, the dense horizon kernel) they must agree to 1e-13 relative.
-Then whole co-simulations of every catalogue system, compiled against numpy, to 1e-12 relative.
+(the numpy code: the reference) and on, through ``kernels.set_enabled``. The kernels repeat the
+reference's float arithmetic in its order and call numpy's own routines where the reference does
+(its float64 exp loop, the dgemv / ddot / dgemm of its BLAS, its pairwise summation), so the
+results must be the same bits; the one exception is the predictor's horizon over more than one step
+in the default (fast) mode, an O(m) recursion where the reference multiplies by a dense kernel
+(equal to rounding, 1e-13), which the exact mode (``DPCOSIM_NUMBA=exact``) replaces by numpy's
+product. Then whole co-simulations of every catalogue system: the exact mode gives numpy's bits,
+the fast mode numpy's bits wherever no horizon is longer than one step, else 1e-12 relative (or,
+on the switching *_thrusters loops, 10x numpy's own one-ulp sensitivity).
 
 Without numba (or with DPCOSIM_NUMBA=0) only the switch tests run; the others are skipped.
 """
@@ -27,17 +31,23 @@ compiled = pytest.mark.skipif(kernels._jit is None, reason=f"no compiled kernels
 
 @pytest.fixture
 def both():
-    """``both(f) -> (numpy result, compiled result)``; the switch is restored afterwards."""
-    before = kernels.ENABLED
+    """``both(f, exact=False) -> (numpy result, compiled result)``; the switches are restored afterwards."""
+    before, exact0 = kernels.ENABLED, kernels.EXACT
 
-    def run(f):
+    def run(f, exact=False):
         kernels.set_enabled(False)
         ref = f()
-        kernels.set_enabled(True)
+        kernels.set_enabled(True, exact=exact)
         got = f()
         return ref, got
     yield run
-    kernels.set_enabled(before)
+    kernels.set_enabled(before, exact=exact0)
+
+
+def same(ref, got):
+    """The same bits (shape, values, signs of zeros)."""
+    ref, got = np.asarray(ref), np.asarray(got)
+    return ref.shape == got.shape and ref.tobytes() == got.tobytes()
 
 
 def rel(ref, got):
@@ -87,7 +97,7 @@ def test_kernel_copy_is_content_addressed_with_a_fixed_stamp(tmp_path):
 
 # ---- one kernel at a time -----------------------------------------------------------------------------
 @compiled
-@pytest.mark.parametrize("n_sets", [2, 3, 5, 7])
+@pytest.mark.parametrize("n_sets", [2, 3, 5, 7, 9, 13])
 def test_fuzzy_basis(both, n_sets):
     basis = fuzzy.FuzzyBasis(n_sets=n_sets)
     rng = np.random.default_rng(n_sets)
@@ -97,7 +107,7 @@ def test_fuzzy_basis(both, n_sets):
     for x in xs:
         ref, got = both(lambda: basis.xi(x))
         assert got.shape == (basis.size,)
-        assert rel(ref, got) < 1e-13
+        assert same(ref, got)          # numpy's exp loop, its pairwise row sums (n_sets >= 8 too)
         assert abs(got.sum() - 1.0) < 1e-12
 
 
@@ -160,57 +170,110 @@ def test_law(both):
     for _ in range(10):
         eta, nu, ff = rng.normal(size=3) * [10, 10, 2], rng.normal(size=3), rng.normal(size=3) * 1e5
         ref, got = both(lambda: bcfaa.control(eta, nu, theta, ff, params))
-        assert rel(ref, got) < 1e-13
+        assert same(ref, got)
+        # the per-channel law of the compensated controllers (np.dot of theta's column: cblas_ddot)
+        xi = params.basis.xi(np.concatenate((eta, nu)))
+        for j in range(3):
+            ref, got = both(lambda: predictor.BCFAALaw(theta, ff, params)(eta, nu, (j,))[j])
+            assert same(ref, got)
+            ref, got = both(lambda: kernels.dot(theta[:, j], xi) if kernels.ENABLED else float(np.dot(theta[:, j], xi)))
+            assert same(ref, got)
 
 
-def _predictor_state(pred, rng):
+def _predictor_state(pred, rng, primed=True):
     return predictor.PredictorState(history=rng.normal(size=(pred.L, 3)) * [1e6, 1e6, 1e8],
                                     head=int(rng.integers(pred.L)), w_hat=rng.normal(size=3) * 1e4,
-                                    nu_pred=rng.normal(size=3) * 0.1, primed=True)
+                                    nu_pred=rng.normal(size=3) * 0.1, primed=primed,
+                                    x_hat=rng.normal(size=6) * [10, 10, 1, 1, 1, 0.1])
 
 
 @compiled
 @pytest.mark.parametrize("delays", [(15.0, 10.0, 12.0), (5.0, 5.0, 5.0), (0.0, 2.0, 1.0), (0.0, 0.0, 0.0)])
 def test_predictor_horizon_inputs_and_update(both, delays):
     rng = np.random.default_rng(5)
-    pred = predictor.Predictor(delays, 0.1, use_measured_load=True)
-    state = _predictor_state(pred, rng)
-    eta, nu = np.array([-10.0, -5.0, -0.17]), np.array([0.3, -0.2, 0.01])
-    current = rng.normal(size=3) * 1e6
-    for m0, m1 in ((0, pred.N), (0, pred.N // 2), (pred.N // 2, pred.N)):
-        ref, got = both(lambda: pred._inputs_range(state, current, m0, m1))
-        assert np.array_equal(ref, got)
-        U = ref
-        w = rng.normal(size=3) * 1e5
-        (re_, rn), (ge, gn) = both(lambda: pred._end_state(eta, nu, U, w))
-        assert rel(re_, ge) < 1e-13 and rel(rn, gn) < 1e-13, (rel(re_, ge), rel(rn, gn))
-    load = rng.normal(size=3) * 1e5
-    ref, got = both(lambda: pred.update(state, eta, nu, current, load=load))
-    for f in predictor.PredictorState.FIELDS:
-        if f == "nu_pred":     # the reference's 3 x 3 products go through BLAS (fused multiply-adds)
-            assert rel(ref.nu_pred, got.nu_pred) < 1e-14
-        elif f == "x_hat":     # the robustness filter's one-step prediction: _end_state (held above)
-            assert rel(ref.x_hat, got.x_hat) < 1e-13, rel(ref.x_hat, got.x_hat)
-        else:
-            assert np.array_equal(getattr(ref, f), getattr(got, f)), f
+    for options in ({"use_measured_load": True}, predictor.UNFILTERED, {"observer_time_constant": 0.0},
+                    {"observer_time_constant": None}):
+        pred = predictor.Predictor(delays, 0.1, **options)
+        for primed in (True, False):
+            state = _predictor_state(pred, rng, primed)
+            eta, nu = np.array([-10.0, -5.0, -0.17]), np.array([0.3, -0.2, 0.01])
+            current = rng.normal(size=3) * 1e6
+            for m0, m1 in ((0, pred.N), (0, pred.N // 2), (pred.N // 2, pred.N), (0, min(1, pred.N))):
+                ref, got = both(lambda: pred._inputs_range(state, current, m0, m1))
+                assert same(ref, got)
+                U = ref
+                w = rng.normal(size=3) * 1e5
+                (re_, rn), (ge, gn) = both(lambda: pred._end_state(eta, nu, U, w), exact=True)
+                assert same(re_, ge) and same(rn, gn)          # numpy's dense product, its BLAS calls
+                (re_, rn), (ge, gn) = both(lambda: pred._end_state(eta, nu, U, w))
+                if U.shape[0] <= 1:                              # one step: the dense product always
+                    assert same(re_, ge) and same(rn, gn)
+                else:                                            # the fast recursion: equal to rounding
+                    assert rel(re_, ge) < 1e-13 and rel(rn, gn) < 1e-13, (rel(re_, ge), rel(rn, gn))
+            load = rng.normal(size=3) * 1e5
+            ref, got = both(lambda: pred.update(state, eta, nu, current, load=load))
+            for f in predictor.PredictorState.FIELDS:
+                assert same(getattr(ref, f), getattr(got, f)), (options, primed, f)
+            assert not np.shares_memory(got.history, state.history)
 
 
 @compiled
-@pytest.mark.parametrize("delays", [(15.0, 10.0, 12.0), (10.0, 10.0, 12.0), (0.0, 3.0, 3.0)])
+@pytest.mark.parametrize("delays", [(15.0, 10.0, 12.0), (10.0, 10.0, 12.0), (0.0, 3.0, 3.0), (0.1, 0.2, 0.3),
+                                    (0.0, 0.0, 0.0)])
 def test_compensated_bcfaa_command(both, delays):
     rng = np.random.default_rng(6)
     params = bcfaa.BCFAAParams()
     pred = predictor.Predictor(delays, 0.1)
-    state = _predictor_state(pred, rng)
-    theta = np.asfortranarray(rng.normal(size=(params.basis.size, 3)) * 1e6)
-    for _ in range(5):
-        eta, nu, ff = rng.normal(size=3) * [10, 10, 1], rng.normal(size=3) * 0.5, rng.normal(size=3) * 1e5
-        ref, got = both(lambda: predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, params))
-        for a, b in zip(ref[:3], got[:3]):       # tau, eta_p, nu_p
-            assert rel(a, b) < 1e-12
-        for j in range(3):
-            assert rel(ref[3]["xi"][j], got[3]["xi"][j]) < 1e-12
-            assert rel(ref[3]["z2"][j], got[3]["z2"][j]) < 1e-12
+    # the fast mode's horizons differ from the reference's by rounding where a level spans > 1 step
+    long = bool(np.any(np.diff(np.concatenate(([0], pred.levels))) > 1))
+    for primed in (True, False):
+        state = _predictor_state(pred, rng, primed)
+        theta = np.asfortranarray(rng.normal(size=(params.basis.size, 3)) * 1e6)
+        for _ in range(3):
+            eta, nu, ff = rng.normal(size=3) * [10, 10, 1], rng.normal(size=3) * 0.5, rng.normal(size=3) * 1e5
+            for exact in (True, False):
+                ref, got = both(lambda: predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, params),
+                                exact=exact)
+                if exact or not long:
+                    assert all(same(a, b) for a, b in zip(ref[:3], got[:3]))       # tau, eta_p, nu_p
+                    assert all(same(ref[3][k][j], got[3][k][j]) for k in ("xi", "z2") for j in range(3))
+                else:
+                    for a, b in zip(ref[:3], got[:3]):
+                        assert rel(a, b) < 1e-12
+                    for j in range(3):
+                        assert rel(ref[3]["xi"][j], got[3]["xi"][j]) < 1e-12
+                        assert rel(ref[3]["z2"][j], got[3]["z2"][j]) < 1e-12
+
+
+@compiled
+def test_numpy_routines_found_and_their_fallback_loops():
+    """numpy's exp loop and BLAS are found on this install (a numpy wheel); without them (addresses
+    0) the kernels' own loops agree to rounding."""
+    import glob
+
+    wheel_blas = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
+    assert kernels.ROUTINES[0] != 0
+    if wheel_blas:
+        assert all(kernels.ROUTINES[2:] != 0)
+    none = np.zeros(5, dtype=np.int64)
+    rng = np.random.default_rng(7)
+    J = kernels._jit
+    x = -rng.uniform(0.0, 3.0, (6, 5)) ** 2
+    out = np.empty((6, 5))
+    J.np_exp(none, x, out, np.zeros(5, dtype=np.int64))
+    assert rel(np.exp(x), out) < 1e-15
+    A, v = rng.normal(size=(12, 9)), rng.normal(size=9)
+    y = np.empty(12)
+    J.gemv_rows(none, A, 0, 9, 12, 9, v, y)
+    assert rel(A @ v, y) < 1e-14
+    B, Z = rng.normal(size=(9, 4)), rng.normal(size=(7, 4))
+    C = np.empty((9, 7))
+    J.gemm_nt(none, B, 4, Z, 4, 9, 7, 4, C)
+    assert rel(B @ Z.T, C) < 1e-14
+    assert abs(J.ddot(none, 9, v, A[0]) - float(np.dot(v, A[0]))) < 1e-14 * np.abs(v * A[0]).sum()
+    for n in (1, 7, 8, 9, 100, 128, 129, 300, 1031):
+        a = rng.normal(size=n)
+        assert J.pairwise_sum(a, 0, n) == np.sum(a)      # numpy's pairwise order: the same bits
 
 
 @compiled
@@ -225,6 +288,9 @@ def test_closed_loop_in_process(both):
         r, g = ref[key][np.isfinite(ref[key][:, 0])], got[key][np.isfinite(got[key][:, 0])]
         assert rel(r, g) < 1e-12, key
     assert rel(ref["controller_state"], got["controller_state"]) < 1e-12
+    ref, got = both(run, exact=True)               # exact mode: numpy's bits
+    for key in ("x", "tau_cmd", "w_hat", "controller_state"):
+        assert same(ref[key], got[key]), key
 
 
 # ---- every catalogue system, co-simulated (the FMUs' private kernels switched in this process) ----------
@@ -244,26 +310,44 @@ def _cosim(name, fmus, stop, start=None):
     return np.array(rows), master.columns, error
 
 
+def _long_horizons(name):
+    """True when the system's controller predicts over more than one step (the fast mode's
+    recursion then runs; it rounds differently from the reference's dense product)."""
+    from orchestration import system as system_mod
+
+    start = system_mod.load(name).components["controller"].start
+    return bool(start.get("predictor", 0)) and max(start.get(f"T_{a}", 0.0) for a in "xyn") > 0.1 + 1e-9
+
+
 @compiled
 @pytest.mark.parametrize("name", __import__("orchestration.system", fromlist=["x"]).catalogue_names())
 def test_catalogue_cosimulation_compiled_equals_numpy(name, fmus):
-    """30 s of each catalogue system (the benchmark does 600 s): every recorded signal compiled equals
-    numpy to 1e-12 relative (scale: the signal's largest magnitude over the run).
+    """30 s of each catalogue system (the benchmark does 600 s), every recorded value:
 
-    A loop with limited thrusters switches (the allocation's feasibility test, anti-windup): there the
-    numpy loop itself moves by ~1e-8 when the initial x changes by one ulp (measured 9.5e-9 to 4.7e-8
-    on the *_thrusters systems), so no floating-point reordering can stay within 1e-12. Where the
-    1e-12 check fails, the compiled run must still lie within 10x of that one-ulp sensitivity of the
-    numpy loop, measured here on the same system."""
-    before = kernels.ENABLED
+    * compiled in exact mode: the same bits as numpy;
+    * compiled in the default (fast) mode: the same bits where no prediction horizon is longer than
+      one step (no predictor, or no delay); otherwise 1e-12 relative (scale: the signal's largest
+      magnitude over the run), except on a loop with limited thrusters, which switches (the
+      allocation's feasibility test, anti-windup): there the numpy loop itself moves by ~1e-8 when
+      the initial x changes by one ulp (measured 9.5e-9 to 4.7e-8 on the *_thrusters systems), so no
+      rounding difference stays within 1e-12; the compiled run must then lie within 10x of that
+      one-ulp sensitivity of the numpy loop, measured here on the same system."""
+    before, exact0 = kernels.ENABLED, kernels.EXACT
     try:
-        kernels.set_enabled(True)          # compiled first: it loads the FMUs' modules, then both switch
-        got, cols, err_got = _cosim(name, fmus, 30.0)
+        kernels.set_enabled(True, exact=True)   # compiled first: it loads the FMUs' modules, then all switch
+        exact, cols, err_exact = _cosim(name, fmus, 30.0)
+        kernels.set_enabled(True, exact=False)
+        got, _, err_got = _cosim(name, fmus, 30.0)
         kernels.set_enabled(False)
         ref, cols_ref, err_ref = _cosim(name, fmus, 30.0)
-        assert cols == cols_ref and err_got == err_ref and got.shape == ref.shape
+        assert cols == cols_ref and err_got == err_ref == err_exact and got.shape == ref.shape
+        assert same(ref, exact)
+        if not _long_horizons(name):
+            assert same(ref, got)
+            return
         worst = max((rel(ref[:, i], got[:, i]), c) for i, c in enumerate(cols))
         if worst[0] >= 1e-12:
+            assert "thrusters" in name, worst
             x0 = float(__import__("orchestration.system", fromlist=["x"]).load(name)
                        .components["vessel"].start.get("x0", -10.0))
             nudged, _, err_nudged = _cosim(name, fmus, 30.0, start={"vessel.x0": float(np.nextafter(x0, np.inf))})
@@ -271,4 +355,4 @@ def test_catalogue_cosimulation_compiled_equals_numpy(name, fmus):
             sensitivity = max(rel(ref[:, i], nudged[:, i]) for i in range(len(cols)))
             assert sensitivity > 1e-12 and worst[0] < 10 * sensitivity, (worst, sensitivity)
     finally:
-        kernels.set_enabled(before)
+        kernels.set_enabled(before, exact=exact0)
