@@ -758,3 +758,19 @@ def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, 
     for i in range(3):
         hist[head_next, i] = u_now[i]
     return hist, head_next, w_new, nu_next, x_next
+
+
+@njit(cache=True)
+def bcfaa_compensated(fp, iw, exact, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, load, use_load,
+                      history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h, eta, nu,
+                      thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, small, xi_p):
+    """predictor.bcfaa_compensated (future "hold") in one call: :func:`start_state` (known load,
+    filtered start state), then :func:`bcfaa_command`. ``small`` (13, 3) receives tau (row 0),
+    eta_p (rows 1-3), nu_p (rows 4-6) and z2_p (rows 7-9); rows 10-12 are scratch."""
+    w = small[10]
+    eta_f = small[11]
+    nu_f = small[12]
+    start_state(fp, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load, use_load, w, eta_f, nu_f)
+    bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h,
+                  eta_f, nu_f, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
+                  small[0], small[1:4], small[4:7], xi_p, small[7:10])

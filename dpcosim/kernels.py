@@ -371,40 +371,27 @@ def _law_arrays(params):
 
 
 def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
-    """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``. The
-    known load w (observer, measured load) and the filtered start state in one kernel, the
-    horizons, the basis and the law in another."""
-    eta = np.ascontiguousarray(eta, dtype=float)
-    nu = np.ascontiguousarray(nu, dtype=float)
-    ff = np.ascontiguousarray(ff, dtype=float)
+    """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``, in one
+    kernel call (the known load w from the observer and the measured load, the filtered start
+    state, the horizons, the basis and the law)."""
     arrays = _predictor_arrays(pred)
-    Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
-    lag, n, levels, Ginv = arrays[7:11]
-    # the known load (Predictor._known_load: the observer from the measurement, plus the measured
-    # load when used) and the state the prediction starts from (Predictor.filtered), in one kernel
-    w, eta_f, nu_f = np.empty(3), np.empty(3), np.empty(3)
-    use = pred.use_measured_load
-    _jit.start_state(ROUTINES, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha, Ginv, state.x_hat, pred.beta,
-                     eta, nu, ff if load is None else np.ascontiguousarray(load, dtype=float), use, w,
-                     eta_f, nu_f)
-    eta, nu = eta_f, nu_f
     K1, K2, eta_d, M, D, scale, centres, width = _law_arrays(params)
-    tau = np.empty(3)
-    eta_p = np.empty((3, 3))
-    nu_p = np.empty((3, 3))
+    ff = np.ascontiguousarray(ff, dtype=float)
+    small = np.empty((13, 3))
     xi_p = np.empty((3, params.basis.size))
-    z2_p = np.empty((3, 3))
     # theta is column-major (bcfaa.initial_theta): its columns, the reference's np.dot operands, are
     # the contiguous rows of theta.T (a row-major theta is copied: the sums are then those of
     # contiguous vectors, equal to the reference's strided ddot to rounding)
     thetaT = theta.T if theta.flags.f_contiguous else np.ascontiguousarray(theta.T)
-    _jit.bcfaa_command(ROUTINES, _IW, EXACT, state.history, int(state.head), lag, n, levels, Phi, Gamma, arrays[11],
-                       PhiC, GammaC, gw,
-                       pred.h, eta, nu, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
-                       tau, eta_p, nu_p, xi_p, z2_p)
-    z2 = z2_p.tolist()
+    _jit.bcfaa_compensated(ROUTINES, _IW, EXACT, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha,
+                           arrays[10], state.x_hat, pred.beta, ff if load is None else np.ascontiguousarray(load, dtype=float),
+                           pred.use_measured_load, state.history, int(state.head), arrays[7], arrays[8], arrays[9],
+                           arrays[0], arrays[1], arrays[11], arrays[2], arrays[3], arrays[4], pred.h,
+                           np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(nu, dtype=float), thetaT, ff,
+                           K1, K2, eta_d, M, D, scale, centres, width, small, xi_p)
+    z2 = small[7:10].tolist()
     aux = {"xi": [xi_p[0], xi_p[1], xi_p[2]], "z2": [tuple(r) for r in z2]}
-    return tau, eta_p, nu_p, aux
+    return small[0], small[1:4], small[4:7], aux
 
 
 def predictor_update(pred, state, eta, nu, u_now, load=None):

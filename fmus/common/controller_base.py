@@ -119,14 +119,31 @@ class DPController(DPSlave):
 
     @property
     def predictor_state(self):
-        return predictor.PredictorState(*(getattr(self, a) for a in PREDICTOR_ATTRS))
+        # the state object of the attributes, rebuilt only when an attribute was replaced (a
+        # restored FMU state, a set parameter): a step asks for it twice
+        values = tuple(getattr(self, a) for a in PREDICTOR_ATTRS)
+        cached = self.__dict__.get("_pred_state_obj")
+        if cached is not None and all(v is c for v, c in zip(values, cached[0])):
+            return cached[1]
+        state = predictor.PredictorState(*values)
+        self.__dict__["_pred_state_obj"] = (values, state)
+        return state
 
     @predictor_state.setter
     def predictor_state(self, state):
-        # plain numpy arrays / ints / bools: what the FMU base serialises bit-exactly
-        for a, f in zip(PREDICTOR_ATTRS, predictor.PredictorState.FIELDS):
-            value = getattr(state, f)
-            setattr(self, a, value.copy() if isinstance(value, np.ndarray) else value)
+        self._store_predictor_state(state, copy=True)
+
+    def _store_predictor_state(self, state, copy):
+        """The attributes from ``state``: plain numpy arrays / ints / bools, what the FMU base
+        serialises bit-exactly; the arrays copied unless ``copy`` is false (a state fresh from
+        Predictor.update, whose arrays nothing else holds)."""
+        values = tuple(getattr(state, f) for f in predictor.PredictorState.FIELDS)
+        if copy:
+            values = tuple(v.copy() if isinstance(v, np.ndarray) else v for v in values)
+            state = None
+        for a, v in zip(PREDICTOR_ATTRS, values):
+            setattr(self, a, v)
+        self.__dict__["_pred_state_obj"] = (values, state) if state is not None else None
 
     # ---- FMI side ---------------------------------------------------------------------------------
     def _command(self):
@@ -155,4 +172,6 @@ class DPController(DPSlave):
             eta = np.array([self.x, self.y, self.psi])
             nu = np.array([self.u, self.v, self.r])
             ff = np.array([self.tau_env_x, self.tau_env_y, self.tau_env_n])
-            self.predictor_state = self._pred.update(self.predictor_state, eta, nu, command[0], load=ff)
+            # update returns a new state with new arrays (pure): stored without copies
+            self._store_predictor_state(self._pred.update(self.predictor_state, eta, nu, command[0], load=ff),
+                                        copy=False)
