@@ -6,12 +6,13 @@ cache (``cache=True``, keyed on the source file's path and stamp) hits whichever
 FMU was extracted to. The file therefore imports nothing of dpcosim: math, numpy and numba only.
 
 Every kernel computes an equation whose reference is the numpy code named in its docstring; the
-tests (tests/test_kernels.py) hold each kernel to that reference. Where the reference is written on
-Python floats (vessel RK4, SVD loads, eq. 30), the kernel repeats its operations in the same order,
-so the results are the same bits (numba compiles without fast-math: no reassociation, no fused
-multiply-add; the one exception is :func:`dot`). Where the reference uses BLAS, numpy's SIMD exp
-or a dense precomputed matrix (the dot products of the law, the memberships of eq. 21, the
-predictor horizon) the kernel rounds differently: equal to rounding (~1e-16 relative).
+tests (tests/test_kernels.py) hold each kernel to that reference. The kernels repeat the
+reference's float arithmetic in its order (numba compiles without fast-math: no reassociation, no
+fused multiply-add) and, where the reference calls numpy's vectorised exp, its BLAS or its pairwise
+summation, they call the same routines (numpy's exp loop and cblas_dgemv / ddot / dgemm, by the
+addresses in ``fp``) or replicate the order (:func:`pairwise_sum`): the same bits. The exception is
+:func:`end_state_fast`, the default horizon over more than one step (an O(m) recursion where the
+reference uses a dense O(m^2) product; equal to rounding); :func:`end_state` is the reference's.
 """
 
 import math

@@ -1,8 +1,9 @@
 """Compiled (numba) kernels for the hot loops, with the numpy code as reference and fallback (issue 16).
 
 The numpy functions of dpcosim (fuzzy.FuzzyBasis.xi, bcfaa.theta_step_inplace,
-predictor.Predictor._end_state / _inputs_range / update, predictor.bcfaa_theta_step and BCFAALaw,
-vessel.step, environment.svd_load) are the reference. Each starts with a two-line hook::
+predictor.Predictor._end_state / _inputs_range / update, predictor.bcfaa_theta_step and
+bcfaa_compensated, vessel.step, environment.svd_load) are the reference. Each starts with a
+two-line hook::
 
     if _kernels.ENABLED:
         return _kernels.<name>(...)
@@ -12,10 +13,16 @@ that hands the same arguments to a wrapper here, which calls the compiled kernel
 tests/test_kernels.py holds every kernel to its reference (and the closed loops of the catalogue
 systems compiled against numpy).
 
+The kernels give the reference's bits: they repeat its float arithmetic in its order and call
+numpy's own routines where it does (its float64 exp loop and the dgemv / ddot / dgemm of its BLAS,
+found by :func:`_find_routines`), except the predictor's horizons over more than one step, which
+the default mode computes by an O(m) recursion (equal to rounding) where the reference multiplies by
+a dense O(m^2) kernel; the exact mode uses numpy's product there too (docs/performance.md).
+
 Switches
 --------
 ``DPCOSIM_NUMBA=0`` (also ``false``, ``no``, ``off``) in the environment before dpcosim is imported:
-numpy only. Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
+numpy only. ``DPCOSIM_NUMBA=exact``: compiled, exact mode (``EXACT``). Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
 numpy code runs too. ``ENABLED`` says which; ``REASON`` why not. ``ENABLED`` is read on every call,
 so a test may switch it at run time.
 
@@ -235,13 +242,6 @@ def xi(basis, x):
     out = np.empty(basis.size)
     _jit.basis(np.asarray(x, dtype=float), basis._scale, basis.centres, float(basis.width), out, ROUTINES, _IW)
     return out
-
-
-def dot(a, b):
-    """theta[:, j] . xi (numpy.dot: cblas_ddot on contiguous vectors)."""
-    if a.flags.c_contiguous and b.flags.c_contiguous and a.shape == b.shape:
-        return _jit.ddot(ROUTINES, a.shape[0], a, b)
-    return float(np.dot(a, b))
 
 
 def theta_step(theta, xis, coefs, h):

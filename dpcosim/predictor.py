@@ -685,7 +685,7 @@ class BCFAALaw:
         for j in channels:
             j = int(j)
             known, rtz1, k2z2 = terms[j]
-            fz = float(np.dot(self.theta[:, j], xi)) if not _kernels.ENABLED else _kernels.dot(self.theta[:, j], xi)
+            fz = float(np.dot(self.theta[:, j], xi))
             out[j] = known + fz - rtz1 - k2z2 - float(self.ff[j])
         return out
 

@@ -176,8 +176,9 @@ def test_law(both):
         for j in range(3):
             ref, got = both(lambda: predictor.BCFAALaw(theta, ff, params)(eta, nu, (j,))[j])
             assert same(ref, got)
-            ref, got = both(lambda: kernels.dot(theta[:, j], xi) if kernels.ENABLED else float(np.dot(theta[:, j], xi)))
-            assert same(ref, got)
+            ref, got = both(lambda: kernels._jit.ddot(kernels.ROUTINES, xi.shape[0], theta[:, j], xi)
+                            if kernels.ENABLED else float(np.dot(theta[:, j], xi)))
+            assert same(ref, got)      # the kernels' ddot (the compensated command's) is numpy's np.dot
 
 
 def _predictor_state(pred, rng, primed=True):
