@@ -335,7 +335,10 @@ def test_catalogue_cosimulation_compiled_equals_numpy(name, fmus):
       one-ulp sensitivity of the numpy loop, measured here on the same system."""
     before, exact0 = kernels.ENABLED, kernels.EXACT
     try:
-        kernels.set_enabled(True, exact=True)   # compiled first: it loads the FMUs' modules, then all switch
+        # a first step loads the FMUs' private copies of dpcosim, which set_enabled then switches too
+        kernels.set_enabled(True, exact=False)
+        _cosim(name, fmus, 0.1)
+        kernels.set_enabled(True, exact=True)
         exact, cols, err_exact = _cosim(name, fmus, 30.0)
         kernels.set_enabled(True, exact=False)
         got, _, err_got = _cosim(name, fmus, 30.0)
