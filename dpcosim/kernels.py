@@ -158,15 +158,17 @@ def _find_routines():
     try:
         u = np.exp
         base = id(u)
-        functions = ctypes.c_void_p.from_address(base + 32).value
-        data = ctypes.c_void_p.from_address(base + 40).value
+        # PyUFuncObject: PyObject_HEAD (16 bytes), int nin, nout, nargs, identity, then the
+        # functions and data arrays and int ntypes; read only when nin, nout and ntypes agree
+        nin, nout, nargs = (ctypes.c_int * 3).from_address(base + 16)
         ntypes = ctypes.c_int.from_address(base + 48).value
-        tps = ctypes.string_at(ctypes.c_void_p.from_address(base + 64).value, 2 * ntypes)
-        d = np.dtype(float).num
-        if u.nin == 1 and u.nout == 1 and len(u.types) == ntypes:
-            i = next(i for i in range(ntypes) if tps[2 * i] == d and tps[2 * i + 1] == d)
-            fp[0] = ctypes.c_void_p.from_address(functions + 8 * i).value or 0
-            fp[1] = ctypes.c_void_p.from_address(data + 8 * i).value or 0
+        if (nin, nout, nargs) == (u.nin, u.nout, u.nargs) == (1, 1, 2) and ntypes == len(u.types):
+            i = u.types.index("d->d")          # the loop numpy's float64 exp dispatches to
+            functions = ctypes.c_void_p.from_address(base + 32).value
+            data = ctypes.c_void_p.from_address(base + 40).value
+            if functions:
+                fp[0] = ctypes.c_void_p.from_address(functions + 8 * i).value or 0
+                fp[1] = (ctypes.c_void_p.from_address(data + 8 * i).value or 0) if data else 0
     except Exception:
         fp[0] = fp[1] = 0
     try:
