@@ -130,8 +130,7 @@ def control(eta, nu, theta, tau_env_ff, params, xi=None):
     terms, _ = _terms(eta, nu, params)
     if xi is None:
         xi = params.basis.xi(np.concatenate((eta, nu)))
-    fuzzy = (theta.T @ xi).tolist() if not _kernels.ENABLED else [             # eq. 21/25
-        _kernels.dot(theta[:, j], xi) for j in range(3)]                         # (compiled)  # pragma: no mutate
+    fuzzy = (theta.T @ xi).tolist()                                              # eq. 21/25
     ff = np.asarray(tau_env_ff, dtype=float).tolist()
     return np.array([known + fz - rtz1 - k2z2 - f
                      for (known, rtz1, k2z2), fz, f in zip(terms, fuzzy, ff)])

@@ -1,8 +1,9 @@
 """Compiled (numba) kernels for the hot loops, with the numpy code as reference and fallback (issue 16).
 
 The numpy functions of dpcosim (fuzzy.FuzzyBasis.xi, bcfaa.theta_step_inplace,
-predictor.Predictor._end_state / _inputs_range / update, predictor.bcfaa_theta_step and BCFAALaw,
-vessel.step, environment.svd_load) are the reference. Each starts with a two-line hook::
+predictor.Predictor._end_state / _inputs_range / update, predictor.bcfaa_theta_step and
+bcfaa_compensated, vessel.step, environment.svd_load) are the reference. Each starts with a
+two-line hook::
 
     if _kernels.ENABLED:
         return _kernels.<name>(...)
@@ -12,10 +13,16 @@ that hands the same arguments to a wrapper here, which calls the compiled kernel
 tests/test_kernels.py holds every kernel to its reference (and the closed loops of the catalogue
 systems compiled against numpy).
 
+The kernels give the reference's bits: they repeat its float arithmetic in its order and call
+numpy's own routines where it does (its float64 exp loop and the dgemv / ddot / dgemm of its BLAS,
+found by :func:`_find_routines`), except the predictor's horizons over more than one step, which
+the default mode computes by an O(m) recursion (equal to rounding) where the reference multiplies by
+a dense O(m^2) kernel; the exact mode uses numpy's product there too (docs/performance.md).
+
 Switches
 --------
 ``DPCOSIM_NUMBA=0`` (also ``false``, ``no``, ``off``) in the environment before dpcosim is imported:
-numpy only. Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
+numpy only. ``DPCOSIM_NUMBA=exact``: compiled, exact mode (``EXACT``). Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
 numpy code runs too. ``ENABLED`` says which; ``REASON`` why not. ``ENABLED`` is read on every call,
 so a test may switch it at run time.
 
@@ -43,8 +50,12 @@ from pathlib import Path
 import numpy as np
 
 ENABLED = False
+#: exact mode (``DPCOSIM_NUMBA=exact``): the predictor's horizons by numpy's own dense product too
+EXACT = False
 REASON = ""
 _jit = None
+ROUTINES = np.zeros(5, dtype=np.int64)
+_IW = np.zeros(5, dtype=np.int64)
 _SOURCE = Path(__file__).with_name("_kernels_jit.py")
 _STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
 
@@ -127,29 +138,93 @@ def _wanted():
     return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-if _wanted():
+def _exact_wanted():
+    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() == "exact"
+
+
+def _find_routines():
+    """Addresses of numpy's own float64 exp inner loop and of the BLAS numpy calls (cblas_dgemv,
+    cblas_ddot, cblas_dgemm of its OpenBLAS), as an int64 array for the kernels (_kernels_jit,
+    "numpy's own routines"); 0 for what is not found, where the kernels then use their own loops.
+
+    The exp loop is the one numpy's float64 exp dispatches to (the ufunc's registered loop for
+    "d->d"; PyUFuncObject's ``functions``, ``data``, ``ntypes`` and ``types`` fields); the BLAS is
+    the library numpy's wheel bundles (``numpy.libs/libscipy_openblas*``, 64-bit integers), the
+    one its matmul and dot call. Each is checked against numpy on sample data before use."""
+    import ctypes
+    import glob
+
+    fp = np.zeros(5, dtype=np.int64)
     try:
-        _jit = _load()
-        _start_numba(_jit)
-        ENABLED = True
-    except ImportError as exc:
-        REASON = f"numba is not importable ({exc}): numpy fallback"
-    except Exception as exc:       # an unusable cache folder, a broken numba: never fatal
-        REASON = f"compiled kernels unavailable ({type(exc).__name__}: {exc}): numpy fallback"
-else:
-    REASON = "disabled by DPCOSIM_NUMBA"
+        u = np.exp
+        base = id(u)
+        # PyUFuncObject: PyObject_HEAD (16 bytes), int nin, nout, nargs, identity, then the
+        # functions and data arrays and int ntypes; read only when nin, nout and ntypes agree
+        nin, nout, nargs = (ctypes.c_int * 3).from_address(base + 16)
+        ntypes = ctypes.c_int.from_address(base + 48).value
+        if (nin, nout, nargs) == (u.nin, u.nout, u.nargs) == (1, 1, 2) and ntypes == len(u.types):
+            i = u.types.index("d->d")          # the loop numpy's float64 exp dispatches to
+            functions = ctypes.c_void_p.from_address(base + 32).value
+            data = ctypes.c_void_p.from_address(base + 40).value
+            if functions:
+                fp[0] = ctypes.c_void_p.from_address(functions + 8 * i).value or 0
+                fp[1] = (ctypes.c_void_p.from_address(data + 8 * i).value or 0) if data else 0
+    except Exception:
+        fp[0] = fp[1] = 0
+    try:
+        libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
+        if libs:
+            lib = ctypes.CDLL(libs[0])
+            for k, name in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
+                fp[k] = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0
+    except Exception:
+        fp[2:] = 0
+    return fp
 
 
-def set_enabled(flag):
+def _check_routines(fp):
+    """Keep only the routines that reproduce numpy on sample data (else 0: the kernels' own loops)."""
+    rng = np.random.default_rng(16)
+    iw = np.zeros(5, dtype=np.int64)
+    try:
+        x = -rng.uniform(0.0, 3.0, (6, 5)) ** 2
+        out = np.empty((6, 5))
+        if fp[0]:
+            _jit.np_exp(fp, x, out, iw)
+            if not np.array_equal(out, np.exp(x)):
+                fp[0] = fp[1] = 0
+        if fp[2] and fp[3] and fp[4]:
+            A = rng.normal(size=(40, 37))
+            v = rng.normal(size=37)
+            y = np.empty(40)
+            _jit.gemv_rows(fp, A, 0, 37, 40, 37, v, y)
+            B = rng.normal(size=(9, 4))
+            Zt = rng.normal(size=(20, 4))
+            C = np.empty((9, 20))
+            _jit.gemm_nt(fp, B, 4, Zt, 4, 9, 20, 4, C)
+            if not (np.array_equal(y, A @ v) and np.array_equal(C, B @ Zt.T)
+                    and _jit.ddot(fp, 37, v, A[0]) == float(np.dot(v, A[0]))):
+                fp[2:] = 0
+        else:
+            fp[2:] = 0
+    except Exception:
+        fp[:] = 0
+    return fp
+
+
+def set_enabled(flag, exact=None):
     """Switch the compiled kernels on or off at run time in this copy of dpcosim *and* in every
     FMU's private copy loaded in this process (``dp_<fmu>_lib.dpcosim.kernels``); a copy whose
-    kernels could not be loaded stays off. Returns the previous state of this copy. Used by the
-    tests and benchmarks/run.py to run both implementations side by side in one process."""
+    kernels could not be loaded stays off. ``exact`` (True / False; None: unchanged) switches the
+    exact mode the same way. Returns the previous state of this copy. Used by the tests and
+    benchmarks/run.py to run the implementations side by side in one process."""
     previous = ENABLED
     for name, mod in list(sys.modules.items()):
         if name == __name__ or name == "dpcosim.kernels" or name.endswith(".dpcosim.kernels"):
             if hasattr(mod, "_jit"):
                 mod.ENABLED = bool(flag) and mod._jit is not None
+                if exact is not None:
+                    mod.EXACT = bool(exact)
     return previous
 
 
@@ -157,7 +232,9 @@ def status():
     """One line saying which implementation runs (for logs and benchmarks)."""
     if ENABLED:
         import numba
-        return f"compiled kernels (numba {numba.__version__}, {_jit.__file__})"
+        mode = "exact mode: numpy's bits" if EXACT else "fast horizons"
+        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm"), ROUTINES) if n and a)
+        return f"compiled kernels ({mode}; numpy routines: {found or 'none'}; numba {numba.__version__}, {_jit.__file__})"
     return f"numpy ({REASON})"
 
 
@@ -165,13 +242,8 @@ def status():
 def xi(basis, x):
     """fuzzy.FuzzyBasis.xi."""
     out = np.empty(basis.size)
-    _jit.basis(np.asarray(x, dtype=float), basis._scale, basis.centres, float(basis.width), out)
+    _jit.basis(np.asarray(x, dtype=float), basis._scale, basis.centres, float(basis.width), out, ROUTINES, _IW)
     return out
-
-
-def dot(a, b):
-    """theta[:, j] . xi."""
-    return _jit.dot(a, b)
 
 
 def theta_step(theta, xis, coefs, h):
@@ -256,15 +328,22 @@ def _predictor_arrays(pred):
                np.ascontiguousarray(GAUSS_WEIGHTS, dtype=float),
                np.ascontiguousarray(pred.Phi[1:, 1:]), np.ascontiguousarray(pred.Gamma[1:, :]),
                np.ascontiguousarray(pred.lag, dtype=np.int64), np.ascontiguousarray(pred.n, dtype=np.int64),
-               np.ascontiguousarray(pred.levels, dtype=np.int64))
+               np.ascontiguousarray(pred.levels, dtype=np.int64), np.ascontiguousarray(pred.Gamma_nu_inv),
+               pred._big)
         pred.__dict__["_kernel_arrays"] = got
     return got
 
 
 def end_state(pred, eta, nu, U, w):
-    """Predictor._end_state."""
-    Phi, Gamma, PhiC, GammaC, gw = _predictor_arrays(pred)[:5]
-    return _jit.end_state(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
+    """Predictor._end_state: numpy's dense product in exact mode and for one step, else the fast
+    recursion (equal to rounding)."""
+    arrays = _predictor_arrays(pred)
+    if not EXACT and U.shape[0] > 1:
+        Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
+        return _jit.end_state_fast(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
+                                   np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
+                                   np.ascontiguousarray(U, dtype=float))
+    return _jit.end_state(ROUTINES, arrays[11], arrays[2], arrays[3], arrays[4], pred.h, np.asarray(eta, dtype=float),
                           np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
                           np.ascontiguousarray(U, dtype=float))
 
@@ -278,8 +357,8 @@ def inputs_range(pred, state, current, m0, m1):
 def one_step_nu(pred, nu, delivered, w):
     """Predictor.update's nu_pred = Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w)."""
     arrays = _predictor_arrays(pred)
-    return _jit.one_step_nu(arrays[5], arrays[6], nu, np.asarray(delivered, dtype=float),
-                            np.broadcast_to(np.asarray(w, dtype=float), (3,)).copy())
+    return _jit.one_step_nu(ROUTINES, arrays[0], arrays[1], np.ascontiguousarray(nu, dtype=float),
+                            np.asarray(delivered, dtype=float), np.broadcast_to(np.asarray(w, dtype=float), (3,)).copy())
 
 
 def _law_arrays(params):
@@ -294,29 +373,58 @@ def _law_arrays(params):
 
 
 def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
-    """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``. The
-    known load w (observer, measured load) is the predictor's own Python code; the horizons, the
-    basis and the law run in one kernel."""
-    eta = np.asarray(eta, dtype=float)
-    nu = np.asarray(nu, dtype=float)
-    ff = np.asarray(ff, dtype=float)
-    w = np.asarray(pred._known_load(state, nu, ff if load is None else load), dtype=float)
-    # the prediction starts from the robustness filter's state (Predictor.filtered; the measurement
-    # itself without the filter), the observer above from the measurement, as in Predictor.command
-    eta, nu = (np.ascontiguousarray(a, dtype=float) for a in pred.filtered(state, eta, nu))
+    """predictor.bcfaa_compensated for ``future="hold"``: the same ``(tau, eta_p, nu_p, aux)``, in one
+    kernel call (the known load w from the observer and the measured load, the filtered start
+    state, the horizons, the basis and the law)."""
     arrays = _predictor_arrays(pred)
-    Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
-    lag, n, levels = arrays[7:10]
     K1, K2, eta_d, M, D, scale, centres, width = _law_arrays(params)
-    tau = np.empty(3)
-    eta_p = np.empty((3, 3))
-    nu_p = np.empty((3, 3))
+    ff = np.ascontiguousarray(ff, dtype=float)
+    small = np.empty((13, 3))
     xi_p = np.empty((3, params.basis.size))
-    z2_p = np.empty((3, 3))
+    # theta is column-major (bcfaa.initial_theta): its columns, the reference's np.dot operands, are
+    # the contiguous rows of theta.T (a row-major theta is copied: the sums are then those of
+    # contiguous vectors, equal to the reference's strided ddot to rounding)
     thetaT = theta.T if theta.flags.f_contiguous else np.ascontiguousarray(theta.T)
-    _jit.bcfaa_command(state.history, int(state.head), lag, n, levels, Phi, Gamma, PhiC, GammaC, gw,
-                       pred.h, eta, nu, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
-                       tau, eta_p, nu_p, xi_p, z2_p)
-    z2 = z2_p.tolist()
+    _jit.bcfaa_compensated(ROUTINES, _IW, EXACT, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha,
+                           arrays[10], state.x_hat, pred.beta, ff if load is None else np.ascontiguousarray(load, dtype=float),
+                           pred.use_measured_load, state.history, int(state.head), arrays[7], arrays[8], arrays[9],
+                           arrays[0], arrays[1], arrays[11], arrays[2], arrays[3], arrays[4], pred.h,
+                           np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(nu, dtype=float), thetaT, ff,
+                           K1, K2, eta_d, M, D, scale, centres, width, small, xi_p)
+    z2 = small[7:10].tolist()
     aux = {"xi": [xi_p[0], xi_p[1], xi_p[2]], "z2": [tuple(r) for r in z2]}
-    return tau, eta_p, nu_p, aux
+    return small[0], small[1:4], small[4:7], aux
+
+
+def predictor_update(pred, state, eta, nu, u_now, load=None):
+    """Predictor.update: the same new PredictorState."""
+    from .predictor import PredictorState
+
+    arrays = _predictor_arrays(pred)
+    use = pred.use_measured_load and load is not None
+    nu = np.ascontiguousarray(nu, dtype=float)
+    load = np.ascontiguousarray(load, dtype=float) if use else nu
+    history, head, w_hat, nu_pred, x_hat = _jit.predictor_update(
+        ROUTINES, state.history, int(state.head), arrays[8], pred.alpha, arrays[10], state.w_hat, state.nu_pred,
+        bool(state.primed), state.x_hat, pred.beta, np.ascontiguousarray(eta, dtype=float), nu,
+        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[0], arrays[1], arrays[11],
+        arrays[2], arrays[3], arrays[4], pred.h)
+    return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True, x_hat=x_hat)
+
+
+# ---- load (at the end: the routine checks above need the wrappers' helpers) ------------------------------
+if _wanted():
+    try:
+        _jit = _load()
+        _start_numba(_jit)
+        #: numpy's own exp loop and BLAS routines for the kernels (see _find_routines)
+        ROUTINES = _check_routines(_find_routines())
+        _IW = np.zeros(5, dtype=np.int64)
+        ENABLED = True
+        EXACT = _exact_wanted()
+    except ImportError as exc:
+        REASON = f"numba is not importable ({exc}): numpy fallback"
+    except Exception as exc:       # an unusable cache folder, a broken numba: never fatal
+        REASON = f"compiled kernels unavailable ({type(exc).__name__}: {exc}): numpy fallback"
+else:
+    REASON = "disabled by DPCOSIM_NUMBA"

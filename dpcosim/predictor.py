@@ -546,13 +546,14 @@ class Predictor:
         PredictorState
             The state for t_{k+1}.
         """
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate block
+            return _kernels.predictor_update(self, state, eta, nu, u_now, load)
         nu = np.asarray(nu, dtype=float)
         u_now = np.asarray(u_now, dtype=float)
         w_hat = self.observe(state, nu)
         w = w_hat + (np.asarray(load, dtype=float) if (self.use_measured_load and load is not None) else 0.0)
         delivered = self.delivered_now(state, u_now)
-        nu_pred = (self.Phi[1:, 1:] @ nu + self.Gamma[1:, :] @ (delivered + w) if not _kernels.ENABLED
-                   else _kernels.one_step_nu(self, nu, delivered, w))      # (compiled)
+        nu_pred = self.Phi[1:, 1:] @ nu + self.Gamma[1:, :] @ (delivered + w)
         if self.beta == 1.0:
             x_hat = state.x_hat.copy()
         else:
@@ -684,7 +685,7 @@ class BCFAALaw:
         for j in channels:
             j = int(j)
             known, rtz1, k2z2 = terms[j]
-            fz = float(np.dot(self.theta[:, j], xi)) if not _kernels.ENABLED else _kernels.dot(self.theta[:, j], xi)
+            fz = float(np.dot(self.theta[:, j], xi))
             out[j] = known + fz - rtz1 - k2z2 - float(self.ff[j])
         return out
 
