@@ -445,3 +445,68 @@ def test_typed_delay_line_holds_any_type_with_per_element_initial_values():
         line.push(k, values)
         got.append(line.read(k).tolist())
     assert got == [[1.5, "x", False], [2.5, "x", True], [3.5, "a", False]]
+
+
+# ---- a typed and an all-Real component in one system: the master's per-component dispatch ------------
+DL_STEPS, N1 = 2, 3        # the delay_line FMU's own delay (steps_1), the connection delay into it
+
+
+def typed_and_real_text(fmus, dl_fmu, n2, algorithm):
+    return f"""
+description = "typed counter -> all-Real delay_line FMU -> typed feedthrough"
+[experiment]
+stop_time = {STOP}
+step_size = {H}
+algorithm = "{algorithm}"
+[components.counter]
+fmu = "{fmus['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.dl]
+fmu = "{dl_fmu}"
+start = {{ steps_1 = {DL_STEPS}, step_size = {H} }}
+[components.echo]
+fmu = "{fmus['types_feedthrough']}"
+[connections.ramp]
+from = "counter.ramp"
+to = "dl.in_1"
+delay = {N1 * H}
+[connections.back]
+from = "dl.out_1"
+to = "echo.r_in"
+{f"delay = {n2 * H}" if n2 else ""}
+[connections.count]
+from = "counter.count"
+to = "echo.i_in"
+"""
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("n2", [0, 1])
+def test_an_all_real_component_among_typed_ones_gets_the_hand_schedule(fmus, tmp_path, algorithm, n2):
+    """counter (typed) -> [N1 steps] -> delay_line FMU (all Real: getReal/setReal, no feedthrough,
+    DL_STEPS steps of its own) -> [n2 steps] -> echo (typed). The schedule, built here from the
+    counter's closed form ramp_k = GAIN (k + OFFSET): dl.in_1[k] = ramp_(k-N1), dl.out_1[k] =
+    dl.in_1[k-DL_STEPS], echo.r_in[k] = dl.out_1[k-n2], each 0 before (the inputs' start 0.0)."""
+    from orchestration.build import DEFAULT_OUT, ensure_fmus
+    dl_fmu = ensure_fmus(DEFAULT_OUT, quiet=True)["delay_line"]
+    path = tmp_path / "s.toml"
+    path.write_text(typed_and_real_text(fmus, dl_fmu, n2, algorithm))
+    m = Master(system_mod.load(path), {})
+    assert "dl" not in m._typed_in and "dl" not in m._typed_out and "echo" in m._typed_in
+    rows = []
+    m.run(rows.append)
+    res = {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
+    assert len(rows) == N + 1
+
+    def shift(values, n):
+        return [0.0] * n + values[:len(values) - n]
+    ramp = [GAIN * (k + OFFSET) for k in range(N + 1)]
+    assert res["counter.ramp"] == ramp
+    assert res["dl.in_1"] == shift(ramp, N1)
+    assert res["dl.out_1"] == shift(shift(ramp, N1), DL_STEPS)
+    assert res["echo.r_in"] == shift(shift(shift(ramp, N1), DL_STEPS), n2)
+    assert res["echo.r_out"] == [2.0 * v for v in res["echo.r_in"]]
+    # the last row by hand: the ramp of N1 + DL_STEPS + n2 steps earlier
+    assert res["echo.r_in"][N] == GAIN * (N - N1 - DL_STEPS - n2 + OFFSET)
+    assert res["echo.i_in"] == [k + OFFSET for k in range(N + 1)]
+    assert res["dl.out_2"] == [0.0] * (N + 1)                    # an unused channel
