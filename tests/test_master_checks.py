@@ -1,0 +1,287 @@
+"""The master's checks and bookkeeping on small systems of the test FMUs (tests/fmus), by hand.
+
+The truth is the test FMUs' closed forms (``types_counter``: after k steps ``ramp = gain (k +
+offset)``; ``types_feedthrough``: ``r_out = 2 r_in``; ``real_acc``, all Real: ``y = k u``,
+``s_(k+1) = s_k + h u_k``), hand-computed recursions, and each error message checked whole: the
+project's errors name the file, the field and the value.
+"""
+
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestration import system as system_mod
+from orchestration.errors import DivergenceError, SystemFileError
+from orchestration.master import DelayLine, Master
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests" / "fmus"))
+import build as test_fmu_build  # noqa: E402  (tests/fmus/build.py)
+
+H = 0.1
+GAIN, OFFSET = 2.5, 1
+
+
+@pytest.fixture(scope="module")
+def tf():
+    return {k: str(v) for k, v in test_fmu_build.ensure().items()}
+
+
+def counter_echo(tf, stop=1.0, connections=None, extra="", echo_start="{}", experiment=""):
+    connections = connections if connections is not None else \
+        '[connections.real]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+    return f"""
+description = "counter -> echo"
+[experiment]
+stop_time = {stop}
+step_size = {H}
+{experiment}
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+start = {echo_start}
+{connections}
+{extra}"""
+
+
+def load(tmp_path, text, name="s.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path, system_mod.load(path)
+
+
+def refused(tmp_path, text, pattern):
+    path, system = load(tmp_path, text)
+    with pytest.raises(SystemFileError) as info:
+        Master(system, {})
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: "), msg
+    assert re.fullmatch(pattern, msg[len(str(path)) + 2:]), msg
+    return msg
+
+
+def run(system):
+    m = Master(system, {})
+    rows = []
+    m.run(rows.append)
+    return m, {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
+
+
+# ---- the experiment grid -----------------------------------------------------------------------------
+def test_stop_time_off_the_grid_is_refused(tmp_path):
+    path, system = load(tmp_path, counter_echo({"types_counter": "x", "types_feedthrough": "y"}, stop=1.05))
+    with pytest.raises(SystemFileError) as info:
+        Master(system, {})
+    assert str(info.value) == f"{path}: stop_time - start_time is not a multiple of step_size"
+
+
+@pytest.mark.parametrize("stop, rows", [(0.3, 4), (2.0, 21), (1e-1 * 7, 8)])
+def test_rows_are_one_per_grid_point_from_start_to_stop(tf, tmp_path, stop, rows):
+    """0.3 / 0.1 = 2.9999999999999996 rounds to 3 steps; 0.7 is 7 steps (rounding, not truncation)."""
+    _, system = load(tmp_path, counter_echo(tf, stop=stop))
+    m, res = run(system)
+    assert m.n_steps == rows - 1 and len(res["time"]) == rows
+    assert res["time"] == [k * H for k in range(rows)]
+    assert res["counter.ramp"] == [GAIN * (k + OFFSET) for k in range(rows)]
+    assert m.timing["steps"] == rows - 1
+
+
+def test_progress_timing_and_the_last_row(tf, tmp_path):
+    _, system = load(tmp_path, counter_echo(tf, stop=0.5))
+    m = Master(system, {})
+    calls, rows = [], []
+    m.run(rows.append, progress=lambda k, n: calls.append((k, n)))
+    assert calls == [(k, 5) for k in range(1, 6)]
+    assert len(rows) == 6 and rows[-1][0] == 0.5
+    assert m.timing["steps"] == 5
+    assert m.timing["setup_s"] > 0.0 and m.timing["loop_s"] > 0.0
+    assert set(m.timing) == {"setup_s", "loop_s", "steps"}
+
+
+# ---- wiring errors, whole messages -------------------------------------------------------------------
+def test_a_connection_from_an_input_is_refused(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "echo.r_in"\nto = "echo.i_in"\n')
+    refused(tmp_path, text, re.escape("connections.c (echo.r_in -> echo.i_in): echo.r_in has causality "
+                                      "'input', not an output"))
+
+
+def test_a_connection_to_an_output_is_refused(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.ramp"\nto = "echo.r_out"\n')
+    refused(tmp_path, text, re.escape("connections.c (counter.ramp -> echo.r_out): echo.r_out has causality "
+                                      "'output', not an input"))
+
+
+def test_a_connection_between_types_is_refused_with_the_whole_reason(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.label"\nto = "echo.r_in"\n')
+    refused(tmp_path, text, re.escape("connections.c (counter.label -> echo.r_in): a connection joins variables "
+                                      "of one type (counter.label is String, echo.r_in is Real; an Enumeration "
+                                      "connects to an Integer or an Enumeration)"))
+
+
+def test_an_input_driven_twice_is_refused(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.a]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+                                        '[connections.b]\nfrom = "echo.r_out"\nto = "echo.r_in"\ndelay = 0.1\n')
+    refused(tmp_path, text, re.escape("connections.b (echo.r_out -> echo.r_in): echo.r_in is already driven "
+                                      "by counter.ramp"))
+
+
+def loop_text(tf, delay):
+    return f"""
+description = "two feedthrough components in a loop"
+[experiment]
+stop_time = 0.5
+step_size = {H}
+[components.a]
+fmu = "{tf['types_feedthrough']}"
+[components.b]
+fmu = "{tf['types_feedthrough']}"
+[connections.ab]
+from = "a.r_out"
+to = "b.r_in"
+[connections.ba]
+from = "b.r_out"
+to = "a.r_in"
+{f"delay = {delay}" if delay else ""}
+[connections.ia]
+from = "a.i_out"
+to = "b.i_in"
+"""
+
+
+def test_an_algebraic_loop_is_refused_and_a_delay_breaks_it(tf, tmp_path):
+    refused(tmp_path, loop_text(tf, 0.0), re.escape("algebraic loop through undelayed connections between a, b"))
+    _, system = load(tmp_path, loop_text(tf, 0.2), name="broken.toml")
+    m, res = run(system)
+    assert m.feedthrough_order == ["a", "b"] and m.no_feedthrough == []
+    # a.r_in(k) = b.r_out(k - 2) = 2 a.r_out(k - 2) = 4 a.r_in(k - 2), starting from 0: all zero;
+    # the integer path: b.i_in(k) = a.i_out(k) = a.i_in + 1 = 1, b.i_out = 2
+    assert res["a.r_in"] == [0.0] * 6 and res["b.i_in"] == [1] * 6 and res["b.i_out"] == [2] * 6
+
+
+def test_divergence_refs_are_checked(tf, tmp_path):
+    refused(tmp_path, counter_echo(tf, extra='[divergence]\n"counter.gain" = 1.0\n'),
+            re.escape("divergence.counter.gain: not an output of the system"))
+    refused(tmp_path, counter_echo(tf, extra='[divergence]\n"nobody.ramp" = 1.0\n'),
+            re.escape("divergence.nobody.ramp: not an output of the system"))
+    refused(tmp_path, counter_echo(tf, extra='[divergence]\n"counter.count" = 1.0\n'),
+            re.escape("divergence.counter.count: is Integer, a limit applies to a Real output"))
+
+
+def test_output_selection_of_an_unknown_column_is_refused_whole(tf, tmp_path):
+    refused(tmp_path, counter_echo(tf, extra='[output]\nvariables = ["counter.gain"]\n'),
+            re.escape("output.variables: 'counter.gain' is not an output or an input of a component of the "
+                      "system"))
+
+
+# ---- the divergence checks at run time ----------------------------------------------------------------
+def test_divergence_limit_is_exceeded_strictly(tf, tmp_path):
+    """ramp = 2.5, 5.0, 7.5, ...: a limit of 5.0 is reached at row 1 but exceeded at row 2 only."""
+    _, system = load(tmp_path, counter_echo(tf, extra='[divergence]\n"counter.ramp" = 5.0\n'))
+    m, rows = Master(system, {}), []
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    assert str(info.value) == ("diverged at t = 0.2 s: |counter.ramp| = 7.5 exceeds the system's divergence "
+                               "limit 5")
+    assert len(rows) == 3                      # the rows up to the failure reached the sink
+    assert all(not s._instantiated for s in m.slaves.values())
+
+
+def test_a_non_finite_typed_output_stops_the_run(tf, tmp_path):
+    """echo is typed (every FMI type): its Real outputs are checked; r_in = inf unconnected."""
+    text = counter_echo(tf, connections='[connections.i]\nfrom = "counter.count"\nto = "echo.i_in"\n',
+                        echo_start="{ r_in = inf }")
+    _, system = load(tmp_path, text)
+    m, rows = Master(system, {}), []
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    assert str(info.value) == "diverged at t = 0 s: echo.r_out is not finite"
+    assert len(rows) == 1 and rows[0][m.columns.index("echo.r_out")] == math.inf
+
+
+# ---- start values of delayed inputs -------------------------------------------------------------------
+@pytest.mark.parametrize("start", [-0.0, 1.5])
+def test_a_delayed_real_input_starts_at_its_start_value_bit_for_bit(tf, tmp_path, start):
+    """Before the delay is filled, the input holds its start value: -0.0 stays -0.0 (sign bit)."""
+    text = counter_echo(tf, connections='[connections.real]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+                                        'delay = 0.2\n', echo_start=f"{{ r_in = {start!r} }}")
+    _, system = load(tmp_path, text)
+    _, res = run(system)
+    got = res["echo.r_in"]
+    assert [math.copysign(1.0, v) for v in got[:2]] == [math.copysign(1.0, start)] * 2
+    assert got == [start, start] + [GAIN * (k + OFFSET) for k in range(9)]
+    assert res["echo.r_out"][:2] == [2.0 * start] * 2
+
+
+# ---- the delay line class ------------------------------------------------------------------------------
+def test_negative_lag_message_names_the_steps():
+    with pytest.raises(ValueError) as info:
+        DelayLine([1, -1])
+    assert str(info.value) == "delay steps must be >= 0, got [ 1 -1]"
+
+
+def test_a_line_with_initial_values_per_element():
+    line = DelayLine([1, 2], initial=[7.0, -0.0])
+    line.push(0, [1.0, 2.0])
+    out = line.read(0)
+    assert out.tolist() == [7.0, -0.0] and math.copysign(1.0, out[1]) == -1.0
+    line.push(1, [3.0, 4.0])
+    assert line.read(1).tolist() == [1.0, -0.0]
+    line.push(2, [5.0, 6.0])
+    assert line.read(2).tolist() == [3.0, 2.0]
+    assert line.length == 3 and line.buffer.shape == (3, 2)
+    assert np.array_equal(line.read(2), np.array([3.0, 2.0]))
+
+
+# ---- an all-Real FMU: non-finite outputs, and a closed loop through a delay -----------------------------
+def acc_text(tf, start, connections="", stop=0.5, algorithm="jacobi"):
+    return f"""
+description = "the Real accumulator"
+[experiment]
+stop_time = {stop}
+step_size = {H}
+algorithm = "{algorithm}"
+[components.acc]
+fmu = "{tf['real_acc']}"
+start = {start}
+{connections}
+"""
+
+
+def test_a_non_finite_real_output_stops_the_run(tf, tmp_path):
+    """y = k u with u = 1e308 and k = 10 overflows to inf at once; s = s0 + h u stays finite (1e307)."""
+    _, system = load(tmp_path, acc_text(tf, "{ u = 1e308, k = 10.0 }"))
+    m, rows = Master(system, {}), []
+    assert "acc" not in m._typed_out
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    assert str(info.value) == "diverged at t = 0 s: acc.y is not finite"
+    assert len(rows) == 1
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("n", [1, 3])
+def test_a_closed_loop_through_a_delay_follows_the_hand_recursion(tf, tmp_path, algorithm, n):
+    """acc.s -> acc.u with a delay of n steps: u_k = s_(k-n) (0 before), s_(k+1) = s_k + h u_k,
+    s_0 = 1 (the accumulator's exact Euler step). The recursion is computed here; one step more or
+    less of delay gives another sequence (checked)."""
+    conn = f'[connections.loop]\nfrom = "acc.s"\nto = "acc.u"\ndelay = {n * H}\n'
+    _, system = load(tmp_path, acc_text(tf, "{ s0 = 1.0, k = -2.0 }", conn, stop=3.0, algorithm=algorithm))
+    m, res = run(system)
+
+    def recursion(lag):
+        s, u = [1.0], []
+        for k in range(31):
+            u.append(s[k - lag] if k >= lag else 0.0)
+            s.append(s[k] + H * u[k])
+        return s[:31], u
+    s, u = recursion(n)
+    assert res["acc.s"] == s and res["acc.u"] == u
+    assert res["acc.y"] == [-2.0 * v for v in u]
+    assert s[-1] > 1.5                                           # the loop does grow s
+    assert recursion(n + 1)[0][-1] != s[-1] and recursion(n - 1)[0][-1] != s[-1]
