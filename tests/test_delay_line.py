@@ -108,3 +108,163 @@ def test_values_pass_bit_exactly():
 def test_negative_lag_is_refused():
     with pytest.raises(ValueError, match=">= 0"):
         DelayLine([1, -1])
+
+
+# ---- the delay_line FMU's slave (fmus/delay_line/dp_delay_line.py), from the source tree ------------
+# Driven in Python as pythonfmu's wrapper drives it (tests/fmu_source.py), so these tests hold the
+# module itself (and fmus/common/fmu_base.py under it), not the copy bundled in build/fmus. The
+# FMU itself is held to the same contract by tests/test_export.py.
+import json  # noqa: E402
+
+from fmu_source import Driver, slave_module  # noqa: E402
+
+DL = slave_module("delay_line", "dp_delay_line")
+H = 0.1
+
+
+def dl(resources=None, t0=0.0, **start):
+    return Driver(DL.DPDelayLine, resources).init(t0, step_size=H, **start)
+
+
+def messages(d):
+    return [m.msg for m in d.s.log_queue]
+
+
+def drive(d, inputs, t0=0.0):
+    """Set in_i = inputs[k][i] at t_k, read out_1..out_n, step: the outputs row by row."""
+    names = [f"in_{i}" for i in range(1, len(inputs[0]) + 1)]
+    outs = [f"out_{i}" for i in range(1, len(inputs[0]) + 1)]
+    rows = []
+    for k, row in enumerate(inputs):
+        d.set(**dict(zip(names, row)))
+        rows.append(d.get(*outs))
+        assert d.step(t0 + k * H, H)
+    return rows
+
+
+def test_slave_delays_each_channel_by_its_steps_and_gives_zero_before():
+    d = dl(steps_1=1, steps_2=3, steps_3=2)
+    inputs = [[10.0 + k, 20.0 + k, 30.0 + k] for k in range(8)]
+    rows = drive(d, inputs)
+    for k, row in enumerate(rows):
+        assert row == [10.0 + k - 1 if k >= 1 else 0.0,
+                       20.0 + k - 3 if k >= 3 else 0.0,
+                       30.0 + k - 2 if k >= 2 else 0.0], k
+
+
+def test_slave_defaults_are_one_step_six_unit_free_channels():
+    d = dl()
+    assert [d.s._units[f"in_{i}"] for i in range(1, 7)] == ["1"] * 6
+    assert f"out_{DL.CHANNELS}" in d.vr and f"in_{DL.CHANNELS + 1}" not in d.vr and DL.CHANNELS == 6
+    assert d.s.step_size == H
+    rows = drive(d, [[float(k)] * 6 for k in range(3)])
+    assert rows == [[0.0] * 6, [0.0] * 6, [1.0] * 6]
+
+
+def test_slave_skip_takes_the_first_inputs_as_zero():
+    d = dl(steps_1=1, skip_1=2, steps_2=1)
+    rows = drive(d, [[5.0 + k, 5.0 + k] for k in range(5)])
+    assert [r[0] for r in rows] == [0.0, 0.0, 0.0, 7.0, 8.0]      # in(t_0), in(t_1) taken as 0
+    assert [r[1] for r in rows] == [0.0, 5.0, 6.0, 7.0, 8.0]
+
+
+def test_slave_channels_and_units_come_from_the_resources(tmp_path):
+    (tmp_path / "delay_line.json").write_text(json.dumps({"units": ["N", "N", "N.m"]}))
+    d = dl(tmp_path, steps_1=2)
+    assert [d.s._units[f"out_{i}"] for i in (1, 2, 3)] == ["N", "N", "N.m"]
+    assert "in_4" not in d.vr and "steps_4" not in d.vr
+    assert d.s.vars[d.vr["in_3"]].description == "Channel 3 input [N.m]"
+    assert d.s.vars[d.vr["out_1"]].description == ("Channel 1 output [N]: in_1 delayed by steps_1 * step_size, "
+                                                  "0 before")
+    for bad in ("{", json.dumps({"unit": ["N"]})):
+        (tmp_path / "delay_line.json").write_text(bad)
+        assert Driver(DL.DPDelayLine, tmp_path).s._channels == 6                   # generic build
+
+
+def test_slave_grid_starts_at_the_start_time():
+    d = dl(t0=2.5, steps_1=2)
+    rows = drive(d, [[1.0 + k] for k in range(4)], t0=2.5)
+    assert [r[0] for r in rows] == [0.0, 0.0, 1.0, 2.0]
+
+
+def test_slave_a_step_of_m_h_moves_m_points_with_the_input_held():
+    d = dl(steps_1=3)
+    d.set(in_1=4.0)
+    assert d.step(0.0, 2 * H)                        # t_0 and t_1 both see in = 4
+    d.set(in_1=9.0)
+    assert d.get("out_1") == [0.0]
+    assert d.step(2 * H, H)
+    assert d.get("out_1") == [4.0]                   # t_3: in(t_0)
+    assert d.step(3 * H, H) and d.get("out_1") == [4.0]   # t_4: in(t_1), held
+    assert d.step(4 * H, H) and d.get("out_1") == [9.0]   # t_5: in(t_2)
+
+
+def test_slave_a_step_that_ends_on_its_own_point_changes_nothing():
+    d = dl(steps_1=1)
+    d.set(in_1=3.0)
+    assert d.step(0.0, H) and d.get("out_1") == [3.0]
+    d.set(in_1=8.0)
+    assert d.step(H, 1e-12)                          # ends within GRID_TOL of t_1: no new point
+    assert d.get("out_1") == [3.0] and d.s._k == 1
+
+
+def test_slave_refuses_a_step_off_its_grid_and_says_why():
+    d = dl(steps_1=1)
+    assert not d.step(0.0, 0.15)
+    assert messages(d)[-1] == ("s: doStep failed at t = 0.0: step size 0.15 s from t = 0.0 s ends 1.5 steps of "
+                               "step_size 0.1 s on, not on the delay line's grid (a step must be a whole "
+                               "multiple of step_size, to 1e-06 of a step)")
+    assert d.s._k == 0
+    assert DL.GRID_TOL == 1e-6 and DL.MAX_STEPS == 1_000_000
+    assert d.step(0.0, H + 0.5e-7)                   # within GRID_TOL * h = 1e-7 s: on the grid
+
+
+@pytest.mark.parametrize("steps", [0, -1, 1_000_001])
+def test_slave_refuses_steps_out_of_range(steps):
+    d = Driver(DL.DPDelayLine)
+    d.set(steps_2=steps)
+    d.s.setup_experiment(0.0, None, None)
+    with pytest.raises(Exception) as info:
+        d.s.exit_initialization_mode()
+    assert str(info.value) == (f"initialisation failed: steps_2 = {steps}: a delay line needs 1 <= steps <= "
+                               f"1000000 (a zero delay is a direct connection)")
+
+
+def test_slave_accepts_the_largest_delay():
+    d = dl(steps_1=1_000_000)
+    assert d.s._buffer.shape == (1_000_000, 6)
+
+
+@pytest.mark.parametrize("h", [0.0, -0.1])
+def test_slave_refuses_a_non_positive_step_size(h):
+    d = Driver(DL.DPDelayLine)
+    d.set(step_size=h)
+    d.s.setup_experiment(0.0, None, None)
+    with pytest.raises(Exception) as info:
+        d.s.exit_initialization_mode()
+    assert str(info.value) == f"initialisation failed: step_size = {h!r} s: must be > 0"
+
+
+def test_slave_state_restores_buffer_counter_and_origin():
+    a = dl(t0=1.0, steps_1=3, steps_2=1)
+    drive(a, [[1.0 + k, -1.0 - k] for k in range(4)], t0=1.0)
+    state = a.s._get_fmu_state()
+    after = drive(a, [[50.0 + k, 60.0 + k] for k in range(4)], t0=1.4)
+    b = Driver(DL.DPDelayLine).init(0.0, step_size=H, steps_1=3, steps_2=1)
+    b.s._set_fmu_state(state)
+    assert drive(b, [[50.0 + k, 60.0 + k] for k in range(4)], t0=1.4) == after
+    assert after[0] == [2.0, -4.0] and after[3] == [50.0, 62.0]
+    # a state whose buffer does not fit its own steps (corrupt) is refused, naming both shapes
+    c = Driver(DL.DPDelayLine).init(0.0, step_size=H)
+    with pytest.raises(Exception) as info:
+        c.s._set_fmu_state({**state, "steps_1": 5})
+    assert str(info.value) == ("cannot restore the FMU state: restored buffer has shape (3, 6), steps need "
+                               "(5, 6)")
+
+
+def test_slave_declares_no_feedthrough_and_no_initial_dependencies():
+    d = dl()
+    assert DL.DPDelayLine.initial_dependencies == ()
+    assert d.s.feedthrough == () or not d.s.feedthrough
+    assert "hold_outputs" not in d.vr                 # only feedthrough slaves have it
+    assert DL.DPDelayLine.internal_state == ("_buffer", "_k", "_t0")
