@@ -268,3 +268,53 @@ def test_slave_declares_no_feedthrough_and_no_initial_dependencies():
     assert d.s.feedthrough == () or not d.s.feedthrough
     assert "hold_outputs" not in d.vr                 # only feedthrough slaves have it
     assert DL.DPDelayLine.internal_state == ("_buffer", "_k", "_t0")
+
+
+def test_slave_variables_as_declared():
+    """Causalities, starts and descriptions of the model description (what a host reads)."""
+    d = Driver(DL.DPDelayLine)                       # nothing set: the FMU's own defaults
+    var = {v.name: v for v in d.s.vars.values()}
+    assert d.s.step_size == 0.1 and d.s._units["step_size"] == "s"
+    for i in range(1, 7):
+        assert var[f"in_{i}"].causality.name == "input" and getattr(d.s, f"in_{i}") == 0.0
+        assert var[f"out_{i}"].causality.name == "output"
+        assert getattr(d.s, f"steps_{i}") == 1 and getattr(d.s, f"skip_{i}") == 0
+        assert var[f"steps_{i}"].description == (f"Delay of channel {i} in steps of step_size (>= 1; delay "
+                                                f"T_{i} = steps_{i} * step_size)")
+        assert var[f"skip_{i}"].description == (f"Channel {i} takes its input as 0 at the first skip_{i} grid "
+                                               f"points (0: none; the export sets 1 where the engine's t0 "
+                                               f"value would arrive one step early)")
+    assert not {"in_0", "out_0", "steps_0", "skip_0", "steps_7", "skip_7", "in_7"} & set(var)
+    assert var["step_size"].description == ("Communication step size h the delay is counted in; a doStep must "
+                                            "end on the grid t0 + k h (to rounding)")
+    assert DL.DPDelayLine.description == ("Exact transport delay of signals at a fixed step: out_i(t_k) = "
+                                          "in_i(t_(k - steps_i)), 0 before; steps_i >= 1, no direct feedthrough")
+
+
+def test_slave_state_before_initialisation_is_the_empty_line():
+    from fmus.common.fmu_base import _decode
+    state = Driver(DL.DPDelayLine).s._get_fmu_state()
+    buffer = _decode(state["_buffer"])
+    assert buffer.shape == (1, 6) and not buffer.any()
+    assert state["_k"] == 0 and _decode(state["_t0"]) == 0.0 and type(_decode(state["_t0"])) is float
+
+
+def test_slave_unset_inputs_are_delayed_as_zero():
+    d = dl(steps_1=1)
+    assert d.step(0.0, H) and d.get("out_1") == [0.0]
+
+
+def test_slave_grid_tolerance_is_inclusive():
+    """A step ending exactly GRID_TOL (1e-6) of a step past the point the FMU is at is on it."""
+    d = Driver(DL.DPDelayLine).init(0.0, step_size=1.0, steps_1=1)
+    d.set(in_1=5.0)
+    assert d.step(0.0, 1e-6) and d.s._k == 0         # (0 + 1e-6) / 1.0 - 0 == 1e-6 exactly
+    assert not d.step(1e-6, 1.5e-6)                   # ends 2.5e-6 past it: off the grid
+    assert "not on the delay line's grid" in messages(d)[-1]
+
+
+def test_slave_off_grid_message_counts_from_the_current_point():
+    d = dl(steps_1=1)
+    drive(d, [[1.0], [2.0]])
+    assert not d.step(2 * H, 0.15)
+    assert "ends 1.5 steps of step_size 0.1 s on" in messages(d)[-1]
