@@ -252,7 +252,6 @@ class Master:
             types += [self._column_type(n, v) for v in names]
             if names:
                 self._rec_plan.append((n, [self._initial(n, v) for v in self.free_inputs[n]]))
-        self._rec_in_index = {n: [inputs[n].index(v) for v in self.recorded_inputs[n]] for n in self.slaves}
         # an [output] selection of the system file keeps only its columns, in its order
         self._select = None
         selection = getattr(self.system, "output", None)

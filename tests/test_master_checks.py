@@ -285,3 +285,94 @@ def test_a_closed_loop_through_a_delay_follows_the_hand_recursion(tf, tmp_path, 
     assert res["acc.y"] == [-2.0 * v for v in u]
     assert s[-1] > 1.5                                           # the loop does grow s
     assert recursion(n + 1)[0][-1] != s[-1] and recursion(n - 1)[0][-1] != s[-1]
+
+
+# ---- names with a dot, the stop time, the recorded columns and their types --------------------------
+def dotted_text(tf, extra=""):
+    return f"""
+description = "dotted variable names"
+[experiment]
+stop_time = 0.5
+step_size = {H}
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.acc]
+fmu = "{tf['real_acc']}"
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+start = {{ s_in = "x" }}
+[connections.into]
+from = "counter.ramp"
+to = "acc.in.u"
+delay = 0.1
+[connections.outof]
+from = "acc.out.y"
+to = "echo.r_in"
+[connections.label]
+from = "counter.label"
+to = "echo.s_in"
+delay = 0.2
+{extra}"""
+
+
+def test_variable_names_with_a_dot_connect_at_the_first_dot(tf, tmp_path):
+    """acc.in.u is variable ``in.u`` of component ``acc`` (FMI 2.0 names may hold dots)."""
+    _, system = load(tmp_path, dotted_text(tf))
+    m, res = run(system)
+    ramp = [GAIN * (k + OFFSET) for k in range(6)]
+    assert res["acc.in.u"] == [0.0] + ramp[:-1]
+    assert res["acc.out.y"] == [3.0 * v for v in res["acc.in.u"]]
+    assert res["echo.r_in"] == res["acc.out.y"]
+    assert res["acc.stop"] == [0.5] * 6                    # the stop time reached fmi2SetupExperiment
+
+
+def test_recorded_columns_and_their_types(tf, tmp_path):
+    """time, the outputs per component, then per component the inputs of delayed connections, the
+    other connected ones, the unconnected ones (start values, constant)."""
+    _, system = load(tmp_path, dotted_text(tf))
+    m, res = run(system)
+    assert m.columns == [
+        "time", "counter.ramp", "counter.count", "counter.even", "counter.label", "counter.mode",
+        "acc.y", "acc.s", "acc.out.y", "acc.stop",
+        "echo.r_out", "echo.i_out", "echo.b_out", "echo.s_out", "echo.e_out",
+        "acc.in.u", "acc.u",
+        "echo.s_in", "echo.r_in", "echo.i_in", "echo.b_in", "echo.e_in"]
+    assert m.column_types == ["Real", "Real", "Integer", "Boolean", "String", "Enumeration",
+                              "Real", "Real", "Real", "Real",
+                              "Real", "Integer", "Boolean", "String", "Enumeration",
+                              "Real", "Real",
+                              "String", "Real", "Integer", "Boolean", "Enumeration"]
+    assert res["echo.s_in"] == ["x", "x", "n1", "n2", "n3", "n4"]
+    assert res["echo.i_in"] == [0] * 6 and res["echo.b_in"] == [False] * 6 and res["echo.e_in"] == [1] * 6
+    assert res["acc.u"] == [0.0] * 6
+
+
+def test_an_unknown_variable_in_a_connection_is_named(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.rampe"\nto = "echo.r_in"\n')
+    refused(tmp_path, text, re.escape(f"connections.c (counter.rampe -> echo.r_in): counter "
+                                      f"({tf['types_counter']}) has no variable 'rampe'"))
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.ramp"\nto = "echo.r_inn"\n')
+    refused(tmp_path, text, re.escape(f"connections.c (counter.ramp -> echo.r_inn): echo "
+                                      f"({tf['types_feedthrough']}) has no variable 'r_inn'"))
+
+
+def test_output_selection_keeps_its_columns_in_its_order(tf, tmp_path):
+    _, system = load(tmp_path, dotted_text(tf, '[output]\nvariables = ["echo.s_in", "acc.out.y", "counter.count"]\n'))
+    m, res = run(system)
+    assert m.columns == ["time", "echo.s_in", "acc.out.y", "counter.count"]
+    assert m.column_types == ["Real", "String", "Real", "Integer"]
+    assert res["time"] == [k * H for k in range(6)]
+    assert res["counter.count"] == [k + OFFSET for k in range(6)]
+    assert res["echo.s_in"] == ["x", "x", "n1", "n2", "n3", "n4"]
+
+
+def test_timing_parts_add_up_to_at_most_the_wall_time(tf, tmp_path):
+    import time
+    _, system = load(tmp_path, counter_echo(tf, stop=2.0))
+    m = Master(system, {})
+    t = time.perf_counter()
+    m.run(lambda row: None)
+    wall = time.perf_counter() - t
+    assert 0.0 < m.timing["setup_s"] < wall and 0.0 < m.timing["loop_s"] < wall
+    assert m.timing["setup_s"] + m.timing["loop_s"] <= wall
