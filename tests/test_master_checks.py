@@ -376,3 +376,140 @@ def test_timing_parts_add_up_to_at_most_the_wall_time(tf, tmp_path):
     wall = time.perf_counter() - t
     assert 0.0 < m.timing["setup_s"] < wall and 0.0 < m.timing["loop_s"] < wall
     assert m.timing["setup_s"] + m.timing["loop_s"] <= wall
+
+
+# ---- Gauss-Seidel's reuse of what a step exchanged, and the call budget --------------------------------
+def mixed_text(tf, algorithm):
+    """acc takes counter.ramp undelayed (u) and delayed by one step (in.u); echo takes acc.out.y
+    undelayed, so Gauss-Seidel refreshes acc's inputs before its step and reads its outputs after."""
+    return f"""
+description = "a feedthrough FMU with an undelayed and a delayed input"
+[experiment]
+stop_time = 1.0
+step_size = {H}
+algorithm = "{algorithm}"
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.acc]
+fmu = "{tf['real_acc']}"
+start = {{ k = 2.0 }}
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+[connections.now]
+from = "counter.ramp"
+to = "acc.u"
+[connections.late]
+from = "counter.ramp"
+to = "acc.in.u"
+delay = 0.1
+[connections.on]
+from = "acc.out.y"
+to = "echo.r_in"
+"""
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_outputs_are_those_of_the_inputs_of_the_same_point(tf, tmp_path, algorithm):
+    """Every row: acc.y = 2 u, acc.out.y = 3 in.u, with u = ramp_k and in.u = ramp_(k-1) (0 at k = 0):
+    in Gauss-Seidel the outputs read after acc's step (for echo) belong to the refreshed inputs, and
+    are read again at the next point because the delayed input has moved on."""
+    _, system = load(tmp_path, mixed_text(tf, algorithm))
+    m, res = run(system)
+    ramp = [GAIN * (k + OFFSET) for k in range(11)]
+    assert res["acc.u"] == ramp and res["acc.in.u"] == [0.0] + ramp[:-1]
+    assert res["acc.y"] == [2.0 * v for v in ramp]
+    assert res["acc.out.y"] == [3.0 * v for v in [0.0] + ramp[:-1]]
+    assert res["echo.r_in"] == res["acc.out.y"]
+    # s integrates u over each step: Jacobi holds u_k, Gauss-Seidel the refreshed u_(k+1)
+    s, lag = [0.0], 0 if algorithm == "jacobi" else 1
+    for k in range(10):
+        s.append(s[-1] + H * ramp[k + lag])
+    np.testing.assert_allclose(res["acc.s"], s, rtol=1e-15, atol=0)
+
+
+def test_jacobi_sets_every_input_list_at_every_point_even_unchanged(tf, tmp_path):
+    """One setReal per FMU per communication point in Jacobi, also when the values repeat (acc.u =
+    acc.stop, a constant, delayed by one step): only Gauss-Seidel skips a list the FMU holds."""
+    text = acc_text(tf, "{ k = 1.0 }", '[connections.c]\nfrom = "acc.stop"\nto = "acc.u"\ndelay = 0.1\n', stop=1.0)
+    for algorithm, sets in (("jacobi", 11), ("gauss-seidel", 2)):
+        _, system = load(tmp_path, text.replace('algorithm = "jacobi"', f'algorithm = "{algorithm}"'))
+        m = Master(system, {})
+        calls = []
+        slave = m.slaves["acc"]
+        orig = slave.set_real
+        slave.set_real = lambda port, u, _o=orig: (calls.append(list(u)), _o(port, u))[1]
+        rows = []
+        m.run(rows.append)
+        assert len(calls) == sets, algorithm
+        assert [r[m.columns.index("acc.u")] for r in rows] == [0.0] + [1.0] * 10
+
+
+# ---- a typed and an all-Real component in one system: the master's per-component dispatch ------------
+STOP_TYPED, N_TYPED = 2.0, 20
+DL_STEPS, N1 = 2, 3        # the delay_line FMU's own delay (steps_1), the connection delay into it
+
+
+def typed_and_real_text(tf, dl_fmu, n2, algorithm):
+    return f"""
+description = "typed counter -> all-Real delay_line FMU -> typed feedthrough"
+[experiment]
+stop_time = {STOP_TYPED}
+step_size = {H}
+algorithm = "{algorithm}"
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.dl]
+fmu = "{dl_fmu}"
+start = {{ steps_1 = {DL_STEPS}, step_size = {H} }}
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+[connections.ramp]
+from = "counter.ramp"
+to = "dl.in_1"
+delay = {N1 * H}
+[connections.back]
+from = "dl.out_1"
+to = "echo.r_in"
+{f"delay = {n2 * H}" if n2 else ""}
+[connections.count]
+from = "counter.count"
+to = "echo.i_in"
+"""
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("n2", [0, 1])
+def test_an_all_real_component_among_typed_ones_gets_the_hand_schedule(tf, tmp_path, algorithm, n2):
+    """counter (typed) -> [N1 steps] -> delay_line FMU (all Real: getReal/setReal, no feedthrough,
+    DL_STEPS steps of its own) -> [n2 steps] -> echo (typed). The schedule, built here from the
+    counter's closed form ramp_k = GAIN (k + OFFSET): dl.in_1[k] = ramp_(k-N1), dl.out_1[k] =
+    dl.in_1[k-DL_STEPS], echo.r_in[k] = dl.out_1[k-n2], each 0 before (the inputs' start 0.0)."""
+    dl_fmu = ensure_delay_line()
+    path = tmp_path / "s.toml"
+    path.write_text(typed_and_real_text(tf, dl_fmu, n2, algorithm))
+    m = Master(system_mod.load(path), {})
+    assert "dl" not in m._typed_in and "dl" not in m._typed_out and "echo" in m._typed_in
+    rows = []
+    m.run(rows.append)
+    res = {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
+    assert len(rows) == N_TYPED + 1
+
+    def shift(values, n):
+        return [0.0] * n + values[:len(values) - n]
+    ramp = [GAIN * (k + OFFSET) for k in range(N_TYPED + 1)]
+    assert res["counter.ramp"] == ramp
+    assert res["dl.in_1"] == shift(ramp, N1)
+    assert res["dl.out_1"] == shift(shift(ramp, N1), DL_STEPS)
+    assert res["echo.r_in"] == shift(shift(shift(ramp, N1), DL_STEPS), n2)
+    assert res["echo.r_out"] == [2.0 * v for v in res["echo.r_in"]]
+    # the last row by hand: the ramp of N1 + DL_STEPS + n2 steps earlier
+    assert res["echo.r_in"][N_TYPED] == GAIN * (N_TYPED - N1 - DL_STEPS - n2 + OFFSET)
+    assert res["echo.i_in"] == [k + OFFSET for k in range(N_TYPED + 1)]
+    assert res["dl.out_2"] == [0.0] * (N_TYPED + 1)                    # an unused channel
+
+
+def ensure_delay_line():
+    from orchestration.build import DEFAULT_OUT, ensure_fmus
+    return ensure_fmus(DEFAULT_OUT, quiet=True)["delay_line"]
