@@ -74,6 +74,27 @@ def run(system):
 
 
 # ---- the experiment grid -----------------------------------------------------------------------------
+@pytest.mark.parametrize("h, stop, ok", [
+    (0.1, 0.1 + 1.5e-9, False),           # one step: the tolerance is 1e-9 s
+    (1.0, 5000.0 + 1e-11, True),           # 5000 steps: 1e-9 s per step, 5e-6 s in all
+    (0.1, 1.0 + 1e-12, True),
+])
+def test_stop_time_tolerance_grows_with_the_steps(tf, tmp_path, h, stop, ok):
+    text = counter_echo(tf, stop=repr(stop)).replace(f"step_size = {H}", f"step_size = {h}")
+    path, system = load(tmp_path, text)
+    if ok:
+        assert Master(system, {}).n_steps == round(stop / h)
+    else:
+        with pytest.raises(SystemFileError, match="is not a multiple of step_size"):
+            Master(system, {})
+
+
+def test_rows_from_a_start_time_other_than_zero(tf, tmp_path):
+    _, system = load(tmp_path, counter_echo(tf, experiment="start_time = 1.0", stop=2.0))
+    m, res = run(system)
+    assert m.n_steps == 10 and res["time"] == [1.0 + k * H for k in range(11)]
+
+
 def test_stop_time_off_the_grid_is_refused(tmp_path):
     path, system = load(tmp_path, counter_echo({"types_counter": "x", "types_feedthrough": "y"}, stop=1.05))
     with pytest.raises(SystemFileError) as info:
@@ -205,7 +226,7 @@ def test_a_non_finite_typed_output_stops_the_run(tf, tmp_path):
 
 
 # ---- start values of delayed inputs -------------------------------------------------------------------
-@pytest.mark.parametrize("start", [-0.0, 1.5])
+@pytest.mark.parametrize("start", [-0.0, 1.0, 1.5])
 def test_a_delayed_real_input_starts_at_its_start_value_bit_for_bit(tf, tmp_path, start):
     """Before the delay is filled, the input holds its start value: -0.0 stays -0.0 (sign bit)."""
     text = counter_echo(tf, connections='[connections.real]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
@@ -219,6 +240,23 @@ def test_a_delayed_real_input_starts_at_its_start_value_bit_for_bit(tf, tmp_path
 
 
 # ---- the delay line class ------------------------------------------------------------------------------
+def test_a_typed_line_with_one_initial_value_for_every_element():
+    line = DelayLine([1, 2], initial="none", typed=True)
+    line.push(0, ["a", "b"])
+    assert line.read(0).tolist() == ["none", "none"]
+    line.push(1, ["c", "d"])
+    assert line.read(1).tolist() == ["a", "none"]
+
+
+def test_a_divergence_limit_on_a_dotted_name(tf, tmp_path):
+    _, system = load(tmp_path, dotted_text(tf, '[divergence]\n"acc.out.y" = 10.0\n'))
+    m, rows = Master(system, {}), []
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    # acc.in.u = ramp one step late: 0, 2.5, 5.0 -> out.y = 0, 7.5, 15 > 10 at t = 0.2 s
+    assert str(info.value) == "diverged at t = 0.2 s: |acc.out.y| = 15 exceeds the system's divergence limit 10"
+
+
 def test_negative_lag_message_names_the_steps():
     with pytest.raises(ValueError) as info:
         DelayLine([1, -1])
