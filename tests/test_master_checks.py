@@ -1,0 +1,553 @@
+"""The master's checks and bookkeeping on small systems of the test FMUs (tests/fmus), by hand.
+
+The truth is the test FMUs' closed forms (``types_counter``: after k steps ``ramp = gain (k +
+offset)``; ``types_feedthrough``: ``r_out = 2 r_in``; ``real_acc``, all Real: ``y = k u``,
+``s_(k+1) = s_k + h u_k``), hand-computed recursions, and each error message checked whole: the
+project's errors name the file, the field and the value.
+"""
+
+import math
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestration import system as system_mod
+from orchestration.errors import DivergenceError, SystemFileError
+from orchestration.master import DelayLine, Master
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests" / "fmus"))
+import build as test_fmu_build  # noqa: E402  (tests/fmus/build.py)
+
+H = 0.1
+GAIN, OFFSET = 2.5, 1
+
+
+@pytest.fixture(scope="module")
+def tf():
+    return {k: str(v) for k, v in test_fmu_build.ensure().items()}
+
+
+def counter_echo(tf, stop=1.0, connections=None, extra="", echo_start="{}", experiment=""):
+    connections = connections if connections is not None else \
+        '[connections.real]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+    return f"""
+description = "counter -> echo"
+[experiment]
+stop_time = {stop}
+step_size = {H}
+{experiment}
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+start = {echo_start}
+{connections}
+{extra}"""
+
+
+def load(tmp_path, text, name="s.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path, system_mod.load(path)
+
+
+def refused(tmp_path, text, pattern):
+    path, system = load(tmp_path, text)
+    with pytest.raises(SystemFileError) as info:
+        Master(system, {})
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: "), msg
+    assert re.fullmatch(pattern, msg[len(str(path)) + 2:]), msg
+    return msg
+
+
+def run(system):
+    m = Master(system, {})
+    rows = []
+    m.run(rows.append)
+    return m, {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
+
+
+# ---- the experiment grid -----------------------------------------------------------------------------
+@pytest.mark.parametrize("h, stop, ok", [
+    (0.1, 0.1 + 1.5e-9, False),           # one step: the tolerance is 1e-9 s
+    (1.0, 5000.0 + 1e-11, True),           # 5000 steps: 1e-9 s per step, 5e-6 s in all
+    (0.1, 1.0 + 1e-12, True),
+])
+def test_stop_time_tolerance_grows_with_the_steps(tf, tmp_path, h, stop, ok):
+    text = counter_echo(tf, stop=repr(stop)).replace(f"step_size = {H}", f"step_size = {h}")
+    path, system = load(tmp_path, text)
+    if ok:
+        assert Master(system, {}).n_steps == round(stop / h)
+    else:
+        with pytest.raises(SystemFileError, match="is not a multiple of step_size"):
+            Master(system, {})
+
+
+def test_rows_from_a_start_time_other_than_zero(tf, tmp_path):
+    _, system = load(tmp_path, counter_echo(tf, experiment="start_time = 1.0", stop=2.0))
+    m, res = run(system)
+    assert m.n_steps == 10 and res["time"] == [1.0 + k * H for k in range(11)]
+
+
+def test_stop_time_off_the_grid_is_refused(tmp_path):
+    path, system = load(tmp_path, counter_echo({"types_counter": "x", "types_feedthrough": "y"}, stop=1.05))
+    with pytest.raises(SystemFileError) as info:
+        Master(system, {})
+    assert str(info.value) == f"{path}: stop_time - start_time is not a multiple of step_size"
+
+
+@pytest.mark.parametrize("stop, rows", [(0.3, 4), (2.0, 21), (1e-1 * 7, 8)])
+def test_rows_are_one_per_grid_point_from_start_to_stop(tf, tmp_path, stop, rows):
+    """0.3 / 0.1 = 2.9999999999999996 rounds to 3 steps; 0.7 is 7 steps (rounding, not truncation)."""
+    _, system = load(tmp_path, counter_echo(tf, stop=stop))
+    m, res = run(system)
+    assert m.n_steps == rows - 1 and len(res["time"]) == rows
+    assert res["time"] == [k * H for k in range(rows)]
+    assert res["counter.ramp"] == [GAIN * (k + OFFSET) for k in range(rows)]
+    assert m.timing["steps"] == rows - 1
+
+
+def test_progress_timing_and_the_last_row(tf, tmp_path):
+    _, system = load(tmp_path, counter_echo(tf, stop=0.5))
+    m = Master(system, {})
+    calls, rows = [], []
+    m.run(rows.append, progress=lambda k, n: calls.append((k, n)))
+    assert calls == [(k, 5) for k in range(1, 6)]
+    assert len(rows) == 6 and rows[-1][0] == 0.5
+    assert m.timing["steps"] == 5
+    assert m.timing["setup_s"] > 0.0 and m.timing["loop_s"] > 0.0
+    assert set(m.timing) == {"setup_s", "loop_s", "steps"}
+
+
+# ---- wiring errors, whole messages -------------------------------------------------------------------
+def test_a_connection_from_an_input_is_refused(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "echo.r_in"\nto = "echo.i_in"\n')
+    refused(tmp_path, text, re.escape("connections.c (echo.r_in -> echo.i_in): echo.r_in has causality "
+                                      "'input', not an output"))
+
+
+def test_a_connection_to_an_output_is_refused(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.ramp"\nto = "echo.r_out"\n')
+    refused(tmp_path, text, re.escape("connections.c (counter.ramp -> echo.r_out): echo.r_out has causality "
+                                      "'output', not an input"))
+
+
+def test_a_connection_between_types_is_refused_with_the_whole_reason(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.label"\nto = "echo.r_in"\n')
+    refused(tmp_path, text, re.escape("connections.c (counter.label -> echo.r_in): a connection joins variables "
+                                      "of one type (counter.label is String, echo.r_in is Real; an Enumeration "
+                                      "connects to an Integer or an Enumeration)"))
+
+
+def test_an_input_driven_twice_is_refused(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.a]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+                                        '[connections.b]\nfrom = "echo.r_out"\nto = "echo.r_in"\ndelay = 0.1\n')
+    refused(tmp_path, text, re.escape("connections.b (echo.r_out -> echo.r_in): echo.r_in is already driven "
+                                      "by counter.ramp"))
+
+
+def loop_text(tf, delay):
+    return f"""
+description = "two feedthrough components in a loop"
+[experiment]
+stop_time = 0.5
+step_size = {H}
+[components.a]
+fmu = "{tf['types_feedthrough']}"
+[components.b]
+fmu = "{tf['types_feedthrough']}"
+[connections.ab]
+from = "a.r_out"
+to = "b.r_in"
+[connections.ba]
+from = "b.r_out"
+to = "a.r_in"
+{f"delay = {delay}" if delay else ""}
+[connections.ia]
+from = "a.i_out"
+to = "b.i_in"
+"""
+
+
+def test_an_algebraic_loop_is_refused_and_a_delay_breaks_it(tf, tmp_path):
+    refused(tmp_path, loop_text(tf, 0.0), re.escape("algebraic loop through undelayed connections between a, b"))
+    _, system = load(tmp_path, loop_text(tf, 0.2), name="broken.toml")
+    m, res = run(system)
+    assert m.feedthrough_order == ["a", "b"] and m.no_feedthrough == []
+    # a.r_in(k) = b.r_out(k - 2) = 2 a.r_out(k - 2) = 4 a.r_in(k - 2), starting from 0: all zero;
+    # the integer path: b.i_in(k) = a.i_out(k) = a.i_in + 1 = 1, b.i_out = 2
+    assert res["a.r_in"] == [0.0] * 6 and res["b.i_in"] == [1] * 6 and res["b.i_out"] == [2] * 6
+
+
+def test_divergence_refs_are_checked(tf, tmp_path):
+    refused(tmp_path, counter_echo(tf, extra='[divergence]\n"counter.gain" = 1.0\n'),
+            re.escape("divergence.counter.gain: not an output of the system"))
+    refused(tmp_path, counter_echo(tf, extra='[divergence]\n"nobody.ramp" = 1.0\n'),
+            re.escape("divergence.nobody.ramp: not an output of the system"))
+    refused(tmp_path, counter_echo(tf, extra='[divergence]\n"counter.count" = 1.0\n'),
+            re.escape("divergence.counter.count: is Integer, a limit applies to a Real output"))
+
+
+def test_output_selection_of_an_unknown_column_is_refused_whole(tf, tmp_path):
+    refused(tmp_path, counter_echo(tf, extra='[output]\nvariables = ["counter.gain"]\n'),
+            re.escape("output.variables: 'counter.gain' is not an output or an input of a component of the "
+                      "system"))
+
+
+# ---- the divergence checks at run time ----------------------------------------------------------------
+def test_divergence_limit_is_exceeded_strictly(tf, tmp_path):
+    """ramp = 2.5, 5.0, 7.5, ...: a limit of 5.0 is reached at row 1 but exceeded at row 2 only."""
+    _, system = load(tmp_path, counter_echo(tf, extra='[divergence]\n"counter.ramp" = 5.0\n'))
+    m, rows = Master(system, {}), []
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    assert str(info.value) == ("diverged at t = 0.2 s: |counter.ramp| = 7.5 exceeds the system's divergence "
+                               "limit 5")
+    assert len(rows) == 3                      # the rows up to the failure reached the sink
+    assert all(not s._instantiated for s in m.slaves.values())
+
+
+def test_a_non_finite_typed_output_stops_the_run(tf, tmp_path):
+    """echo is typed (every FMI type): its Real outputs are checked; r_in = inf unconnected."""
+    text = counter_echo(tf, connections='[connections.i]\nfrom = "counter.count"\nto = "echo.i_in"\n',
+                        echo_start="{ r_in = inf }")
+    _, system = load(tmp_path, text)
+    m, rows = Master(system, {}), []
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    assert str(info.value) == "diverged at t = 0 s: echo.r_out is not finite"
+    assert len(rows) == 1 and rows[0][m.columns.index("echo.r_out")] == math.inf
+
+
+# ---- start values of delayed inputs -------------------------------------------------------------------
+@pytest.mark.parametrize("start", [-0.0, 1.0, 1.5])
+def test_a_delayed_real_input_starts_at_its_start_value_bit_for_bit(tf, tmp_path, start):
+    """Before the delay is filled, the input holds its start value: -0.0 stays -0.0 (sign bit)."""
+    text = counter_echo(tf, connections='[connections.real]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+                                        'delay = 0.2\n', echo_start=f"{{ r_in = {start!r} }}")
+    _, system = load(tmp_path, text)
+    _, res = run(system)
+    got = res["echo.r_in"]
+    assert [math.copysign(1.0, v) for v in got[:2]] == [math.copysign(1.0, start)] * 2
+    assert got == [start, start] + [GAIN * (k + OFFSET) for k in range(9)]
+    assert res["echo.r_out"][:2] == [2.0 * start] * 2
+
+
+# ---- the delay line class ------------------------------------------------------------------------------
+def test_a_typed_line_with_one_initial_value_for_every_element():
+    line = DelayLine([1, 2], initial="none", typed=True)
+    line.push(0, ["a", "b"])
+    assert line.read(0).tolist() == ["none", "none"]
+    line.push(1, ["c", "d"])
+    assert line.read(1).tolist() == ["a", "none"]
+
+
+def test_a_divergence_limit_on_a_dotted_name(tf, tmp_path):
+    _, system = load(tmp_path, dotted_text(tf, '[divergence]\n"acc.out.y" = 10.0\n'))
+    m, rows = Master(system, {}), []
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    # acc.in.u = ramp one step late: 0, 2.5, 5.0 -> out.y = 0, 7.5, 15 > 10 at t = 0.2 s
+    assert str(info.value) == "diverged at t = 0.2 s: |acc.out.y| = 15 exceeds the system's divergence limit 10"
+
+
+def test_negative_lag_message_names_the_steps():
+    with pytest.raises(ValueError) as info:
+        DelayLine([1, -1])
+    assert str(info.value) == "delay steps must be >= 0, got [ 1 -1]"
+
+
+def test_a_line_with_initial_values_per_element():
+    line = DelayLine([1, 2], initial=[7.0, -0.0])
+    line.push(0, [1.0, 2.0])
+    out = line.read(0)
+    assert out.tolist() == [7.0, -0.0] and math.copysign(1.0, out[1]) == -1.0
+    line.push(1, [3.0, 4.0])
+    assert line.read(1).tolist() == [1.0, -0.0]
+    line.push(2, [5.0, 6.0])
+    assert line.read(2).tolist() == [3.0, 2.0]
+    assert line.length == 3 and line.buffer.shape == (3, 2)
+    assert np.array_equal(line.read(2), np.array([3.0, 2.0]))
+
+
+# ---- an all-Real FMU: non-finite outputs, and a closed loop through a delay -----------------------------
+def acc_text(tf, start, connections="", stop=0.5, algorithm="jacobi"):
+    return f"""
+description = "the Real accumulator"
+[experiment]
+stop_time = {stop}
+step_size = {H}
+algorithm = "{algorithm}"
+[components.acc]
+fmu = "{tf['real_acc']}"
+start = {start}
+{connections}
+"""
+
+
+def test_a_non_finite_real_output_stops_the_run(tf, tmp_path):
+    """y = k u with u = 1e308 and k = 10 overflows to inf at once; s = s0 + h u stays finite (1e307)."""
+    _, system = load(tmp_path, acc_text(tf, "{ u = 1e308, k = 10.0 }"))
+    m, rows = Master(system, {}), []
+    assert "acc" not in m._typed_out
+    with pytest.raises(DivergenceError) as info:
+        m.run(rows.append)
+    assert str(info.value) == "diverged at t = 0 s: acc.y is not finite"
+    assert len(rows) == 1
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("n", [1, 3])
+def test_a_closed_loop_through_a_delay_follows_the_hand_recursion(tf, tmp_path, algorithm, n):
+    """acc.s -> acc.u with a delay of n steps: u_k = s_(k-n) (0 before), s_(k+1) = s_k + h u_k,
+    s_0 = 1 (the accumulator's exact Euler step). The recursion is computed here; one step more or
+    less of delay gives another sequence (checked)."""
+    conn = f'[connections.loop]\nfrom = "acc.s"\nto = "acc.u"\ndelay = {n * H}\n'
+    _, system = load(tmp_path, acc_text(tf, "{ s0 = 1.0, k = -2.0 }", conn, stop=3.0, algorithm=algorithm))
+    m, res = run(system)
+
+    def recursion(lag):
+        s, u = [1.0], []
+        for k in range(31):
+            u.append(s[k - lag] if k >= lag else 0.0)
+            s.append(s[k] + H * u[k])
+        return s[:31], u
+    s, u = recursion(n)
+    assert res["acc.s"] == s and res["acc.u"] == u
+    assert res["acc.y"] == [-2.0 * v for v in u]
+    assert s[-1] > 1.5                                           # the loop does grow s
+    assert recursion(n + 1)[0][-1] != s[-1] and recursion(n - 1)[0][-1] != s[-1]
+
+
+# ---- names with a dot, the stop time, the recorded columns and their types --------------------------
+def dotted_text(tf, extra=""):
+    return f"""
+description = "dotted variable names"
+[experiment]
+stop_time = 0.5
+step_size = {H}
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.acc]
+fmu = "{tf['real_acc']}"
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+start = {{ s_in = "x" }}
+[connections.into]
+from = "counter.ramp"
+to = "acc.in.u"
+delay = 0.1
+[connections.outof]
+from = "acc.out.y"
+to = "echo.r_in"
+[connections.label]
+from = "counter.label"
+to = "echo.s_in"
+delay = 0.2
+{extra}"""
+
+
+def test_variable_names_with_a_dot_connect_at_the_first_dot(tf, tmp_path):
+    """acc.in.u is variable ``in.u`` of component ``acc`` (FMI 2.0 names may hold dots)."""
+    _, system = load(tmp_path, dotted_text(tf))
+    m, res = run(system)
+    ramp = [GAIN * (k + OFFSET) for k in range(6)]
+    assert res["acc.in.u"] == [0.0] + ramp[:-1]
+    assert res["acc.out.y"] == [3.0 * v for v in res["acc.in.u"]]
+    assert res["echo.r_in"] == res["acc.out.y"]
+    assert res["acc.stop"] == [0.5] * 6                    # the stop time reached fmi2SetupExperiment
+
+
+def test_recorded_columns_and_their_types(tf, tmp_path):
+    """time, the outputs per component, then per component the inputs of delayed connections, the
+    other connected ones, the unconnected ones (start values, constant)."""
+    _, system = load(tmp_path, dotted_text(tf))
+    m, res = run(system)
+    assert m.columns == [
+        "time", "counter.ramp", "counter.count", "counter.even", "counter.label", "counter.mode",
+        "acc.y", "acc.s", "acc.out.y", "acc.stop",
+        "echo.r_out", "echo.i_out", "echo.b_out", "echo.s_out", "echo.e_out",
+        "acc.in.u", "acc.u",
+        "echo.s_in", "echo.r_in", "echo.i_in", "echo.b_in", "echo.e_in"]
+    assert m.column_types == ["Real", "Real", "Integer", "Boolean", "String", "Enumeration",
+                              "Real", "Real", "Real", "Real",
+                              "Real", "Integer", "Boolean", "String", "Enumeration",
+                              "Real", "Real",
+                              "String", "Real", "Integer", "Boolean", "Enumeration"]
+    assert res["echo.s_in"] == ["x", "x", "n1", "n2", "n3", "n4"]
+    assert res["echo.i_in"] == [0] * 6 and res["echo.b_in"] == [False] * 6 and res["echo.e_in"] == [1] * 6
+    assert res["acc.u"] == [0.0] * 6
+
+
+def test_an_unknown_variable_in_a_connection_is_named(tf, tmp_path):
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.rampe"\nto = "echo.r_in"\n')
+    refused(tmp_path, text, re.escape(f"connections.c (counter.rampe -> echo.r_in): counter "
+                                      f"({tf['types_counter']}) has no variable 'rampe'"))
+    text = counter_echo(tf, connections='[connections.c]\nfrom = "counter.ramp"\nto = "echo.r_inn"\n')
+    refused(tmp_path, text, re.escape(f"connections.c (counter.ramp -> echo.r_inn): echo "
+                                      f"({tf['types_feedthrough']}) has no variable 'r_inn'"))
+
+
+def test_output_selection_keeps_its_columns_in_its_order(tf, tmp_path):
+    _, system = load(tmp_path, dotted_text(tf, '[output]\nvariables = ["echo.s_in", "acc.out.y", "counter.count"]\n'))
+    m, res = run(system)
+    assert m.columns == ["time", "echo.s_in", "acc.out.y", "counter.count"]
+    assert m.column_types == ["Real", "String", "Real", "Integer"]
+    assert res["time"] == [k * H for k in range(6)]
+    assert res["counter.count"] == [k + OFFSET for k in range(6)]
+    assert res["echo.s_in"] == ["x", "x", "n1", "n2", "n3", "n4"]
+
+
+def test_timing_parts_add_up_to_at_most_the_wall_time(tf, tmp_path):
+    import time
+    _, system = load(tmp_path, counter_echo(tf, stop=2.0))
+    m = Master(system, {})
+    t = time.perf_counter()
+    m.run(lambda row: None)
+    wall = time.perf_counter() - t
+    assert 0.0 < m.timing["setup_s"] < wall and 0.0 < m.timing["loop_s"] < wall
+    assert m.timing["setup_s"] + m.timing["loop_s"] <= wall
+
+
+# ---- Gauss-Seidel's reuse of what a step exchanged, and the call budget --------------------------------
+def mixed_text(tf, algorithm):
+    """acc takes counter.ramp undelayed (u) and delayed by one step (in.u); echo takes acc.out.y
+    undelayed, so Gauss-Seidel refreshes acc's inputs before its step and reads its outputs after."""
+    return f"""
+description = "a feedthrough FMU with an undelayed and a delayed input"
+[experiment]
+stop_time = 1.0
+step_size = {H}
+algorithm = "{algorithm}"
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.acc]
+fmu = "{tf['real_acc']}"
+start = {{ k = 2.0 }}
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+[connections.now]
+from = "counter.ramp"
+to = "acc.u"
+[connections.late]
+from = "counter.ramp"
+to = "acc.in.u"
+delay = 0.1
+[connections.on]
+from = "acc.out.y"
+to = "echo.r_in"
+"""
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_outputs_are_those_of_the_inputs_of_the_same_point(tf, tmp_path, algorithm):
+    """Every row: acc.y = 2 u, acc.out.y = 3 in.u, with u = ramp_k and in.u = ramp_(k-1) (0 at k = 0):
+    in Gauss-Seidel the outputs read after acc's step (for echo) belong to the refreshed inputs, and
+    are read again at the next point because the delayed input has moved on."""
+    _, system = load(tmp_path, mixed_text(tf, algorithm))
+    m, res = run(system)
+    ramp = [GAIN * (k + OFFSET) for k in range(11)]
+    assert res["acc.u"] == ramp and res["acc.in.u"] == [0.0] + ramp[:-1]
+    assert res["acc.y"] == [2.0 * v for v in ramp]
+    assert res["acc.out.y"] == [3.0 * v for v in [0.0] + ramp[:-1]]
+    assert res["echo.r_in"] == res["acc.out.y"]
+    # s integrates u over each step: Jacobi holds u_k, Gauss-Seidel the refreshed u_(k+1)
+    s, lag = [0.0], 0 if algorithm == "jacobi" else 1
+    for k in range(10):
+        s.append(s[-1] + H * ramp[k + lag])
+    np.testing.assert_allclose(res["acc.s"], s, rtol=1e-15, atol=0)
+
+
+def test_jacobi_sets_every_input_list_at_every_point_even_unchanged(tf, tmp_path):
+    """One setReal per FMU per communication point in Jacobi, also when the values repeat (acc.u =
+    acc.stop, a constant, delayed by one step): only Gauss-Seidel skips a list the FMU holds."""
+    text = acc_text(tf, "{ k = 1.0 }", '[connections.c]\nfrom = "acc.stop"\nto = "acc.u"\ndelay = 0.1\n', stop=1.0)
+    for algorithm, sets in (("jacobi", 11), ("gauss-seidel", 2)):
+        _, system = load(tmp_path, text.replace('algorithm = "jacobi"', f'algorithm = "{algorithm}"'))
+        m = Master(system, {})
+        calls = []
+        slave = m.slaves["acc"]
+        orig = slave.set_real
+        slave.set_real = lambda port, u, _o=orig: (calls.append(list(u)), _o(port, u))[1]
+        rows = []
+        m.run(rows.append)
+        assert len(calls) == sets, algorithm
+        assert [r[m.columns.index("acc.u")] for r in rows] == [0.0] + [1.0] * 10
+
+
+# ---- a typed and an all-Real component in one system: the master's per-component dispatch ------------
+STOP_TYPED, N_TYPED = 2.0, 20
+DL_STEPS, N1 = 2, 3        # the delay_line FMU's own delay (steps_1), the connection delay into it
+
+
+def typed_and_real_text(tf, dl_fmu, n2, algorithm):
+    return f"""
+description = "typed counter -> all-Real delay_line FMU -> typed feedthrough"
+[experiment]
+stop_time = {STOP_TYPED}
+step_size = {H}
+algorithm = "{algorithm}"
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.dl]
+fmu = "{dl_fmu}"
+start = {{ steps_1 = {DL_STEPS}, step_size = {H} }}
+[components.echo]
+fmu = "{tf['types_feedthrough']}"
+[connections.ramp]
+from = "counter.ramp"
+to = "dl.in_1"
+delay = {N1 * H}
+[connections.back]
+from = "dl.out_1"
+to = "echo.r_in"
+{f"delay = {n2 * H}" if n2 else ""}
+[connections.count]
+from = "counter.count"
+to = "echo.i_in"
+"""
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("n2", [0, 1])
+def test_an_all_real_component_among_typed_ones_gets_the_hand_schedule(tf, tmp_path, algorithm, n2):
+    """counter (typed) -> [N1 steps] -> delay_line FMU (all Real: getReal/setReal, no feedthrough,
+    DL_STEPS steps of its own) -> [n2 steps] -> echo (typed). The schedule, built here from the
+    counter's closed form ramp_k = GAIN (k + OFFSET): dl.in_1[k] = ramp_(k-N1), dl.out_1[k] =
+    dl.in_1[k-DL_STEPS], echo.r_in[k] = dl.out_1[k-n2], each 0 before (the inputs' start 0.0)."""
+    dl_fmu = ensure_delay_line()
+    path = tmp_path / "s.toml"
+    path.write_text(typed_and_real_text(tf, dl_fmu, n2, algorithm))
+    m = Master(system_mod.load(path), {})
+    assert "dl" not in m._typed_in and "dl" not in m._typed_out and "echo" in m._typed_in
+    rows = []
+    m.run(rows.append)
+    res = {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
+    assert len(rows) == N_TYPED + 1
+
+    def shift(values, n):
+        return [0.0] * n + values[:len(values) - n]
+    ramp = [GAIN * (k + OFFSET) for k in range(N_TYPED + 1)]
+    assert res["counter.ramp"] == ramp
+    assert res["dl.in_1"] == shift(ramp, N1)
+    assert res["dl.out_1"] == shift(shift(ramp, N1), DL_STEPS)
+    assert res["echo.r_in"] == shift(shift(shift(ramp, N1), DL_STEPS), n2)
+    assert res["echo.r_out"] == [2.0 * v for v in res["echo.r_in"]]
+    # the last row by hand: the ramp of N1 + DL_STEPS + n2 steps earlier
+    assert res["echo.r_in"][N_TYPED] == GAIN * (N_TYPED - N1 - DL_STEPS - n2 + OFFSET)
+    assert res["echo.i_in"] == [k + OFFSET for k in range(N_TYPED + 1)]
+    assert res["dl.out_2"] == [0.0] * (N_TYPED + 1)                    # an unused channel
+
+
+def ensure_delay_line():
+    from orchestration.build import DEFAULT_OUT, ensure_fmus
+    return ensure_fmus(DEFAULT_OUT, quiet=True)["delay_line"]
