@@ -78,6 +78,7 @@ class Outcome:
     stale: list[str] = field(default_factory=list)
     other: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
+    measured: str = ""
 
     @property
     def score(self) -> float:
@@ -223,7 +224,7 @@ def row(o: Outcome) -> dict:
             "timeout": o.timeout, "survived": o.survived, "no_tests": o.no_tests,
             "equivalent": o.equivalent, "stale": o.stale, "other": o.other, "score": o.score,
             "threshold": o.target.threshold, "passed": o.passed, "wall_s": round(o.wall_s, 1),
-            "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+            "measured": o.measured}
 
 
 def report(rows: list[dict]) -> str:
@@ -274,6 +275,7 @@ def main(argv=None) -> int:
         run_mutmut(work, args.max_children, args.out / f"{t.key}.log")
         o, diffs = collect(t, work)
         o.wall_s = time.monotonic() - t0
+        o.measured = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         (work / "survivors.txt").write_text("\n\n".join(diffs[n] for n in sorted(diffs)) + "\n")
         print(f"    {o.total} mutants, score {o.score:.1%} ({o.killed + o.timeout} killed, "
               f"{len(o.survived)} survived, {len(o.no_tests)} no tests, {len(o.equivalent)} equivalent"
