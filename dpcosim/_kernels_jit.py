@@ -444,6 +444,45 @@ def gemm_nt(fp, A, lda, B, ldb, M, N, K, C):
     _call_dgemm(fp[4], 101, 111, 112, M, N, K, 1.0, _addr(A), lda, _addr(B), ldb, 0.0, _addr(C), N)
 
 
+#: z_l blocks per BLAS call in :func:`horizon_product` (4 G outputs; each call's length covers the
+#: last block's non-zero columns)
+HORIZON_GROUP = 8
+
+
+@njit(cache=True)
+def horizon_product(fp, big, lda, m, vec, Z, group):
+    """Z = big[:4 (m + 1), :7 + 3 m] @ vec, the horizon's dense product [Phi^m | K_w | K] [z0, w, U],
+    with numpy's bits and about half its work: row block l (z_l, 4 rows) is non-zero in its first
+    7 + 3 l columns only (K[l, j] = 0 for j >= l). numpy calls cblas_dgemv(ColMajor, Trans, cols,
+    rows, ...) (:func:`gemv_rows`); OpenBLAS's dgemv_t computes each group of 4 outputs by one
+    kernel over the first cols - cols % 4 columns, then adds the last cols % 4 columns' products.
+    A zero product added to a partial sum leaves it unchanged, so blocks l .. l + group - 1 are
+    computed by one dgemv over their leading columns, their count rounded up to a multiple of 4
+    (the whole row when that passes cols - cols % 4): the same kernel calls on the same non-zero
+    products. Measured bit-identical to the full product (tests/test_kernels.py, every m of the
+    catalogue's predictors, random and co-simulation vectors); ``group`` <= 0, a non-finite
+    element of vec (0 * inf is NaN, not 0) or no BLAS: the full product."""
+    rows, cols = (m + 1) * 4, 7 + 3 * m
+    ok = group > 0 and fp[2] != 0
+    if ok:
+        for i in range(cols):
+            if not math.isfinite(vec[i]):
+                ok = False
+                break
+    if not ok:
+        gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+        return
+    kb = cols - (cols & 3)
+    l = 0
+    while l <= m:
+        l1 = min(l + group, m + 1)                   # blocks l .. l1 - 1
+        n_cols = (7 + 3 * (l1 - 1) + 3) & ~3         # the last block's non-zero columns, to 4
+        if n_cols > kb:
+            n_cols = cols
+        gemv_rows(fp, big, 4 * l * lda, lda, 4 * (l1 - l), n_cols, vec, Z[4 * l:])
+        l = l1
+
+
 @njit(cache=True)
 def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
     """State at the end of a horizon of m = U.shape[0] steps, Predictor._end_state's arithmetic in
@@ -464,7 +503,7 @@ def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
         for j in range(3):
             vec[7 + 3 * l + j] = U[l, j]
     Z = np.empty(rows)
-    gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+    horizon_product(fp, big, lda, m, vec, Z, HORIZON_GROUP)
     sx = np.empty(3)
     sy = np.empty(3)
     if m == 0:
