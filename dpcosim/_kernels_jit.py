@@ -20,6 +20,7 @@ import math
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 UNIVERSE = 3.0
@@ -92,6 +93,53 @@ def _call_ddot(typingctx, fn, n, X, incx, Y, incy):
         dp = D.as_pointer()
         f = builder.inttoptr(a[0], ir.FunctionType(D, [I64, dp, I64, dp, I64]).as_pointer())
         return builder.call(f, [a[1], builder.inttoptr(a[2], dp), a[3], builder.inttoptr(a[4], dp), a[5]])
+    return sig, codegen
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a b + c rounded once (llvm.fma: a fused multiply-add whatever the CPU)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        D = ir.DoubleType()
+        f = cgutils.get_or_insert_function(builder.module, ir.FunctionType(D, [D, D, D]), "llvm.fma.f64")
+        return builder.call(f, args)
+    return sig, codegen
+
+
+@intrinsic
+def _fma_lanes(typingctx, acc, a, stride, x, nb):
+    """The 16 doubles at address ``acc`` (row q's 4 lanes at 4 q, q = 0..3) continued by nb groups of
+    4 elements: acc[4 q + c] = fma(a[q stride + 4 i + c], x[4 i + c], acc[4 q + c]) for i = 0, 1, ..
+    nb - 1 in order (4-wide fused multiply-adds, llvm.fma.v4f64)."""
+    i64 = types.int64
+    sig = types.void(i64, i64, i64, i64, i64)
+
+    def codegen(context, builder, signature, args):
+        I64, D = ir.IntType(64), ir.DoubleType()
+        V = ir.VectorType(D, 4)
+        VP, DP = V.as_pointer(), D.as_pointer()
+        f = cgutils.get_or_insert_function(builder.module, ir.FunctionType(V, [V, V, V]), "llvm.fma.v4f64")
+        accp = builder.inttoptr(args[0], DP)
+        ap = builder.inttoptr(args[1], DP)
+        xp = builder.inttoptr(args[3], DP)
+        slots = []
+        for q in range(4):
+            slot = cgutils.alloca_once(builder, V)
+            builder.store(builder.load(builder.bitcast(builder.gep(accp, [ir.Constant(I64, 4 * q)]), VP), align=8), slot)
+            slots.append(slot)
+        with cgutils.for_range(builder, args[4]) as loop:
+            off = builder.mul(loop.index, ir.Constant(I64, 4))
+            xv = builder.load(builder.bitcast(builder.gep(xp, [off]), VP), align=8)
+            for q in range(4):
+                o = builder.add(off, builder.mul(args[2], ir.Constant(I64, q)))
+                av = builder.load(builder.bitcast(builder.gep(ap, [o]), VP), align=8)
+                builder.store(builder.call(f, [av, xv, builder.load(slots[q])]), slots[q])
+        for q in range(4):
+            builder.store(builder.load(slots[q]), builder.bitcast(builder.gep(accp, [ir.Constant(I64, 4 * q)]), VP),
+                          align=8)
+        return context.get_dummy_value()
     return sig, codegen
 
 
@@ -484,7 +532,61 @@ def horizon_product(fp, big, lda, m, vec, Z, group):
 
 
 @njit(cache=True)
-def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
+def horizon_lanes(fp, big, P8, R, lda, m, vec, Z):
+    """:func:`horizon_product` (numpy's bits) reading O(m) numbers instead of the matrix: OpenBLAS's
+    dgemv_t kernel (the Haswell one, which this BLAS runs here) computes each output as 4 lanes,
+    lane c a chain of fused multiply-adds from +0 over the columns k = c mod 4 in order, added as
+    (lane 0 + lane 2) + (lane 1 + lane 3); the last cols % 4 columns' products are added after.
+    Row block l's columns 7.. are the block-Toeplitz K[l, j] = G[l - 1 - j] (zero for j >= l), so
+    rows q of all blocks are read from one reversed copy ``R`` (4, 3 N + 8) (row q, element k >= 7
+    of block l at R[q, 3 (N - l) - 7 + k]) and the first 7 columns from ``P8`` (rows, 8); these
+    chains are replayed for every block whose non-zero columns end before the tail, the rest by
+    BLAS. kernels._check_routines verifies this replay against the BLAS at load (``fp[5]``, else
+    0: :func:`horizon_product`); ``R`` empty (a matrix without that structure) likewise."""
+    if fp[5] == 0 or R.shape[0] != 4:
+        horizon_product(fp, big, lda, m, vec, Z, HORIZON_GROUP)
+        return
+    rows, cols = (m + 1) * 4, 7 + 3 * m
+    for i in range(cols):
+        if not math.isfinite(vec[i]):
+            gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+            return
+    N = (R.shape[1] - 8) // 3
+    kb = cols - (cols & 3)
+    rs = R.shape[1]
+    Rf = R.ravel()
+    acc = np.empty(16)
+    l = 0
+    while l <= m:
+        n_l = 7 + 3 * l                       # block l's non-zero columns
+        if ((n_l + 3) & ~3) > kb:             # they reach the tail: BLAS from here
+            break
+        r0 = 3 * (N - l) - 7
+        for q in range(4):
+            r = 4 * l + q
+            for c in range(4):
+                acc[4 * q + c] = _fma(P8[r, c], vec[c], 0.0)
+            for c in range(3):
+                acc[4 * q + c] = _fma(P8[r, 4 + c], vec[4 + c], acc[4 * q + c])
+            if n_l > 7:
+                acc[4 * q + 3] = _fma(Rf[r0 + q * rs + 7], vec[7], acc[4 * q + 3])
+        nb = (n_l - 8) // 4 if n_l > 8 else 0
+        if nb > 0:
+            _fma_lanes(_addr(acc), _addr(Rf) + 8 * (r0 + 8), rs, _addr(vec) + 64, nb)
+        k = 8 + 4 * nb
+        while k < n_l:
+            for q in range(4):
+                acc[4 * q + (k & 3)] = _fma(Rf[r0 + q * rs + k], vec[k], acc[4 * q + (k & 3)])
+            k += 1
+        for q in range(4):
+            Z[4 * l + q] = 0.0 + ((acc[4 * q] + acc[4 * q + 2]) + (acc[4 * q + 1] + acc[4 * q + 3]))
+        l += 1
+    if l <= m:
+        gemv_rows(fp, big, 4 * l * lda, lda, rows - 4 * l, cols, vec, Z[4 * l:])
+
+
+@njit(cache=True)
+def end_state(fp, big, P8, R, PhiC, GammaC, gw, h, eta, nu, w, U):
     """State at the end of a horizon of m = U.shape[0] steps, Predictor._end_state's arithmetic in
     its order, with numpy's BLAS calls made the same way: z_0..z_m = [Phi^m | K_w | K] [z0, w, U]
     (one dgemv on the leading block of ``big``), z at the Gauss nodes of each step (PhiC z_l +
@@ -503,7 +605,7 @@ def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
         for j in range(3):
             vec[7 + 3 * l + j] = U[l, j]
     Z = np.empty(rows)
-    horizon_product(fp, big, lda, m, vec, Z, HORIZON_GROUP)
+    horizon_lanes(fp, big, P8, R, lda, m, vec, Z)
     sx = np.empty(3)
     sy = np.empty(3)
     if m == 0:
@@ -661,7 +763,7 @@ def bcfaa_terms(eta, nu, K1, K2, eta_d, M, D, out):
 
 
 @njit(cache=True)
-def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h, eta, nu, w,
+def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h, eta, nu, w,
                   thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, tau, eta_p, nu_p, xi_p, z2_p):
     """Compensated BCFAA command at t_k (Predictor.command with BCFAALaw, future "hold"): the
     distinct delays ``levels`` in ascending order; for each, the horizon continued from the previous
@@ -681,7 +783,7 @@ def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big,
         if nl > n_prev:
             U = inputs_range(history, head, lag[n_prev:nl], tau)
             if exact or nl - n_prev <= 1:
-                e, v = end_state(fp, big, PhiC, GammaC, gw, h, e, v, w, U)
+                e, v = end_state(fp, big, P8, R, PhiC, GammaC, gw, h, e, v, w, U)
             else:
                 e, v = end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, e, v, w, U)
             n_prev = nl
@@ -759,7 +861,7 @@ def start_state(fp, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, l
 
 @njit(cache=True)
 def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_hat, beta, eta, nu, u_now,
-                     load, use_load, Phi, Gamma, big, PhiC, GammaC, gw, h):
+                     load, use_load, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h):
     """Predictor.update: the observer, the delivered input u_i[k - n_i], the one-step prediction of
     nu, the robustness filter's one-step prediction x_hat (when the filter is on), and the history
     with u_now pushed (a new array: the state is immutable). Returns (history, head, w_hat,
@@ -788,7 +890,7 @@ def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, 
             for i in range(3):
                 eta_f[i] = eta[i]
                 nu_f[i] = nu[i]
-        e1, v1 = end_state(fp, big, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
+        e1, v1 = end_state(fp, big, P8, R, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
         x_next = np.empty(6)
         for i in range(3):
             x_next[i] = e1[i]
@@ -802,7 +904,7 @@ def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, 
 
 @njit(cache=True)
 def bcfaa_compensated(fp, iw, exact, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, load, use_load,
-                      history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h, eta, nu,
+                      history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h, eta, nu,
                       thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, small, xi_p):
     """predictor.bcfaa_compensated (future "hold") in one call: :func:`start_state` (known load,
     filtered start state), then :func:`bcfaa_command`. ``small`` (13, 3) receives tau (row 0),
@@ -811,6 +913,6 @@ def bcfaa_compensated(fp, iw, exact, w_hat, nu_pred, primed, alpha, Ginv, x_hat,
     eta_f = small[11]
     nu_f = small[12]
     start_state(fp, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load, use_load, w, eta_f, nu_f)
-    bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h,
+    bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h,
                   eta_f, nu_f, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
                   small[0], small[1:4], small[4:7], xi_p, small[7:10])

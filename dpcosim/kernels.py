@@ -154,7 +154,7 @@ def _find_routines():
     import ctypes
     import glob
 
-    fp = np.zeros(5, dtype=np.int64)
+    fp = np.zeros(6, dtype=np.int64)
     try:
         u = np.exp
         base = id(u)
@@ -177,9 +177,61 @@ def _find_routines():
             lib = ctypes.CDLL(libs[0])
             for k, name in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
                 fp[k] = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0
+            fp[5] = 1 if fp[2] else 0        # the horizon's dgemv replayed (_jit.horizon_lanes), checked below
     except Exception:
         fp[2:] = 0
     return fp
+
+
+def _lanes_arrays(big):
+    """What _jit.horizon_lanes reads instead of the horizon matrix ``big`` (Predictor._big,
+    [Phi^l | K_w[l] | K[l, :]] in row block l): its first 7 columns (padded to 8) and one reversed
+    copy R (4, 3 N + 8) of the block-Toeplitz part, R[q, 3 (N - 1 - i) + c] = G[i][q, c]. Every
+    entry is checked bit for bit against ``big`` (and the zeros right of each block's K[l, :l]);
+    a matrix without that structure gets empty arrays (horizon_lanes then takes the BLAS path)."""
+    rows, cols = big.shape
+    N = (cols - 7) // 3
+    none = (np.zeros((0, 8)), np.zeros((0, 8)))
+    if cols != 7 + 3 * N or rows < 4 * (N + 1):
+        return none
+    P8 = np.zeros((rows, 8))
+    P8[:, :7] = big[:, :7]
+    R = np.zeros((4, 3 * N + 8))
+    for i in range(N):
+        R[:, 3 * (N - 1 - i): 3 * (N - i)] = big[4 * (i + 1): 4 * (i + 2), 7:10]
+    bits = lambda a: np.ascontiguousarray(a).view(np.int64)
+    for l in range(N + 1):
+        blk = big[4 * l: 4 * l + 4]
+        if not (np.array_equal(bits(blk[:, 7: 7 + 3 * l]), bits(R[:, 3 * (N - l): 3 * N]))
+                and not np.any(blk[:, 7 + 3 * l:])):
+            return none
+    return P8, R
+
+
+def _lanes_replay_ok(fp, rng):
+    """_jit.horizon_lanes against the BLAS's own product on a random block-Toeplitz matrix of the
+    horizon's shape, every horizon length, random (8 decades), zero and negative-zero vectors."""
+    N = 41
+    G = rng.normal(size=(N, 4, 3)) * 10.0 ** rng.uniform(-3, 3, (N, 4, 3))
+    big = np.zeros((4 * (N + 1), 7 + 3 * N))
+    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
+    for l in range(1, N + 1):
+        for j in range(l):
+            big[4 * l: 4 * l + 4, 7 + 3 * j: 10 + 3 * j] = G[l - 1 - j]
+    P8, R = _lanes_arrays(big)
+    if R.shape[0] != 4:
+        return False
+    for m in range(1, N + 1):
+        rows, cols = 4 * (m + 1), 7 + 3 * m
+        for vec in (rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols), rng.normal(size=cols),
+                    np.zeros(cols), -np.zeros(cols)):
+            ref = np.empty(rows)
+            got = np.empty(rows)
+            _jit.gemv_rows(fp, big, 0, big.shape[1], rows, cols, vec, ref)
+            _jit.horizon_lanes(fp, big, P8, R, big.shape[1], m, vec, got)
+            if not np.array_equal(ref.view(np.int64), got.view(np.int64)):
+                return False
+    return True
 
 
 def _check_routines(fp):
@@ -205,6 +257,8 @@ def _check_routines(fp):
             if not (np.array_equal(y, A @ v) and np.array_equal(C, B @ Zt.T)
                     and _jit.ddot(fp, 37, v, A[0]) == float(np.dot(v, A[0]))):
                 fp[2:] = 0
+            elif fp[5] and not _lanes_replay_ok(fp, rng):
+                fp[5] = 0
         else:
             fp[2:] = 0
     except Exception:
@@ -233,7 +287,7 @@ def status():
     if ENABLED:
         import numba
         mode = "exact mode: numpy's bits" if EXACT else "fast horizons"
-        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm"), ROUTINES) if n and a)
+        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm", "dgemv replayed on the horizon"), ROUTINES) if n and a)
         return f"compiled kernels ({mode}; numpy routines: {found or 'none'}; numba {numba.__version__}, {_jit.__file__})"
     return f"numpy ({REASON})"
 
@@ -329,7 +383,7 @@ def _predictor_arrays(pred):
                np.ascontiguousarray(pred.Phi[1:, 1:]), np.ascontiguousarray(pred.Gamma[1:, :]),
                np.ascontiguousarray(pred.lag, dtype=np.int64), np.ascontiguousarray(pred.n, dtype=np.int64),
                np.ascontiguousarray(pred.levels, dtype=np.int64), np.ascontiguousarray(pred.Gamma_nu_inv),
-               pred._big)
+               pred._big) + _lanes_arrays(pred._big)
         pred.__dict__["_kernel_arrays"] = got
     return got
 
@@ -343,7 +397,7 @@ def end_state(pred, eta, nu, U, w):
         return _jit.end_state_fast(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
                                    np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
                                    np.ascontiguousarray(U, dtype=float))
-    return _jit.end_state(ROUTINES, arrays[11], arrays[2], arrays[3], arrays[4], pred.h, np.asarray(eta, dtype=float),
+    return _jit.end_state(ROUTINES, arrays[11], arrays[12], arrays[13], arrays[2], arrays[3], arrays[4], pred.h, np.asarray(eta, dtype=float),
                           np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
                           np.ascontiguousarray(U, dtype=float))
 
@@ -388,7 +442,7 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     _jit.bcfaa_compensated(ROUTINES, _IW, EXACT, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha,
                            arrays[10], state.x_hat, pred.beta, ff if load is None else np.ascontiguousarray(load, dtype=float),
                            pred.use_measured_load, state.history, int(state.head), arrays[7], arrays[8], arrays[9],
-                           arrays[0], arrays[1], arrays[11], arrays[2], arrays[3], arrays[4], pred.h,
+                           arrays[0], arrays[1], arrays[11], arrays[12], arrays[13], arrays[2], arrays[3], arrays[4], pred.h,
                            np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(nu, dtype=float), thetaT, ff,
                            K1, K2, eta_d, M, D, scale, centres, width, small, xi_p)
     z2 = small[7:10].tolist()
@@ -407,7 +461,7 @@ def predictor_update(pred, state, eta, nu, u_now, load=None):
     history, head, w_hat, nu_pred, x_hat = _jit.predictor_update(
         ROUTINES, state.history, int(state.head), arrays[8], pred.alpha, arrays[10], state.w_hat, state.nu_pred,
         bool(state.primed), state.x_hat, pred.beta, np.ascontiguousarray(eta, dtype=float), nu,
-        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[0], arrays[1], arrays[11],
+        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[0], arrays[1], arrays[11], arrays[12], arrays[13],
         arrays[2], arrays[3], arrays[4], pred.h)
     return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True, x_hat=x_hat)
 

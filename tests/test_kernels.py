@@ -222,14 +222,18 @@ def test_predictor_horizon_inputs_and_update(both, delays):
 @pytest.mark.parametrize("delays, h, mass", [((15.0, 10.0, 12.0), 0.1, 1.0), ((15.0, 10.0, 12.0), 0.1, 1.3),
                                              ((2.0, 0.5, 3.3), 0.1, 1.0), ((15.0, 10.0, 12.0), 0.05, 1.0)])
 def test_horizon_product_without_the_zero_columns_is_numpys_product(delays, h, mass):
-    # exact mode's dense product [Phi^m | K_w | K] [z0, w, U] skips each row block's zero columns
-    # (kernels horizon_product): the same bits as numpy's full product for every horizon length m
-    # of the predictor (the catalogue's 15/10/12 s at 0.1 s, a mismatched nominal mass, other
-    # shapes), on random vectors over 8 decades, zeros, negative zeros and partly zero vectors;
-    # a non-finite element takes the full product (NaN where numpy has NaN)
+    # exact mode's dense product [Phi^m | K_w | K] [z0, w, U] without each row block's zero columns
+    # (horizon_product, BLAS on the leading columns) and without the matrix (horizon_lanes, the
+    # BLAS kernel's lanes replayed on the block-Toeplitz part): the same bits as numpy's full
+    # product for every horizon length m of the predictor (the catalogue's 15/10/12 s at 0.1 s, a
+    # mismatched nominal mass, other shapes), on random vectors over 8 decades, zeros, negative
+    # zeros and partly zero vectors; a non-finite element takes the full product (NaN where numpy
+    # has NaN)
     rng = np.random.default_rng(16)
     pred = predictor.Predictor(delays, h, M=predictor.M_PAPER * mass)
     big, lda = pred._big, pred._big.shape[1]
+    P8, R = kernels._predictor_arrays(pred)[12:14]
+    assert R.shape[0] == 4 and kernels.ROUTINES[5] == 1     # the structure found, the replay verified at load
     for m in range(1, pred.N + 1):
         rows, cols = 4 * (m + 1), 7 + 3 * m
         vecs = [rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols) for _ in range(3)]
@@ -242,6 +246,9 @@ def test_horizon_product_without_the_zero_columns_is_numpys_product(delays, h, m
                 got = np.empty(rows)
                 kernels._jit.horizon_product(kernels.ROUTINES, big, lda, m, vec, got, group)
                 assert same(ref, got), (m, group)
+            got = np.empty(rows)
+            kernels._jit.horizon_lanes(kernels.ROUTINES, big, P8, R, lda, m, vec, got)
+            assert same(ref, got), m
 
 
 @compiled
