@@ -373,7 +373,8 @@ def main(argv=None):
     print(f"kernels: {kernels.status()}")
     have_jit = kernels.ENABLED
     exact0 = kernels.EXACT
-    # True: compiled (fast horizons), False: numpy, "exact": compiled in exact mode (numpy's bits)
+    # True: compiled, fast horizons (DPCOSIM_NUMBA=fast), False: numpy, "exact": compiled in exact mode
+    # (numpy's bits; the default)
     modes = ((True, False) if args.no_exact else (True, False, "exact")) if have_jit else (False,)
     label = {True: "compiled", False: "numpy fallback", "exact": "compiled, exact mode"}
 

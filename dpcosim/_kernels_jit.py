@@ -10,9 +10,11 @@ tests (tests/test_kernels.py) hold each kernel to that reference. The kernels re
 reference's float arithmetic in its order (numba compiles without fast-math: no reassociation, no
 fused multiply-add) and, where the reference calls numpy's vectorised exp, its BLAS or its pairwise
 summation, they call the same routines (numpy's exp loop and cblas_dgemv / ddot / dgemm, by the
-addresses in ``fp``) or replicate the order (:func:`pairwise_sum`): the same bits. The exception is
-:func:`end_state_fast`, the default horizon over more than one step (an O(m) recursion where the
-reference uses a dense O(m^2) product; equal to rounding); :func:`end_state` is the reference's.
+addresses in ``fp``) or replicate the order (:func:`pairwise_sum`, and :func:`horizon_lanes`, the
+BLAS's dgemv lanes replayed on the horizon's non-zero part): the same bits. The exception is
+:func:`end_state_fast`, the opt-in fast mode's horizon over more than one step (an O(m) recursion
+where the reference uses a dense O(m^2) product; equal to rounding); :func:`end_state` is the
+reference's.
 """
 
 import math
@@ -655,7 +657,7 @@ def end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w, U):
     (row 3 q + c of PhiC / GammaC: variable q of (psi, u, v) at node c), and x, y by 3-point
     Gauss-Legendre quadrature of R(psi) [u, v]: O(m) work, where the reference (and
     :func:`end_state`) evaluates the same samples from the dense kernel [Phi^m | K_w | K], O(m^2),
-    70 % zeros; equal to rounding only (the default, fast mode). Returns (eta_end, nu_end)."""
+    70 % zeros; equal to rounding only (the opt-in fast mode). Returns (eta_end, nu_end)."""
     m = U.shape[0]
     z = np.empty(4)
     zn = np.empty(4)

@@ -15,14 +15,18 @@ systems compiled against numpy).
 
 The kernels give the reference's bits: they repeat its float arithmetic in its order and call
 numpy's own routines where it does (its float64 exp loop and the dgemv / ddot / dgemm of its BLAS,
-found by :func:`_find_routines`), except the predictor's horizons over more than one step, which
-the default mode computes by an O(m) recursion (equal to rounding) where the reference multiplies by
-a dense O(m^2) kernel; the exact mode uses numpy's product there too (docs/performance.md).
+found by :func:`_find_routines`). This includes the predictor's horizons: the reference multiplies
+by a dense O(m^2) kernel (70 % zeros); the default, exact mode replays the BLAS kernel's own
+fused multiply-add lanes on that kernel's non-zero, block-Toeplitz part (_jit.horizon_lanes,
+verified against the BLAS at load), so it reads O(m) numbers and gives numpy's bits. The opt-in
+fast mode computes the horizons by an O(m) recursion instead (equal to rounding only; slightly
+faster; docs/performance.md).
 
 Switches
 --------
 ``DPCOSIM_NUMBA=0`` (also ``false``, ``no``, ``off``) in the environment before dpcosim is imported:
-numpy only. ``DPCOSIM_NUMBA=exact``: compiled, exact mode (``EXACT``). Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
+numpy only. Otherwise compiled, in exact mode (``EXACT``; ``DPCOSIM_NUMBA=exact`` says so
+explicitly); ``DPCOSIM_NUMBA=fast``: compiled, fast horizons. Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
 numpy code runs too. ``ENABLED`` says which; ``REASON`` why not. ``ENABLED`` is read on every call,
 so a test may switch it at run time.
 
@@ -50,11 +54,12 @@ from pathlib import Path
 import numpy as np
 
 ENABLED = False
-#: exact mode (``DPCOSIM_NUMBA=exact``): the predictor's horizons by numpy's own dense product too
-EXACT = False
+#: exact mode (the default; ``DPCOSIM_NUMBA=fast`` turns it off): the predictor's horizons with
+#: numpy's bits too (the BLAS kernel's lanes replayed), else the fast recursion
+EXACT = True
 REASON = ""
 _jit = None
-ROUTINES = np.zeros(5, dtype=np.int64)
+ROUTINES = np.zeros(6, dtype=np.int64)
 _IW = np.zeros(5, dtype=np.int64)
 _SOURCE = Path(__file__).with_name("_kernels_jit.py")
 _STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
@@ -139,7 +144,7 @@ def _wanted():
 
 
 def _exact_wanted():
-    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() == "exact"
+    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() != "fast"
 
 
 def _find_routines():
@@ -389,8 +394,8 @@ def _predictor_arrays(pred):
 
 
 def end_state(pred, eta, nu, U, w):
-    """Predictor._end_state: numpy's dense product in exact mode and for one step, else the fast
-    recursion (equal to rounding)."""
+    """Predictor._end_state: numpy's bits in exact mode (the default) and for one step, else (fast
+    mode) the recursion (equal to rounding)."""
     arrays = _predictor_arrays(pred)
     if not EXACT and U.shape[0] > 1:
         Phi, Gamma, PhiC, GammaC, gw = arrays[:5]

@@ -5,9 +5,9 @@ Every public function with a kernel hook is called twice on the same inputs, wit
 reference's float arithmetic in its order and call numpy's own routines where the reference does
 (its float64 exp loop, the dgemv / ddot / dgemm of its BLAS, its pairwise summation), so the
 results must be the same bits; the one exception is the predictor's horizon over more than one step
-in the default (fast) mode, an O(m) recursion where the reference multiplies by a dense kernel
-(equal to rounding, 1e-13), which the exact mode (``DPCOSIM_NUMBA=exact``) replaces by numpy's
-product. Then whole co-simulations of every catalogue system: the exact mode gives numpy's bits,
+in the opt-in fast mode (``DPCOSIM_NUMBA=fast``), an O(m) recursion where the reference multiplies by
+a dense kernel (equal to rounding, 1e-13); the default, exact mode gives numpy's product's bits there
+too (the BLAS kernel's lanes replayed on the kernel's non-zero part). Then whole co-simulations of every catalogue system: the exact mode gives numpy's bits,
 the fast mode numpy's bits wherever no horizon is longer than one step, else 1e-12 relative (or,
 on the switching *_thrusters loops, 10x numpy's own one-ulp sensitivity).
 
@@ -67,6 +67,20 @@ def test_disabled_by_environment_variable_runs_numpy():
     enabled, status, total = (s.strip() for s in out.split("|"))
     assert enabled == "False" and "disabled by DPCOSIM_NUMBA" in status
     assert abs(float(total) - 1.0) < 1e-12
+
+
+@compiled
+@pytest.mark.parametrize("value, exact", [(None, True), ("1", True), ("exact", True), ("fast", False)])
+def test_exact_mode_is_the_default_and_fast_the_opt_in(value, exact):
+    code = "import dpcosim.kernels as k; print(k.ENABLED, '|', k.EXACT, '|', k.status())"
+    env = {k: v for k, v in os.environ.items() if k != "DPCOSIM_NUMBA"}
+    if value is not None:
+        env["DPCOSIM_NUMBA"] = value
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), env=env,
+                         check=True).stdout
+    enabled, got, status = (s.strip() for s in out.split("|"))
+    assert enabled == "True" and got == str(exact)
+    assert ("exact mode: numpy's bits" if exact else "fast horizons") in status
 
 
 def test_without_numba_the_numpy_code_runs():
