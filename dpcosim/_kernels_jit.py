@@ -536,7 +536,7 @@ def horizon_product(fp, big, lda, m, vec, Z, group):
 @njit(cache=True)
 def horizon_lanes(fp, big, P8, R, lda, m, vec, Z):
     """:func:`horizon_product` (numpy's bits) reading O(m) numbers instead of the matrix: OpenBLAS's
-    dgemv_t kernel (the Haswell one, which this BLAS runs here) computes each output as 4 lanes,
+    dgemv_t kernel here computes each output as 4 lanes (measured: this replay matches it bit for bit),
     lane c a chain of fused multiply-adds from +0 over the columns k = c mod 4 in order, added as
     (lane 0 + lane 2) + (lane 1 + lane 3); the last cols % 4 columns' products are added after.
     Row block l's columns 7.. are the block-Toeplitz K[l, j] = G[l - 1 - j] (zero for j >= l), so
