@@ -10,9 +10,11 @@ tests (tests/test_kernels.py) hold each kernel to that reference. The kernels re
 reference's float arithmetic in its order (numba compiles without fast-math: no reassociation, no
 fused multiply-add) and, where the reference calls numpy's vectorised exp, its BLAS or its pairwise
 summation, they call the same routines (numpy's exp loop and cblas_dgemv / ddot / dgemm, by the
-addresses in ``fp``) or replicate the order (:func:`pairwise_sum`): the same bits. The exception is
-:func:`end_state_fast`, the default horizon over more than one step (an O(m) recursion where the
-reference uses a dense O(m^2) product; equal to rounding); :func:`end_state` is the reference's.
+addresses in ``fp``) or replicate the order (:func:`pairwise_sum`, and :func:`horizon_lanes`, the
+BLAS's dgemv lanes replayed on the horizon's non-zero part): the same bits. The exception is
+:func:`end_state_fast`, the opt-in fast mode's horizon over more than one step (an O(m) recursion
+where the reference uses a dense O(m^2) product; equal to rounding); :func:`end_state` is the
+reference's.
 """
 
 import math
@@ -20,6 +22,7 @@ import math
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 UNIVERSE = 3.0
@@ -92,6 +95,53 @@ def _call_ddot(typingctx, fn, n, X, incx, Y, incy):
         dp = D.as_pointer()
         f = builder.inttoptr(a[0], ir.FunctionType(D, [I64, dp, I64, dp, I64]).as_pointer())
         return builder.call(f, [a[1], builder.inttoptr(a[2], dp), a[3], builder.inttoptr(a[4], dp), a[5]])
+    return sig, codegen
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a b + c rounded once (llvm.fma: a fused multiply-add whatever the CPU)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        D = ir.DoubleType()
+        f = cgutils.get_or_insert_function(builder.module, ir.FunctionType(D, [D, D, D]), "llvm.fma.f64")
+        return builder.call(f, args)
+    return sig, codegen
+
+
+@intrinsic
+def _fma_lanes(typingctx, acc, a, stride, x, nb):
+    """The 16 doubles at address ``acc`` (row q's 4 lanes at 4 q, q = 0..3) continued by nb groups of
+    4 elements: acc[4 q + c] = fma(a[q stride + 4 i + c], x[4 i + c], acc[4 q + c]) for i = 0, 1, ..
+    nb - 1 in order (4-wide fused multiply-adds, llvm.fma.v4f64)."""
+    i64 = types.int64
+    sig = types.void(i64, i64, i64, i64, i64)
+
+    def codegen(context, builder, signature, args):
+        I64, D = ir.IntType(64), ir.DoubleType()
+        V = ir.VectorType(D, 4)
+        VP, DP = V.as_pointer(), D.as_pointer()
+        f = cgutils.get_or_insert_function(builder.module, ir.FunctionType(V, [V, V, V]), "llvm.fma.v4f64")
+        accp = builder.inttoptr(args[0], DP)
+        ap = builder.inttoptr(args[1], DP)
+        xp = builder.inttoptr(args[3], DP)
+        slots = []
+        for q in range(4):
+            slot = cgutils.alloca_once(builder, V)
+            builder.store(builder.load(builder.bitcast(builder.gep(accp, [ir.Constant(I64, 4 * q)]), VP), align=8), slot)
+            slots.append(slot)
+        with cgutils.for_range(builder, args[4]) as loop:
+            off = builder.mul(loop.index, ir.Constant(I64, 4))
+            xv = builder.load(builder.bitcast(builder.gep(xp, [off]), VP), align=8)
+            for q in range(4):
+                o = builder.add(off, builder.mul(args[2], ir.Constant(I64, q)))
+                av = builder.load(builder.bitcast(builder.gep(ap, [o]), VP), align=8)
+                builder.store(builder.call(f, [av, xv, builder.load(slots[q])]), slots[q])
+        for q in range(4):
+            builder.store(builder.load(slots[q]), builder.bitcast(builder.gep(accp, [ir.Constant(I64, 4 * q)]), VP),
+                          align=8)
+        return context.get_dummy_value()
     return sig, codegen
 
 
@@ -444,8 +494,101 @@ def gemm_nt(fp, A, lda, B, ldb, M, N, K, C):
     _call_dgemm(fp[4], 101, 111, 112, M, N, K, 1.0, _addr(A), lda, _addr(B), ldb, 0.0, _addr(C), N)
 
 
+#: z_l blocks per BLAS call in :func:`horizon_product` (4 G outputs; each call's length covers the
+#: last block's non-zero columns)
+HORIZON_GROUP = 8
+
+
 @njit(cache=True)
-def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
+def horizon_product(fp, big, lda, m, vec, Z, group):
+    """Z = big[:4 (m + 1), :7 + 3 m] @ vec, the horizon's dense product [Phi^m | K_w | K] [z0, w, U],
+    with numpy's bits and about half its work: row block l (z_l, 4 rows) is non-zero in its first
+    7 + 3 l columns only (K[l, j] = 0 for j >= l). numpy calls cblas_dgemv(ColMajor, Trans, cols,
+    rows, ...) (:func:`gemv_rows`); OpenBLAS's dgemv_t computes each group of 4 outputs by one
+    kernel over the first cols - cols % 4 columns, then adds the last cols % 4 columns' products.
+    A zero product added to a partial sum leaves it unchanged, so blocks l .. l + group - 1 are
+    computed by one dgemv over their leading columns, their count rounded up to a multiple of 4
+    (the whole row when that passes cols - cols % 4): the same kernel calls on the same non-zero
+    products. Measured bit-identical to the full product (tests/test_kernels.py, every m of the
+    catalogue's predictors, random and co-simulation vectors); ``group`` <= 0, a non-finite
+    element of vec (0 * inf is NaN, not 0) or no BLAS: the full product."""
+    rows, cols = (m + 1) * 4, 7 + 3 * m
+    ok = group > 0 and fp[2] != 0
+    if ok:
+        for i in range(cols):
+            if not math.isfinite(vec[i]):
+                ok = False
+                break
+    if not ok:
+        gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+        return
+    kb = cols - (cols & 3)
+    l = 0
+    while l <= m:
+        l1 = min(l + group, m + 1)                   # blocks l .. l1 - 1
+        n_cols = (7 + 3 * (l1 - 1) + 3) & ~3         # the last block's non-zero columns, to 4
+        if n_cols > kb:
+            n_cols = cols
+        gemv_rows(fp, big, 4 * l * lda, lda, 4 * (l1 - l), n_cols, vec, Z[4 * l:])
+        l = l1
+
+
+@njit(cache=True)
+def horizon_lanes(fp, big, P8, R, lda, m, vec, Z):
+    """:func:`horizon_product` (numpy's bits) reading O(m) numbers instead of the matrix: OpenBLAS's
+    dgemv_t kernel here computes each output as 4 lanes (measured: this replay matches it bit for bit),
+    lane c a chain of fused multiply-adds from +0 over the columns k = c mod 4 in order, added as
+    (lane 0 + lane 2) + (lane 1 + lane 3); the last cols % 4 columns' products are added after.
+    Row block l's columns 7.. are the block-Toeplitz K[l, j] = G[l - 1 - j] (zero for j >= l), so
+    rows q of all blocks are read from one reversed copy ``R`` (4, 3 N + 8) (row q, element k >= 7
+    of block l at R[q, 3 (N - l) - 7 + k]) and the first 7 columns from ``P8`` (rows, 8); these
+    chains are replayed for every block whose non-zero columns end before the tail, the rest by
+    BLAS. kernels._check_routines verifies this replay against the BLAS at load (``fp[5]``, else
+    0: :func:`horizon_product`); ``R`` empty (a matrix without that structure) likewise."""
+    if fp[5] == 0 or R.shape[0] != 4:
+        horizon_product(fp, big, lda, m, vec, Z, HORIZON_GROUP)
+        return
+    rows, cols = (m + 1) * 4, 7 + 3 * m
+    for i in range(cols):
+        if not math.isfinite(vec[i]):
+            gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+            return
+    N = (R.shape[1] - 8) // 3
+    kb = cols - (cols & 3)
+    rs = R.shape[1]
+    Rf = R.ravel()
+    acc = np.empty(16)
+    l = 0
+    while l <= m:
+        n_l = 7 + 3 * l                       # block l's non-zero columns
+        if ((n_l + 3) & ~3) > kb:             # they reach the tail: BLAS from here
+            break
+        r0 = 3 * (N - l) - 7
+        for q in range(4):
+            r = 4 * l + q
+            for c in range(4):
+                acc[4 * q + c] = _fma(P8[r, c], vec[c], 0.0)
+            for c in range(3):
+                acc[4 * q + c] = _fma(P8[r, 4 + c], vec[4 + c], acc[4 * q + c])
+            if n_l > 7:
+                acc[4 * q + 3] = _fma(Rf[r0 + q * rs + 7], vec[7], acc[4 * q + 3])
+        nb = (n_l - 8) // 4 if n_l > 8 else 0
+        if nb > 0:
+            _fma_lanes(_addr(acc), _addr(Rf) + 8 * (r0 + 8), rs, _addr(vec) + 64, nb)
+        k = 8 + 4 * nb
+        while k < n_l:
+            for q in range(4):
+                acc[4 * q + (k & 3)] = _fma(Rf[r0 + q * rs + k], vec[k], acc[4 * q + (k & 3)])
+            k += 1
+        for q in range(4):
+            Z[4 * l + q] = 0.0 + ((acc[4 * q] + acc[4 * q + 2]) + (acc[4 * q + 1] + acc[4 * q + 3]))
+        l += 1
+    if l <= m:
+        gemv_rows(fp, big, 4 * l * lda, lda, rows - 4 * l, cols, vec, Z[4 * l:])
+
+
+@njit(cache=True)
+def end_state(fp, big, P8, R, PhiC, GammaC, gw, h, eta, nu, w, U):
     """State at the end of a horizon of m = U.shape[0] steps, Predictor._end_state's arithmetic in
     its order, with numpy's BLAS calls made the same way: z_0..z_m = [Phi^m | K_w | K] [z0, w, U]
     (one dgemv on the leading block of ``big``), z at the Gauss nodes of each step (PhiC z_l +
@@ -464,7 +607,7 @@ def end_state(fp, big, PhiC, GammaC, gw, h, eta, nu, w, U):
         for j in range(3):
             vec[7 + 3 * l + j] = U[l, j]
     Z = np.empty(rows)
-    gemv_rows(fp, big, 0, lda, rows, cols, vec, Z)
+    horizon_lanes(fp, big, P8, R, lda, m, vec, Z)
     sx = np.empty(3)
     sy = np.empty(3)
     if m == 0:
@@ -514,7 +657,7 @@ def end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, eta, nu, w, U):
     (row 3 q + c of PhiC / GammaC: variable q of (psi, u, v) at node c), and x, y by 3-point
     Gauss-Legendre quadrature of R(psi) [u, v]: O(m) work, where the reference (and
     :func:`end_state`) evaluates the same samples from the dense kernel [Phi^m | K_w | K], O(m^2),
-    70 % zeros; equal to rounding only (the default, fast mode). Returns (eta_end, nu_end)."""
+    70 % zeros; equal to rounding only (the opt-in fast mode). Returns (eta_end, nu_end)."""
     m = U.shape[0]
     z = np.empty(4)
     zn = np.empty(4)
@@ -622,7 +765,7 @@ def bcfaa_terms(eta, nu, K1, K2, eta_d, M, D, out):
 
 
 @njit(cache=True)
-def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h, eta, nu, w,
+def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h, eta, nu, w,
                   thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, tau, eta_p, nu_p, xi_p, z2_p):
     """Compensated BCFAA command at t_k (Predictor.command with BCFAALaw, future "hold"): the
     distinct delays ``levels`` in ascending order; for each, the horizon continued from the previous
@@ -642,7 +785,7 @@ def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big,
         if nl > n_prev:
             U = inputs_range(history, head, lag[n_prev:nl], tau)
             if exact or nl - n_prev <= 1:
-                e, v = end_state(fp, big, PhiC, GammaC, gw, h, e, v, w, U)
+                e, v = end_state(fp, big, P8, R, PhiC, GammaC, gw, h, e, v, w, U)
             else:
                 e, v = end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, e, v, w, U)
             n_prev = nl
@@ -720,7 +863,7 @@ def start_state(fp, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, l
 
 @njit(cache=True)
 def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, x_hat, beta, eta, nu, u_now,
-                     load, use_load, Phi, Gamma, big, PhiC, GammaC, gw, h):
+                     load, use_load, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h):
     """Predictor.update: the observer, the delivered input u_i[k - n_i], the one-step prediction of
     nu, the robustness filter's one-step prediction x_hat (when the filter is on), and the history
     with u_now pushed (a new array: the state is immutable). Returns (history, head, w_hat,
@@ -749,7 +892,7 @@ def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, 
             for i in range(3):
                 eta_f[i] = eta[i]
                 nu_f[i] = nu[i]
-        e1, v1 = end_state(fp, big, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
+        e1, v1 = end_state(fp, big, P8, R, PhiC, GammaC, gw, h, eta_f, nu_f, w, delivered)
         x_next = np.empty(6)
         for i in range(3):
             x_next[i] = e1[i]
@@ -763,7 +906,7 @@ def predictor_update(fp, history, head, n, alpha, Ginv, w_hat, nu_pred, primed, 
 
 @njit(cache=True)
 def bcfaa_compensated(fp, iw, exact, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, load, use_load,
-                      history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h, eta, nu,
+                      history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h, eta, nu,
                       thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width, small, xi_p):
     """predictor.bcfaa_compensated (future "hold") in one call: :func:`start_state` (known load,
     filtered start state), then :func:`bcfaa_command`. ``small`` (13, 3) receives tau (row 0),
@@ -772,6 +915,6 @@ def bcfaa_compensated(fp, iw, exact, w_hat, nu_pred, primed, alpha, Ginv, x_hat,
     eta_f = small[11]
     nu_f = small[12]
     start_state(fp, w_hat, nu_pred, primed, alpha, Ginv, x_hat, beta, eta, nu, load, use_load, w, eta_f, nu_f)
-    bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, PhiC, GammaC, gw, h,
+    bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h,
                   eta_f, nu_f, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
                   small[0], small[1:4], small[4:7], xi_p, small[7:10])

@@ -15,14 +15,18 @@ systems compiled against numpy).
 
 The kernels give the reference's bits: they repeat its float arithmetic in its order and call
 numpy's own routines where it does (its float64 exp loop and the dgemv / ddot / dgemm of its BLAS,
-found by :func:`_find_routines`), except the predictor's horizons over more than one step, which
-the default mode computes by an O(m) recursion (equal to rounding) where the reference multiplies by
-a dense O(m^2) kernel; the exact mode uses numpy's product there too (docs/performance.md).
+found by :func:`_find_routines`). This includes the predictor's horizons: the reference multiplies
+by a dense O(m^2) kernel (70 % zeros); the default, exact mode replays the BLAS kernel's own
+fused multiply-add lanes on that kernel's non-zero, block-Toeplitz part (_jit.horizon_lanes,
+verified against the BLAS at load), so it reads O(m) numbers and gives numpy's bits. The opt-in
+fast mode computes the horizons by an O(m) recursion instead (equal to rounding only; slightly
+faster; docs/performance.md).
 
 Switches
 --------
 ``DPCOSIM_NUMBA=0`` (also ``false``, ``no``, ``off``) in the environment before dpcosim is imported:
-numpy only. ``DPCOSIM_NUMBA=exact``: compiled, exact mode (``EXACT``). Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
+numpy only. Otherwise compiled, in exact mode (``EXACT``; ``DPCOSIM_NUMBA=exact`` says so
+explicitly); ``DPCOSIM_NUMBA=fast``: compiled, fast horizons. Without numba installed (it is the optional extra ``pip install -e ".[fast]"``) the
 numpy code runs too. ``ENABLED`` says which; ``REASON`` why not. ``ENABLED`` is read on every call,
 so a test may switch it at run time.
 
@@ -50,11 +54,12 @@ from pathlib import Path
 import numpy as np
 
 ENABLED = False
-#: exact mode (``DPCOSIM_NUMBA=exact``): the predictor's horizons by numpy's own dense product too
-EXACT = False
+#: exact mode (the default; ``DPCOSIM_NUMBA=fast`` turns it off): the predictor's horizons with
+#: numpy's bits too (the BLAS kernel's lanes replayed), else the fast recursion
+EXACT = True
 REASON = ""
 _jit = None
-ROUTINES = np.zeros(5, dtype=np.int64)
+ROUTINES = np.zeros(6, dtype=np.int64)
 _IW = np.zeros(5, dtype=np.int64)
 _SOURCE = Path(__file__).with_name("_kernels_jit.py")
 _STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
@@ -139,7 +144,7 @@ def _wanted():
 
 
 def _exact_wanted():
-    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() == "exact"
+    return os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() != "fast"
 
 
 def _find_routines():
@@ -154,7 +159,7 @@ def _find_routines():
     import ctypes
     import glob
 
-    fp = np.zeros(5, dtype=np.int64)
+    fp = np.zeros(6, dtype=np.int64)
     try:
         u = np.exp
         base = id(u)
@@ -177,9 +182,61 @@ def _find_routines():
             lib = ctypes.CDLL(libs[0])
             for k, name in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
                 fp[k] = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0
+            fp[5] = 1 if fp[2] else 0        # the horizon's dgemv replayed (_jit.horizon_lanes), checked below
     except Exception:
         fp[2:] = 0
     return fp
+
+
+def _lanes_arrays(big):
+    """What _jit.horizon_lanes reads instead of the horizon matrix ``big`` (Predictor._big,
+    [Phi^l | K_w[l] | K[l, :]] in row block l): its first 7 columns (padded to 8) and one reversed
+    copy R (4, 3 N + 8) of the block-Toeplitz part, R[q, 3 (N - 1 - i) + c] = G[i][q, c]. Every
+    entry is checked bit for bit against ``big`` (and the zeros right of each block's K[l, :l]);
+    a matrix without that structure gets empty arrays (horizon_lanes then takes the BLAS path)."""
+    rows, cols = big.shape
+    N = (cols - 7) // 3
+    none = (np.zeros((0, 8)), np.zeros((0, 8)))
+    if cols != 7 + 3 * N or rows < 4 * (N + 1):
+        return none
+    P8 = np.zeros((rows, 8))
+    P8[:, :7] = big[:, :7]
+    R = np.zeros((4, 3 * N + 8))
+    for i in range(N):
+        R[:, 3 * (N - 1 - i): 3 * (N - i)] = big[4 * (i + 1): 4 * (i + 2), 7:10]
+    bits = lambda a: np.ascontiguousarray(a).view(np.int64)
+    for l in range(N + 1):
+        blk = big[4 * l: 4 * l + 4]
+        if not (np.array_equal(bits(blk[:, 7: 7 + 3 * l]), bits(R[:, 3 * (N - l): 3 * N]))
+                and not np.any(blk[:, 7 + 3 * l:])):
+            return none
+    return P8, R
+
+
+def _lanes_replay_ok(fp, rng):
+    """_jit.horizon_lanes against the BLAS's own product on a random block-Toeplitz matrix of the
+    horizon's shape, every horizon length, random (8 decades), zero and negative-zero vectors."""
+    N = 41
+    G = rng.normal(size=(N, 4, 3)) * 10.0 ** rng.uniform(-3, 3, (N, 4, 3))
+    big = np.zeros((4 * (N + 1), 7 + 3 * N))
+    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
+    for l in range(1, N + 1):
+        for j in range(l):
+            big[4 * l: 4 * l + 4, 7 + 3 * j: 10 + 3 * j] = G[l - 1 - j]
+    P8, R = _lanes_arrays(big)
+    if R.shape[0] != 4:
+        return False
+    for m in range(1, N + 1):
+        rows, cols = 4 * (m + 1), 7 + 3 * m
+        for vec in (rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols), rng.normal(size=cols),
+                    np.zeros(cols), -np.zeros(cols)):
+            ref = np.empty(rows)
+            got = np.empty(rows)
+            _jit.gemv_rows(fp, big, 0, big.shape[1], rows, cols, vec, ref)
+            _jit.horizon_lanes(fp, big, P8, R, big.shape[1], m, vec, got)
+            if not np.array_equal(ref.view(np.int64), got.view(np.int64)):
+                return False
+    return True
 
 
 def _check_routines(fp):
@@ -205,6 +262,8 @@ def _check_routines(fp):
             if not (np.array_equal(y, A @ v) and np.array_equal(C, B @ Zt.T)
                     and _jit.ddot(fp, 37, v, A[0]) == float(np.dot(v, A[0]))):
                 fp[2:] = 0
+            elif fp[5] and not _lanes_replay_ok(fp, rng):
+                fp[5] = 0
         else:
             fp[2:] = 0
     except Exception:
@@ -233,7 +292,7 @@ def status():
     if ENABLED:
         import numba
         mode = "exact mode: numpy's bits" if EXACT else "fast horizons"
-        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm"), ROUTINES) if n and a)
+        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm", "dgemv replayed on the horizon"), ROUTINES) if n and a)
         return f"compiled kernels ({mode}; numpy routines: {found or 'none'}; numba {numba.__version__}, {_jit.__file__})"
     return f"numpy ({REASON})"
 
@@ -329,21 +388,21 @@ def _predictor_arrays(pred):
                np.ascontiguousarray(pred.Phi[1:, 1:]), np.ascontiguousarray(pred.Gamma[1:, :]),
                np.ascontiguousarray(pred.lag, dtype=np.int64), np.ascontiguousarray(pred.n, dtype=np.int64),
                np.ascontiguousarray(pred.levels, dtype=np.int64), np.ascontiguousarray(pred.Gamma_nu_inv),
-               pred._big)
+               pred._big) + _lanes_arrays(pred._big)
         pred.__dict__["_kernel_arrays"] = got
     return got
 
 
 def end_state(pred, eta, nu, U, w):
-    """Predictor._end_state: numpy's dense product in exact mode and for one step, else the fast
-    recursion (equal to rounding)."""
+    """Predictor._end_state: numpy's bits in exact mode (the default) and for one step, else (fast
+    mode) the recursion (equal to rounding)."""
     arrays = _predictor_arrays(pred)
     if not EXACT and U.shape[0] > 1:
         Phi, Gamma, PhiC, GammaC, gw = arrays[:5]
         return _jit.end_state_fast(Phi, Gamma, PhiC, GammaC, gw, pred.h, np.asarray(eta, dtype=float),
                                    np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
                                    np.ascontiguousarray(U, dtype=float))
-    return _jit.end_state(ROUTINES, arrays[11], arrays[2], arrays[3], arrays[4], pred.h, np.asarray(eta, dtype=float),
+    return _jit.end_state(ROUTINES, arrays[11], arrays[12], arrays[13], arrays[2], arrays[3], arrays[4], pred.h, np.asarray(eta, dtype=float),
                           np.asarray(nu, dtype=float), np.asarray(w, dtype=float),
                           np.ascontiguousarray(U, dtype=float))
 
@@ -388,7 +447,7 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     _jit.bcfaa_compensated(ROUTINES, _IW, EXACT, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha,
                            arrays[10], state.x_hat, pred.beta, ff if load is None else np.ascontiguousarray(load, dtype=float),
                            pred.use_measured_load, state.history, int(state.head), arrays[7], arrays[8], arrays[9],
-                           arrays[0], arrays[1], arrays[11], arrays[2], arrays[3], arrays[4], pred.h,
+                           arrays[0], arrays[1], arrays[11], arrays[12], arrays[13], arrays[2], arrays[3], arrays[4], pred.h,
                            np.ascontiguousarray(eta, dtype=float), np.ascontiguousarray(nu, dtype=float), thetaT, ff,
                            K1, K2, eta_d, M, D, scale, centres, width, small, xi_p)
     z2 = small[7:10].tolist()
@@ -407,7 +466,7 @@ def predictor_update(pred, state, eta, nu, u_now, load=None):
     history, head, w_hat, nu_pred, x_hat = _jit.predictor_update(
         ROUTINES, state.history, int(state.head), arrays[8], pred.alpha, arrays[10], state.w_hat, state.nu_pred,
         bool(state.primed), state.x_hat, pred.beta, np.ascontiguousarray(eta, dtype=float), nu,
-        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[0], arrays[1], arrays[11],
+        np.ascontiguousarray(u_now, dtype=float), load, use, arrays[0], arrays[1], arrays[11], arrays[12], arrays[13],
         arrays[2], arrays[3], arrays[4], pred.h)
     return PredictorState(history=history, head=int(head), w_hat=w_hat, nu_pred=nu_pred, primed=True, x_hat=x_hat)
 

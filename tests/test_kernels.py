@@ -5,9 +5,9 @@ Every public function with a kernel hook is called twice on the same inputs, wit
 reference's float arithmetic in its order and call numpy's own routines where the reference does
 (its float64 exp loop, the dgemv / ddot / dgemm of its BLAS, its pairwise summation), so the
 results must be the same bits; the one exception is the predictor's horizon over more than one step
-in the default (fast) mode, an O(m) recursion where the reference multiplies by a dense kernel
-(equal to rounding, 1e-13), which the exact mode (``DPCOSIM_NUMBA=exact``) replaces by numpy's
-product. Then whole co-simulations of every catalogue system: the exact mode gives numpy's bits,
+in the opt-in fast mode (``DPCOSIM_NUMBA=fast``), an O(m) recursion where the reference multiplies by
+a dense kernel (equal to rounding, 1e-13); the default, exact mode gives numpy's product's bits there
+too (the BLAS kernel's lanes replayed on the kernel's non-zero part). Then whole co-simulations of every catalogue system: the exact mode gives numpy's bits,
 the fast mode numpy's bits wherever no horizon is longer than one step, else 1e-12 relative (or,
 on the switching *_thrusters loops, 10x numpy's own one-ulp sensitivity).
 
@@ -67,6 +67,20 @@ def test_disabled_by_environment_variable_runs_numpy():
     enabled, status, total = (s.strip() for s in out.split("|"))
     assert enabled == "False" and "disabled by DPCOSIM_NUMBA" in status
     assert abs(float(total) - 1.0) < 1e-12
+
+
+@compiled
+@pytest.mark.parametrize("value, exact", [(None, True), ("1", True), ("exact", True), ("fast", False)])
+def test_exact_mode_is_the_default_and_fast_the_opt_in(value, exact):
+    code = "import dpcosim.kernels as k; print(k.ENABLED, '|', k.EXACT, '|', k.status())"
+    env = {k: v for k, v in os.environ.items() if k != "DPCOSIM_NUMBA"}
+    if value is not None:
+        env["DPCOSIM_NUMBA"] = value
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(ROOT), env=env,
+                         check=True).stdout
+    enabled, got, status = (s.strip() for s in out.split("|"))
+    assert enabled == "True" and got == str(exact)
+    assert ("exact mode: numpy's bits" if exact else "fast horizons") in status
 
 
 def test_without_numba_the_numpy_code_runs():
@@ -216,6 +230,39 @@ def test_predictor_horizon_inputs_and_update(both, delays):
             for f in predictor.PredictorState.FIELDS:
                 assert same(getattr(ref, f), getattr(got, f)), (options, primed, f)
             assert not np.shares_memory(got.history, state.history)
+
+
+@compiled
+@pytest.mark.parametrize("delays, h, mass", [((15.0, 10.0, 12.0), 0.1, 1.0), ((15.0, 10.0, 12.0), 0.1, 1.3),
+                                             ((2.0, 0.5, 3.3), 0.1, 1.0), ((15.0, 10.0, 12.0), 0.05, 1.0)])
+def test_horizon_product_without_the_zero_columns_is_numpys_product(delays, h, mass):
+    # exact mode's dense product [Phi^m | K_w | K] [z0, w, U] without each row block's zero columns
+    # (horizon_product, BLAS on the leading columns) and without the matrix (horizon_lanes, the
+    # BLAS kernel's lanes replayed on the block-Toeplitz part): the same bits as numpy's full
+    # product for every horizon length m of the predictor (the catalogue's 15/10/12 s at 0.1 s, a
+    # mismatched nominal mass, other shapes), on random vectors over 8 decades, zeros, negative
+    # zeros and partly zero vectors; a non-finite element takes the full product (NaN where numpy
+    # has NaN)
+    rng = np.random.default_rng(16)
+    pred = predictor.Predictor(delays, h, M=predictor.M_PAPER * mass)
+    big, lda = pred._big, pred._big.shape[1]
+    P8, R = kernels._predictor_arrays(pred)[12:14]
+    assert R.shape[0] == 4 and kernels.ROUTINES[5] == 1     # the structure found, the replay verified at load
+    for m in range(1, pred.N + 1):
+        rows, cols = 4 * (m + 1), 7 + 3 * m
+        vecs = [rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols) for _ in range(3)]
+        vecs += [np.zeros(cols), -np.zeros(cols), np.where(rng.random(cols) < 0.5, 0.0, rng.normal(size=cols))]
+        vecs.append(np.where(np.arange(cols) == cols - 1, np.inf, rng.normal(size=cols)))
+        for vec in vecs:
+            with np.errstate(invalid="ignore"):
+                ref = big[:rows, :cols] @ vec
+            for group in (1, 3, kernels._jit.HORIZON_GROUP, 0):
+                got = np.empty(rows)
+                kernels._jit.horizon_product(kernels.ROUTINES, big, lda, m, vec, got, group)
+                assert same(ref, got), (m, group)
+            got = np.empty(rows)
+            kernels._jit.horizon_lanes(kernels.ROUTINES, big, P8, R, lda, m, vec, got)
+            assert same(ref, got), m
 
 
 @compiled
