@@ -405,6 +405,21 @@ def test_per_channel_law_is_asked_only_for_its_channels():
     np.testing.assert_array_equal(tau, [7.0, 14.0, 21.0])
 
 
+def _assert_levels_follow_the_law_by_hand(n, commands, law, tau, ep, steps):
+    """Hand loop of future='law': at step m channel i delivers history if m < n_i, else law_i of the
+    state at step m; each channel's level state and command must be the hand loop's."""
+    x = np.concatenate((ETA, NU))
+    states = [x]
+    for m in range(steps):
+        u = np.array([commands[len(commands) + m - n[i]][i] if m < n[i] else law(x[:3], x[3:])[i]
+                      for i in range(3)])
+        x = plant_step(x, u)
+        states.append(x)
+    for j in range(3):
+        np.testing.assert_allclose(ep[j], states[n[j]][:3], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(tau, [law(states[n[j]][:3], states[n[j]][3:])[j] for j in range(3)], rtol=1e-10)
+
+
 def test_future_from_the_law_continues_the_prediction_with_the_law():
     """future="law": over the steps where a shorter-delay channel's input is a future command, it is
     that channel's law at the state predicted for that step (hand loop with the plant)."""
@@ -418,18 +433,7 @@ def test_future_from_the_law_continues_the_prediction_with_the_law():
         return K * e + np.array([1e6, 1e6, 1e8]) * v
 
     tau, ep, _ = pr.command(st, ETA, NU, law)
-    # hand loop: step m, channel i delivers history if m < n_i, else law_i(state at step m)
-    n = pr.n
-    x = np.concatenate((ETA, NU))
-    states = [x]
-    for m in range(3):
-        u = np.array([commands[len(commands) + m - n[i]][i] if m < n[i] else law(x[:3], x[3:])[i]
-                      for i in range(3)])
-        x = plant_step(x, u)
-        states.append(x)
-    for j in range(3):
-        np.testing.assert_allclose(ep[j], states[n[j]][:3], rtol=0, atol=1e-11)
-    np.testing.assert_allclose(tau, [law(states[n[j]][:3], states[n[j]][3:])[j] for j in range(3)], rtol=1e-10)
+    _assert_levels_follow_the_law_by_hand(pr.n, commands, law, tau, ep, steps=3)
     # and it differs from the hold (the law moves over the extra steps)
     hold = P.Predictor(SHORT, H, observer_time_constant=None, filter_time_constant=0.0)
     tau_h, ep_h, _ = hold.command(filled(hold, commands), ETA, NU, law)
@@ -455,17 +459,7 @@ def test_future_from_the_law_over_longer_segments_and_its_law_evaluations():
 
     tau, ep, _ = pr.command(st, ETA, NU, law)
     assert len(calls) == 6
-    n = pr.n
-    x = np.concatenate((ETA, NU))
-    states = [x]
-    for m in range(5):
-        u = np.array([commands[len(commands) + m - n[i]][i] if m < n[i] else law(x[:3], x[3:])[i]
-                      for i in range(3)])
-        x = plant_step(x, u)
-        states.append(x)
-    for j in range(3):
-        np.testing.assert_allclose(ep[j], states[n[j]][:3], rtol=0, atol=1e-11)
-    np.testing.assert_allclose(tau, [law(states[n[j]][:3], states[n[j]][3:])[j] for j in range(3)], rtol=1e-10)
+    _assert_levels_follow_the_law_by_hand(pr.n, commands, law, tau, ep, steps=5)
 
 
 # ---- observer, update, filter ----------------------------------------------------------------------
