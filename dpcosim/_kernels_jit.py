@@ -544,9 +544,11 @@ def horizon_lanes(fp, big, P8, R, lda, m, vec, Z):
     of block l at R[q, 3 (N - l) - 7 + k]) and the first 7 columns from ``P8`` (rows, 8); these
     chains are replayed for every block whose non-zero columns end before the tail, the rest by
     BLAS. kernels._check_routines verifies this replay against the BLAS at load (``fp[5]``, else
-    0: :func:`horizon_product`); ``R`` empty (a matrix without that structure) likewise."""
+    0: :func:`horizon_product`, itself verified at load (``fp[6]``, else 0: the full product));
+    ``R`` empty (a matrix without that structure) likewise."""
     if fp[5] == 0 or R.shape[0] != 4:
-        horizon_product(fp, big, lda, m, vec, Z, HORIZON_GROUP)
+        # the trimmed product where it was verified at load (fp[6]), else numpy's full product
+        horizon_product(fp, big, lda, m, vec, Z, HORIZON_GROUP if fp[6] != 0 else 0)
         return
     rows, cols = (m + 1) * 4, 7 + 3 * m
     for i in range(cols):

@@ -59,7 +59,7 @@ ENABLED = False
 EXACT = True
 REASON = ""
 _jit = None
-ROUTINES = np.zeros(6, dtype=np.int64)
+ROUTINES = np.zeros(7, dtype=np.int64)
 _IW = np.zeros(5, dtype=np.int64)
 _SOURCE = Path(__file__).with_name("_kernels_jit.py")
 _STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
@@ -159,7 +159,7 @@ def _find_routines():
     import ctypes
     import glob
 
-    fp = np.zeros(6, dtype=np.int64)
+    fp = np.zeros(7, dtype=np.int64)
     try:
         u = np.exp
         base = id(u)
@@ -183,6 +183,7 @@ def _find_routines():
             for k, name in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
                 fp[k] = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0
             fp[5] = 1 if fp[2] else 0        # the horizon's dgemv replayed (_jit.horizon_lanes), checked below
+            fp[6] = 1 if fp[2] else 0        # the horizon's dgemv on trimmed columns (_jit.horizon_product), checked below
     except Exception:
         fp[2:] = 0
     return fp
@@ -239,6 +240,28 @@ def _lanes_replay_ok(fp, rng):
     return True
 
 
+def _trimmed_product_ok(fp, rng):
+    """_jit.horizon_product (the BLAS on each group of blocks' leading columns) against the BLAS's
+    full product, every horizon length of a random block-Toeplitz matrix: the fallback of the lanes
+    replay keeps numpy's bits only where the BLAS kernel's blocking is the one measured here; where
+    it is not, the exact mode takes the full product (fp[6] = 0)."""
+    N = 41
+    big = np.zeros((4 * (N + 1), 7 + 3 * N))
+    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
+    for l in range(1, N + 1):
+        big[4 * l: 4 * l + 4, 7: 7 + 3 * l] = rng.normal(size=(4, 3 * l)) * 10.0 ** rng.uniform(-3, 3, (4, 3 * l))
+    for m in range(1, N + 1):
+        rows, cols = 4 * (m + 1), 7 + 3 * m
+        for vec in (rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols), np.zeros(cols), -np.zeros(cols)):
+            ref = np.empty(rows)
+            got = np.empty(rows)
+            _jit.gemv_rows(fp, big, 0, big.shape[1], rows, cols, vec, ref)
+            _jit.horizon_product(fp, big, big.shape[1], m, vec, got, _jit.HORIZON_GROUP)
+            if not np.array_equal(ref.view(np.int64), got.view(np.int64)):
+                return False
+    return True
+
+
 def _check_routines(fp):
     """Keep only the routines that reproduce numpy on sample data (else 0: the kernels' own loops)."""
     rng = np.random.default_rng(16)
@@ -262,8 +285,11 @@ def _check_routines(fp):
             if not (np.array_equal(y, A @ v) and np.array_equal(C, B @ Zt.T)
                     and _jit.ddot(fp, 37, v, A[0]) == float(np.dot(v, A[0]))):
                 fp[2:] = 0
-            elif fp[5] and not _lanes_replay_ok(fp, rng):
-                fp[5] = 0
+            else:
+                if fp[6] and not _trimmed_product_ok(fp, rng):
+                    fp[6] = 0
+                if fp[5] and not _lanes_replay_ok(fp, rng):
+                    fp[5] = 0
         else:
             fp[2:] = 0
     except Exception:
@@ -292,7 +318,8 @@ def status():
     if ENABLED:
         import numba
         mode = "exact mode: numpy's bits" if EXACT else "fast horizons"
-        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm", "dgemv replayed on the horizon"), ROUTINES) if n and a)
+        found = ", ".join(n for n, a in zip(("numpy exp loop", "", "dgemv", "ddot", "dgemm", "dgemv replayed on the horizon",
+                                                  "dgemv on the horizon's trimmed columns"), ROUTINES) if n and a)
         return f"compiled kernels ({mode}; numpy routines: {found or 'none'}; numba {numba.__version__}, {_jit.__file__})"
     return f"numpy ({REASON})"
 

@@ -247,7 +247,11 @@ def test_horizon_product_without_the_zero_columns_is_numpys_product(delays, h, m
     pred = predictor.Predictor(delays, h, M=predictor.M_PAPER * mass)
     big, lda = pred._big, pred._big.shape[1]
     P8, R = kernels._predictor_arrays(pred)[12:14]
-    assert R.shape[0] == 4 and kernels.ROUTINES[5] == 1     # the structure found, the replay verified at load
+    assert R.shape[0] == 4                                  # the structure found
+    # the replay (ROUTINES[5]) and the trimmed product (ROUTINES[6]) are verified at load against this
+    # machine's BLAS kernel (measured on the project's machine: both hold); where one fails the
+    # exact mode falls back, and whatever path it takes must give numpy's bits (below)
+    groups = (1, 3, kernels._jit.HORIZON_GROUP, 0) if kernels.ROUTINES[6] else (0,)
     for m in range(1, pred.N + 1):
         rows, cols = 4 * (m + 1), 7 + 3 * m
         vecs = [rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols) for _ in range(3)]
@@ -256,7 +260,7 @@ def test_horizon_product_without_the_zero_columns_is_numpys_product(delays, h, m
         for vec in vecs:
             with np.errstate(invalid="ignore"):
                 ref = big[:rows, :cols] @ vec
-            for group in (1, 3, kernels._jit.HORIZON_GROUP, 0):
+            for group in groups:
                 got = np.empty(rows)
                 kernels._jit.horizon_product(kernels.ROUTINES, big, lda, m, vec, got, group)
                 assert same(ref, got), (m, group)
