@@ -217,13 +217,7 @@ def _lanes_arrays(big):
 def _lanes_replay_ok(fp, rng):
     """_jit.horizon_lanes against the BLAS's own product on a random block-Toeplitz matrix of the
     horizon's shape, every horizon length, random (8 decades), zero and negative-zero vectors."""
-    N = 41
-    G = rng.normal(size=(N, 4, 3)) * 10.0 ** rng.uniform(-3, 3, (N, 4, 3))
-    big = np.zeros((4 * (N + 1), 7 + 3 * N))
-    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
-    for l in range(1, N + 1):
-        for j in range(l):
-            big[4 * l: 4 * l + 4, 7 + 3 * j: 10 + 3 * j] = G[l - 1 - j]
+    big, N = _random_horizon_matrix(rng)
     P8, R = _lanes_arrays(big)
     if R.shape[0] != 4:
         return False
@@ -240,16 +234,24 @@ def _lanes_replay_ok(fp, rng):
     return True
 
 
+def _random_horizon_matrix(rng, N=41):
+    """A random matrix of the horizon's shape and structure, [Phi^m | K_w | K] with K block-Toeplitz
+    (row block l non-zero in its first 7 + 3 l columns), entries over 6 decades; returns (big, N)."""
+    G = rng.normal(size=(N, 4, 3)) * 10.0 ** rng.uniform(-3, 3, (N, 4, 3))
+    big = np.zeros((4 * (N + 1), 7 + 3 * N))
+    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
+    for l in range(1, N + 1):
+        for j in range(l):
+            big[4 * l: 4 * l + 4, 7 + 3 * j: 10 + 3 * j] = G[l - 1 - j]
+    return big, N
+
+
 def _trimmed_product_ok(fp, rng):
     """_jit.horizon_product (the BLAS on each group of blocks' leading columns) against the BLAS's
     full product, every horizon length of a random block-Toeplitz matrix: the fallback of the lanes
     replay keeps numpy's bits only where the BLAS kernel's blocking is the one measured here; where
     it is not, the exact mode takes the full product (fp[6] = 0)."""
-    N = 41
-    big = np.zeros((4 * (N + 1), 7 + 3 * N))
-    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
-    for l in range(1, N + 1):
-        big[4 * l: 4 * l + 4, 7: 7 + 3 * l] = rng.normal(size=(4, 3 * l)) * 10.0 ** rng.uniform(-3, 3, (4, 3 * l))
+    big, N = _random_horizon_matrix(rng)
     for m in range(1, N + 1):
         rows, cols = 4 * (m + 1), 7 + 3 * m
         for vec in (rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols), np.zeros(cols), -np.zeros(cols)):
