@@ -5,20 +5,25 @@ driven in Python as pythonfmu's wrapper drives it (tests/fmu_source.py), so thes
 source modules, which a mutation tool mutates, and not the copies bundled in the FMUs (those are
 held to the same laws by tests/test_fmus.py). Truth: eq. 41 typed here (tau = -R^T (KP e + KI int e
 + KD R nu) - ff, int e by the rectangle rule over each step), the paper's gains and delays
-(``paper`` fixture), and the in-process closed loop's predictor (dpcosim.closed_loop, another path
-to dpcosim.predictor than the slave's).
+(``paper`` fixture), the in-process closed loop's predictor (dpcosim.closed_loop, another path
+to dpcosim.predictor than the slave's) built with each option's value typed here, and the documented
+interface (docs/interface.md's parameter tables, what users read) for what the slaves declare.
 """
+
+import math
 
 import numpy as np
 import pytest
 
 from conftest import R_typed
+from doc_tables import table_after
 from dpcosim import closed_loop as cl
 from dpcosim import predictor, thrusters
 from dpcosim.vessel import D_PAPER, M_PAPER
 from fmu_source import Driver, slave_module
 
 PID = slave_module("controller_pid", "dp_controller_pid")
+BCFAA = slave_module("controller_bcfaa", "dp_controller_bcfaa")
 CB = __import__("fmus.common.controller_base", fromlist=["DPController"])
 H = 0.1
 STATE = ("x", "y", "psi", "u", "v", "r")
@@ -157,3 +162,172 @@ def test_controller_state_restores_law_and_predictor():
     b = pid_slave(predictor=1)
     b.s._set_fmu_state(state)
     assert np.array_equal(measure(b, [4.0, -2.0, 0.05], [0.1, 0.0, 0.0]), nxt)
+
+
+# ---- the declared interface against docs/interface.md -------------------------------------------
+SHARED = "### Parameters of both controllers"
+OWN = {"pid": "### Parameters of the PID controller (`fmus/controller_pid/dp_controller_pid.py`, eq. 41-43)",
+       "bcfaa": "### Parameters of the BCFAA controller (`fmus/controller_bcfaa/dp_controller_bcfaa.py`, eq. 7-30)"}
+CAST = {"Real": float, "Integer": int, "String": str}
+
+
+def declared(s):
+    """{name: (causality, type, start, unit, description)} of what a slave instance declares."""
+    out = {}
+    for v in s.vars.values():
+        kind = type(v).__name__
+        start = None if v.causality.name == "output" else getattr(s, v.name)
+        out[v.name] = (v.causality.name, kind, start, s._units.get(v.name, ""), v.description)
+    return out
+
+
+@pytest.mark.parametrize("law, cls", [("pid", lambda: PID.DPControllerPID),
+                                      ("bcfaa", lambda: BCFAA.DPControllerBCFAA)])
+def test_declared_variables_are_the_documented_interface(law, cls):
+    """Every parameter a controller declares is a row of docs/interface.md (name, type, default,
+    unit, description), and every row is declared; the inputs and outputs are the vocabulary's
+    (docs/interface.md, "Signal vocabulary") in the order eta, nu, tau_env."""
+    decl = declared(Driver(cls()).s)
+    rows = table_after(SHARED) + table_after(OWN[law])
+    documented = {r["name"]: ("parameter", r["type"], CAST[r["type"]](r["default"]), r["unit"], r["description"])
+                  for r in rows}
+    assert len(documented) == len(rows)                             # no parameter twice
+    params = {n: d for n, d in decl.items() if d[0] == "parameter"}
+    assert sorted(params) == sorted(documented)
+    for name, d in documented.items():
+        assert params[name] == d, name
+    vocab = {r["name"]: (r["unit"], r["description"]) for r in table_after("## Signal vocabulary (`dpcosim/variables.py`)")}
+    inputs = [n for n, d in decl.items() if d[0] == "input"]
+    outputs = [n for n, d in decl.items() if d[0] == "output"]
+    assert inputs == [*STATE, "tau_env_x", "tau_env_y", "tau_env_n"]
+    assert outputs == list(THRUST)
+    for n in inputs + outputs:
+        assert decl[n][1] == "Real" and decl[n][3:] == vocab[n], n
+        if n in inputs:
+            assert decl[n][2] == 0.0, n                             # an unwired input is 0
+
+
+# ---- each predictor option against dpcosim.predictor driven by dpcosim.closed_loop ---------------
+# (start values of the slave, the same options as Predictor's arguments typed from the parameter
+# table, the Predictor with that option at the other value: the slave must follow the first, and
+# differ from the second, or the test could not see the option)
+PAPER_T = (15.0, 10.0, 12.0)
+OPTIONS = {
+    "observer_T_w": ({"T_w": 50.0},                             # observer = 1 is the default
+                     dict(delays=PAPER_T, h=0.1, observer_time_constant=50.0, filter_time_constant=10.0),
+                     dict(observer_time_constant=None)),
+    "measured_load": ({"observer": 0, "pred_use_load": 1},
+                      dict(delays=PAPER_T, h=0.1, observer_time_constant=None, use_measured_load=True,
+                           filter_time_constant=10.0),
+                      dict(use_measured_load=False)),
+    "future_law": ({"observer": 0, "pred_future": 1},
+                   dict(delays=PAPER_T, h=0.1, observer_time_constant=None, future="law",
+                        filter_time_constant=10.0),
+                   dict(future="hold")),
+    "delays_step_T_f": ({"observer": 0, "T_x": 1.0, "T_y": 0.5, "T_n": 0.8, "pred_step": 0.05, "T_f": 3.0},
+                        dict(delays=(1.0, 0.5, 0.8), h=0.05, observer_time_constant=None, filter_time_constant=3.0),
+                        dict(filter_time_constant=0.0)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OPTIONS))
+def test_predictor_options_are_the_closed_loop_predictors(case, paper):
+    """predictor = 1 with each option (observer with T_w, the measured load, future commands from
+    the law, other delays / step / T_f): over a few steps with a moving measurement and load, the
+    command, the integral and every field of the predictor state are those of
+    dpcosim.closed_loop's PIDController driving a Predictor built with that option."""
+    start, kwargs, other = OPTIONS[case]
+    h = kwargs["h"]
+    gains = {f"{g}_{a}": v for g, arr in (("KP", paper.KP_delay), ("KI", paper.KI_delay), ("KD", paper.KD_delay))
+             for a, v in zip(("x", "y", "psi"), arr)}
+    d = pid_slave(predictor=1, **gains, **start)
+    ctrl = cl.PIDController.paper("delay")
+    refs = [predictor.Predictor(M=M_PAPER, D=D_PAPER, **kwargs),
+            predictor.Predictor(M=M_PAPER, D=D_PAPER, **{**kwargs, **other})]
+    states = [p.initial_state() for p in refs]
+    integrals = [ctrl.initial_state(), ctrl.initial_state()]
+    rng = np.random.default_rng(11)
+    eta, nu = paper.eta0.copy(), np.array([0.1, -0.05, 0.001])
+    apart = 0.0
+    for k in range(6):
+        ff = np.array([2e5, -1e5, 3e6]) * (1 + 0.5 * rng.standard_normal(3))
+        tau = measure(d, eta, nu, ff)
+        taus = []
+        for i, p in enumerate(refs):
+            u, eta_p, nu_p, aux = ctrl.compensated(p, states[i], integrals[i], eta, nu, ff, ff)
+            taus.append(u)
+            integrals[i] = ctrl.advance_predicted(integrals[i], eta_p, nu_p, h, aux=aux)
+            states[i] = p.update(states[i], eta, nu, u, load=ff)
+        np.testing.assert_allclose(tau, taus[0], rtol=1e-12, atol=1e-9)
+        apart = max(apart, float(np.max(np.abs(taus[1] - tau) / np.abs(tau))))
+        assert d.step(k * h, h)
+        np.testing.assert_allclose(d.s._integral, integrals[0], rtol=1e-12, atol=1e-15)
+        got = d.s.predictor_state
+        for f in predictor.PredictorState.FIELDS:
+            np.testing.assert_allclose(getattr(got, f), getattr(states[0], f), rtol=1e-12, atol=1e-9, err_msg=f)
+        eta = eta + h * nu + rng.normal(size=3) * [0.05, 0.05, 1e-3]   # not the model's motion: errors to observe
+        nu = nu + rng.normal(size=3) * [0.01, 0.01, 1e-4]
+    assert apart > 1e-3, apart                                      # the option changes the command
+
+
+def test_command_is_computed_once_per_communication_point():
+    """getReal computes the command, a second getReal or setReal of the same values and doStep
+    reuse it (the law and the predictor run once per point); a new state or measurement recomputes."""
+    d = pid_slave(predictor=1)
+    calls = []
+    law = d.s.command
+    d.s.command = lambda *a: calls.append(1) or law(*a)
+    point = ([1.0, -2.0, 0.05], [0.1, 0.0, 0.0], [1e5, 0.0, 0.0])
+    first = measure(d, *point)
+    assert np.array_equal(measure(d, *point), first)                # inputs set again, unchanged
+    assert d.step(0.0, H)
+    assert len(calls) == 1
+    measure(d, *point)                                              # the law and predictor moved
+    assert len(calls) == 2
+    measure(d, [1.0, -2.0, 0.06], [0.1, 0.0, 0.0], [1e5, 0.0, 0.0])
+    assert len(calls) == 3
+
+
+def test_the_predictor_step_tolerance_is_round_off_only():
+    """docs/interface.md: doStep refuses a step h with |h - pred_step| > 1e-9 pred_step."""
+    for h, ok in ((H * (1 + 1e-8), False), (H * (1 - 1e-8), False), (H * (1 + 1e-10), True),
+                  (H * (1 - 1e-10), True)):
+        d = pid_slave(predictor=1)
+        measure(d, [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        assert d.step(0.0, h) is ok, h
+    # the boundary itself: a step (no delay, so any pred_step) exactly 1e-9 pred_step off goes, the
+    # next float does not. p and h were searched for so that the difference is exactly the bound.
+    p, h = 0.12500001034254637, 0.12500001046754639
+    assert abs(h - p) == 1e-9 * p
+    for step, ok in ((h, True), (math.nextafter(h, 1.0), False)):
+        d = pid_slave(predictor=1, pred_step=p, T_x=0.0, T_y=0.0, T_n=0.0)
+        measure(d, [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        assert d.step(0.0, step) is ok, step
+
+
+def test_predictor_state_is_stored_without_copies_and_set_with_copies():
+    """After doStep the slave holds the very state Predictor.update returned (its arrays are new
+    and nobody else's: no copy), and the state object is built once, not per access; a state set
+    from outside (the ``predictor_state`` setter) is copied, so the caller's arrays stay theirs."""
+    d = pid_slave(predictor=1)
+    returned = []
+    update = d.s._pred.update
+    d.s._pred.update = lambda *a, **k: returned.append(update(*a, **k)) or returned[-1]
+    measure(d, [1.0, -2.0, 0.05], [0.1, 0.0, 0.0])
+    assert d.step(0.0, H)
+    new = returned[-1]
+    assert d.s.predictor_state is new and d.s.predictor_state is new        # not rebuilt per access
+    assert d.s._pred_history is new.history and d.s._pred_w_hat is new.w_hat
+    assert new.history[new.head].any()                                        # the command was recorded
+    # set from outside: copied
+    outside = predictor.PredictorState(history=np.full_like(new.history, 7.0), head=3,
+                                       w_hat=np.array([1.0, 2.0, 3.0]))
+    d.s.predictor_state = outside
+    outside.history[:] = -1.0
+    outside.w_hat[:] = 0.0
+    got = d.s.predictor_state
+    assert np.all(got.history == 7.0) and got.w_hat.tolist() == [1.0, 2.0, 3.0] and got.head == 3
+    assert got is d.s.predictor_state                                       # built once from the attributes
+    # an attribute replaced (what setFMUstate does): the next access builds the state anew
+    d.s._pred_head = 5
+    assert d.s.predictor_state.head == 5 and d.s.predictor_state is not got
