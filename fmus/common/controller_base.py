@@ -81,7 +81,6 @@ class DPController(DPSlave):
 
     def init_limits(self):
         """Build the known limits from the parameters (None when off)."""
-        self._raw = None
         if self.thrust_layout not in thrusters.LAYOUTS:     # refused even when off: a bad value is a bad value
             raise ValueError(f"thrust_layout = {self.thrust_layout!r}: not one of {sorted(thrusters.LAYOUTS)}")
         if self.thrust_limits not in (0, 1):
