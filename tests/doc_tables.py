@@ -2,7 +2,19 @@
 
 from pathlib import Path
 
-INTERFACE = Path(__file__).resolve().parent.parent / "docs" / "interface.md"
+
+def _interface():
+    # the checkout's docs/interface.md; the working copies of tests/mutation (build/mutation/<key>/
+    # mutants/, build/bugs/<key>/) copy the sources and tests but not docs/, so there it is the one of
+    # the checkout they were made from, a few folders up (docs are not mutated: the same text)
+    here = Path(__file__).resolve().parent
+    for folder in here.parents:
+        if (folder / "docs" / "interface.md").is_file():
+            return folder / "docs" / "interface.md"
+    return here.parent / "docs" / "interface.md"     # missing: table_after names it
+
+
+INTERFACE = _interface()
 
 
 def table_after(heading, path=INTERFACE):
