@@ -331,3 +331,22 @@ def test_predictor_state_is_stored_without_copies_and_set_with_copies():
     # an attribute replaced (what setFMUstate does): the next access builds the state anew
     d.s._pred_head = 5
     assert d.s.predictor_state.head == 5 and d.s.predictor_state is not got
+
+
+def test_init_predictor_uses_the_nominal_model_it_is_given(paper):
+    """DPController.init_predictor(M, D) builds the predictor on the subclass's nominal model (both
+    shipped laws pass eq. 44-45; a law with another model must get its own): after re-initialising
+    the PID slave's predictor with M, D of a heavier, less damped ship, the command is the closed
+    loop's with a Predictor on that model, not the paper's."""
+    M2, D2 = 1.3 * M_PAPER, 0.6 * D_PAPER
+    d = pid_slave(predictor=1, observer=0)
+    d.s.init_predictor(M2, D2)
+    ctrl = cl.PIDController.paper("nodelay")          # the slave's default gains (eq. 42)
+    eta, nu, ff = paper.eta0.copy(), np.array([0.2, -0.1, 0.002]), np.zeros(3)
+    tau = measure(d, eta, nu)
+    taus = []
+    for M, D in ((M2, D2), (M_PAPER, D_PAPER)):
+        pred = predictor.Predictor(paper.T, H, M=M, D=D, observer_time_constant=None, filter_time_constant=10.0)
+        taus.append(ctrl.compensated(pred, pred.initial_state(), ctrl.initial_state(), eta, nu, ff, ff)[0])
+    np.testing.assert_allclose(tau, taus[0], rtol=1e-12, atol=1e-9)
+    assert np.max(np.abs(taus[1] - tau) / np.abs(tau)) > 1e-3
