@@ -89,7 +89,8 @@ class PIDController:
 
     @classmethod
     def paper(cls, gains="delay"):
-        """Gains of eq. 43 (``"delay"``) or eq. 42 (``"nodelay"``)."""
+        """Gains of eq. 43 (``"delay"``, the default: the paper's gains for the delayed loop) or
+        eq. 42 (``"nodelay"``)."""
         g = pid.GAINS_DELAY if gains == "delay" else pid.GAINS_NODELAY
         return cls(pid.PIDParams(KP=g["KP"].copy(), KI=g["KI"].copy(), KD=g["KD"].copy()),
                    name=f"pid_{gains}")
@@ -148,7 +149,8 @@ def simulate(controller, disturbance="none", delays=(15.0, 10.0, 12.0), compensa
     predictor_options : dict, optional
         Keyword arguments of :class:`dpcosim.predictor.Predictor` (observer_time_constant, ...).
     diverge_limit : float
-        Stop (and flag ``diverged``) when |x| or |y| exceeds this [m]; later samples are NaN.
+        Stop (and flag ``diverged``) when |x| or |y| exceeds this [m] (default 1e4 m = 10 km, far
+        beyond any station-keeping excursion); later samples are NaN.
     controller_state0, predictor_state0 : optional
         Initial controller state (theta or the PID integral) and PredictorState (default: fresh).
     history0 : (L, 3) array_like, optional

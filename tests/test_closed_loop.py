@@ -187,6 +187,8 @@ def error_typed(X, eta_d):
 
 
 def check_run(run, hand, eta_d, rel=1e-9):
+    for key in ("t", "x", "e", "tau_cmd", "tau_delivered", "tau_env", "w_hat", "eta_pred"):
+        assert run[key].dtype == np.float64, key         # float arrays (NaN-padded), not objects
     for key in ("x", "tau_cmd", "tau_delivered", "tau_env", "eta_pred"):
         same(run[key], hand[key], rel)
     # the load observer divides the one-step residual of nu by Gamma_nu ~ h / M: it magnifies the
@@ -226,6 +228,17 @@ def test_pid_run_equals_the_typed_loop_with_the_delay_line_by_hand():
     assert np.array_equal(run["tau_delivered"][3:, 0], run["tau_cmd"][:-3, 0])
     assert np.array_equal(run["tau_delivered"][2:, 2], run["tau_cmd"][:-2, 2])
     assert abs(run["e"][0, 2] - (-6.0 + 2 * math.pi)) < 1e-12
+
+
+def test_pid_initial_integral_is_taken_as_floats():
+    """controller_state0 (the PID integral, here integers) starts the typed loop's integral."""
+    eta0 = np.array([-3.0, 2.0, 0.1])
+    run = cl.simulate(pid_ctrl(), "sf", (0.2, 0.1, 0.1), eta0=eta0, stop_time=1.0,
+                      controller_state0=np.array([30, -20, 4]))
+    hand = hand_loop(pid_laws(), np.array([30.0, -20.0, 4.0]), K=10, h=0.1, n=(2, 1, 1), eta0=eta0,
+                     load=sf_typed, integrate=scipy_step(NOMINAL))
+    check_run(run, hand, PID_ETA_D)
+    same(run["controller_state"][None], hand["state"][None])
 
 
 @pytest.mark.parametrize("lat", [1, 3])
@@ -403,6 +416,8 @@ def test_defaults_are_the_catalogue_experiment_and_the_paper_case():
     assert abs(run["t"][-1] - exp["stop_time"]) < 1e-9 and abs(run["t"][1] - exp["step_size"]) < 1e-15
     assert run["delay_steps"].tolist() == list(np.rint(PAPER.T / exp["step_size"]).astype(int))
     assert np.array_equal(run["x"][0], np.concatenate((PAPER.eta0, np.zeros(3))))
+    # ablation's default horizon is the same experiment (a 600 s ablation is too long for a unit test)
+    assert inspect.signature(cl.ablation).parameters["stop_time"].default == exp["stop_time"]
     sig = inspect.signature(cl.simulate).parameters
     assert sig["disturbance"].default == "none" and sig["compensate"].default is False
     assert sig["feedforward"].default is False and sig["latency_steps"].default == 0
@@ -514,6 +529,8 @@ def test_ideal_bound_is_iae_nodelay_plus_e0_times_t():
 # ---- the paper's PID gain sets ----------------------------------------------------------------------------
 def test_pid_paper_gain_sets():
     d, nd = cl.PIDController.paper("delay"), cl.PIDController.paper("nodelay")
+    default = cl.PIDController.paper()                       # the docstring: eq. 43 by default
+    assert np.array_equal(default.params.KP, PAPER.KP_delay) and np.array_equal(default.params.KD, PAPER.KD_delay)
     for c, (KP, KI, KD) in ((d, (PAPER.KP_delay, PAPER.KI_delay, PAPER.KD_delay)),
                             (nd, (PAPER.KP, PAPER.KI, PAPER.KD))):
         assert np.array_equal(c.params.KP, KP) and np.array_equal(c.params.KI, KI)
