@@ -17,7 +17,6 @@ property: with equal delays on the nominal model the compensated loop is the del
 by the delay. Short horizons (at most 2 s) and small fuzzy bases: the file runs in ~2 s.
 """
 
-import inspect
 import math
 import tomllib
 from pathlib import Path
@@ -408,7 +407,7 @@ def test_default_diverge_limit_is_10_km():
 # ---- defaults ---------------------------------------------------------------------------------------------
 def test_defaults_are_the_catalogue_experiment_and_the_paper_case():
     """Default horizon and step: the catalogue's base experiment (systems/base/dp.toml); delays the
-    paper's T (section 4); start at eta0 of section 4 at rest; no feedforward, no latency."""
+    paper's T (section 4); start at eta0 of section 4 at rest; no load, uncompensated."""
     with open(ROOT / "systems" / "base" / "dp.toml", "rb") as f:
         exp = tomllib.load(f)["experiment"]
     run = cl.simulate(pid_ctrl(), vessel_params=VesselParams(max_substep=0.1))
@@ -416,11 +415,7 @@ def test_defaults_are_the_catalogue_experiment_and_the_paper_case():
     assert abs(run["t"][-1] - exp["stop_time"]) < 1e-9 and abs(run["t"][1] - exp["step_size"]) < 1e-15
     assert run["delay_steps"].tolist() == list(np.rint(PAPER.T / exp["step_size"]).astype(int))
     assert np.array_equal(run["x"][0], np.concatenate((PAPER.eta0, np.zeros(3))))
-    # ablation's default horizon is the same experiment (a 600 s ablation is too long for a unit test)
-    assert inspect.signature(cl.ablation).parameters["stop_time"].default == exp["stop_time"]
-    sig = inspect.signature(cl.simulate).parameters
-    assert sig["disturbance"].default == "none" and sig["compensate"].default is False
-    assert sig["feedforward"].default is False and sig["latency_steps"].default == 0
+    assert np.all(run["tau_env"] == 0) and np.isnan(run["w_hat"]).all()     # no load, no predictor
 
 
 # ---- compensated loops ------------------------------------------------------------------------------
@@ -581,6 +576,30 @@ def test_ablation_defaults_are_the_compensated_headline_case():
     expected = hand_ablation(delays, lambda t, eta, nu: env_load("svd", t, eta, nu, p), GAMMA,
                              (("nominal", NOMINAL), ("mismatch", MISMATCH_TYPED)), 0.1, 5, True, True, scipy_step)
     check_rows(rows, expected, 1e-9)
+
+
+def test_ablation_default_experiment_is_the_catalogue_one(monkeypatch):
+    """Without arguments the ablation runs the headline experiment: the paper's T, SVD, 600 s at
+    0.1 s (systems/base/dp.toml). Four 600 s runs are too long here: simulate is replaced by a
+    recorder of its arguments (the rows are then built from its placeholder runs)."""
+    with open(ROOT / "systems" / "base" / "dp.toml", "rb") as f:
+        exp = tomllib.load(f)["experiment"]
+    calls = []
+
+    def recorder(controller, disturbance, delays, **kw):
+        calls.append(dict(kw, disturbance=disturbance, delays=delays, gamma=controller.params.gamma))
+        return {"t": np.array([0.0, 1.0]), "e": np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0]]), "diverged": False}
+
+    monkeypatch.setattr(cl, "simulate", recorder)
+    rows = cl.ablation()
+    assert len(calls) == 4
+    for c in calls:
+        assert c["stop_time"] == exp["stop_time"] and c["h"] == exp["step_size"]
+        assert np.array_equal(c["delays"], PAPER.T) and c["disturbance"] == "svd"
+        assert c["compensate"] is True and c["feedforward"] is True
+        assert c["vessel_params"].max_substep == VesselParams().max_substep     # the vessel's own default
+    assert [r["final"].tolist() for r in rows] == [[3.0, 2.0, 1.0]] * 4
+    assert [r["iae"].tolist() for r in rows] == [[2.0, 2.0, 2.0]] * 4
 
 
 def test_ablation_with_every_option_given():
