@@ -442,7 +442,7 @@ class DPSlave(Fmi2Slave):
             return False
         hold = bool(getattr(self, "hold_outputs", 0))
         try:
-            if hold and not self._outputs_valid:   # what is held: the outputs of this point
+            if hold:   # what is held: the outputs of this point (valid ones may be held from the last)
                 self._output_values = self.compute_outputs()
             self.advance(self._time, step_size)
         except Exception as exc:
