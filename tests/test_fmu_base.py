@@ -131,7 +131,10 @@ def fails(d, call, *args):
 
 # ---- the interface table of docs/testing.md --------------------------------------------------------
 def docs_interface():
-    text = (ROOT / "docs" / "testing.md").read_text()
+    # the checkout's docs; the mutation runner's working copy (build/mutation/<key>/) has none, so
+    # the first folder up that has them (docs are not mutated)
+    root = next(p for p in (ROOT, *ROOT.parents) if (p / "docs" / "testing.md").is_file())
+    text = (root / "docs" / "testing.md").read_text()
     section = text.split("#### fmu_base", 1)[1].split("\n#### ", 1)[0]
     rows = {}
     for line in section.splitlines():
