@@ -209,6 +209,7 @@ class DPSlave(Fmi2Slave):
             raise ValueError(f"variable {name!r}: unit {unit!r} is not in dpcosim.variables.UNITS")
         if causality == Fmi2Causality.output:
             getter = lambda: self._output(name)
+            getter._dp_output = True  # what _plan_get recognises (a name test breaks under wrappers)
             var = Real(name, causality=causality, description=description, getter=getter,
                        variability=Fmi2Variability.continuous)
         else:
@@ -316,9 +317,9 @@ class DPSlave(Fmi2Slave):
     # is made once per list of value references (the host sends the same lists at every step) and
     # only for variables accessed exactly as that path would: Reals with pythonfmu's own attribute
     # accessors on a plain name, or our outputs (getter _output). Anything else gets no plan
-    # (False) and takes pythonfmu's path, with its errors.
+    # (False) and takes pythonfmu's path, with its errors. Our output getters carry a mark: their
+    # __qualname__ changes when real() is wrapped (mutmut's trampolines do), pythonfmu's does not.
     _DEFAULT_ACCESSOR = "Fmi2Slave.register_variable.<locals>.<lambda>"
-    _OUTPUT_GETTER = "DPSlave.real.<locals>.<lambda>"
 
     def _plain(self, vr):
         var = self.vars.get(vr)
@@ -333,11 +334,11 @@ class DPSlave(Fmi2Slave):
             var = self._plain(vr)
             if var is None or var.getter is None:
                 return False
-            kind = var.getter.__qualname__
-            if kind != self._OUTPUT_GETTER and kind != self._DEFAULT_ACCESSOR:
+            output = getattr(var.getter, "_dp_output", False) is True
+            if not output and var.getter.__qualname__ != self._DEFAULT_ACCESSOR:
                 return False
             names.append(var.name)
-            flags.append(kind == self._OUTPUT_GETTER)
+            flags.append(output)
         first = next((n for n, out in zip(names, flags) if out), None)
         return first, tuple(names), None if all(flags) else tuple(flags)
 
