@@ -565,9 +565,9 @@ def test_guarding_is_idempotent():
     FB._guard_entry_points(Stepper)
     assert Stepper.__dict__["do_step"] is guarded
     assert "get_real" not in Stepper.__dict__                 # only the class's own are guarded
+    before = dict(DPSlave.__dict__)
     FB._guard_entry_points(DPSlave)
-    assert DPSlave.__dict__["do_step"].__wrapped__.__name__ == "do_step"
-    assert not hasattr(DPSlave.__dict__["do_step"].__wrapped__, "__wrapped__")
+    assert all(DPSlave.__dict__[n] is before[n] for n in FB.ENTRY_POINTS if n in before)
 
 
 def test_base_variables_come_last_once_per_instance():
