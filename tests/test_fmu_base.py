@@ -100,7 +100,7 @@ class ProbeCustom(Probe):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.register_variable(Real("u_twice", causality=Fmi2Causality.local,
+        self.register_variable(Real("u_twice", causality=Fmi2Causality.local, description="Twice u",
                                     getter=lambda: 2.0 * self.u, setter=lambda v: setattr(self, "u", v / 2.0)))
 
 
@@ -440,6 +440,11 @@ def test_hold_outputs_are_fmu_state():
     d.s._set_fmu_state(state)
     assert (d.s.u, d.s.z, d.s._time) == (2.0, 2.0 * H, H)       # everything after the held outputs too
     assert d.get("x", "y") == [0.5 * 2.0, 0.0]               # still held: the outputs of t = 0
+    d.set(u=5.0)                                              # an input set: nothing held any more
+    moved = d.s._get_fmu_state()
+    e = probe(u=2.0)
+    e.s._set_fmu_state(moved)
+    assert e.get("x") == [2.0 * H + 0.5 * 5.0]                # recomputed from the state and u = 5
     e = probe(u=2.0)                                          # another instance, hold off
     e.s._set_fmu_state(state)
     assert e.get("x") == [0.5 * 2.0]
@@ -743,13 +748,17 @@ def test_model_description_without_outputs_or_with_initial_dependencies(tmp_path
     class Declared(Probe):
         initial_dependencies = ("lead", "u")
 
-    for cls in (Sink, Declared):
+    for cls in (Sink, Declared, ProbeCustom):
         s = Driver(cls).s
         root, md = model_description(s, tmp_path)
         check_model_description(s, root, md, dict(s._units))
-    deps = root.find("ModelStructure/InitialUnknowns/Unknown").get("dependencies")
-    index = {sv.get("name"): i for i, sv in enumerate(root.find("ModelVariables"), start=1)}
-    assert deps == f"{index['u']} {index['lead']}"
+        if cls is ProbeCustom:                                # a Real of its own, without a unit
+            sv = [sv for sv in root.find("ModelVariables") if sv.get("name") == "u_twice"][0]
+            assert sv.find("Real").get("unit") is None
+        if cls is Declared:
+            deps = root.find("ModelStructure/InitialUnknowns/Unknown").get("dependencies")
+            index = {sv.get("name"): i for i, sv in enumerate(root.find("ModelVariables"), start=1)}
+            assert deps == f"{index['u']} {index['lead']}"
 
 
 @pytest.mark.parametrize("name, script, cls", SLAVES)
