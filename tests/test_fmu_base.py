@@ -135,7 +135,7 @@ def docs_interface():
     # the first folder up that has them (docs are not mutated)
     root = next(p for p in (ROOT, *ROOT.parents) if (p / "docs" / "testing.md").is_file())
     text = (root / "docs" / "testing.md").read_text()
-    section = text.split("#### fmu_base", 1)[1].split("\n#### ", 1)[0]
+    section = text.split("\n#### fmu_base\n", 1)[1].split("\n#### ", 1)[0]
     rows = {}
     for line in section.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
