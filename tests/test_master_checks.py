@@ -551,3 +551,240 @@ def test_an_all_real_component_among_typed_ones_gets_the_hand_schedule(tf, tmp_p
 def ensure_delay_line():
     from orchestration.build import DEFAULT_OUT, ensure_fmus
     return ensure_fmus(DEFAULT_OUT, quiet=True)["delay_line"]
+
+
+# ---- the last survivors of the mutation run (docs/testing.md, "master and delay line") ---------------
+def test_stop_time_off_the_grid_by_exactly_the_tolerance_is_accepted(tf, tmp_path):
+    """3 steps of 2e-8 s end at 6e-8 s; a stop time 3e-9 s later (the tolerance, 1e-9 s per step, to
+    the bit in floating point: checked here) is on the grid, the next float above it is not."""
+    h, n = 2e-8, 3
+    stop = 6.300000000000001e-08
+    assert abs(n * h - stop) == 1e-9 * n                    # exactly at the tolerance
+    for value, ok in ((stop, True), (math.nextafter(stop, 1.0), False)):
+        text = counter_echo(tf, stop=repr(value)).replace(f"step_size = {H}", f"step_size = {h!r}")
+        path, system = load(tmp_path, text)
+        if ok:
+            assert Master(system, {}).n_steps == n
+        else:
+            with pytest.raises(SystemFileError) as info:
+                Master(system, {})
+            assert str(info.value) == f"{path}: stop_time - start_time is not a multiple of step_size"
+
+
+def test_an_empty_delay_line_has_one_row_and_reads_nothing():
+    """A line of no elements (DelayLine([])): one row (max lag 0 + 1), and every read is empty."""
+    line = DelayLine([])
+    assert line.length == 1 and line.buffer.shape == (1, 0)
+    line.push(0, [])
+    assert line.read(0).tolist() == [] and line.read(5).tolist() == []
+
+
+def test_a_real_line_given_integer_initial_values_holds_floats():
+    """initial=[1, 2] (Python ints) on a float line: the line is float64, so 0.5 and 1.5 pushed later
+    come out as 0.5 and 1.5, not truncated to integers."""
+    line = DelayLine([1, 1], initial=[1, 2])
+    line.push(0, [0.5, 1.5])
+    assert line.read(0).tolist() == [1.0, 2.0]
+    line.push(1, [2.5, 3.5])
+    out = line.read(1)
+    assert out.tolist() == [0.5, 1.5] and out.dtype == np.float64
+
+
+def test_a_delayed_integer_input_keeps_integers(tf, tmp_path):
+    """counter.count -> echo.i_in, delayed 2 steps, echo.i_in starting at 0 (its model start): the
+    line is typed, so the input holds Python ints (0, 0, then count_(k-2) = k - 2 + OFFSET) and
+    echo.i_out = i_in + 1."""
+    text = counter_echo(tf, stop=0.5, connections='[connections.i]\nfrom = "counter.count"\nto = "echo.i_in"\n'
+                                                  'delay = 0.2\n')
+    _, system = load(tmp_path, text)
+    _, res = run(system)
+    want = [0, 0] + [k - 2 + OFFSET for k in range(2, 6)]
+    assert res["echo.i_in"] == want and [type(v) for v in res["echo.i_in"]] == [int] * 6
+    assert res["echo.i_out"] == [v + 1 for v in want]
+
+
+def test_by_default_the_run_passes_the_fmus_log_into_its_error(tmp_path):
+    """The delay_line FMU with step_size 0.2 s refuses the master's 0.1 s step (its grid): the error of
+    run() carries the FMU's own reason, logged with logging on (the default); with logging off the
+    FMU passes no message, and the error has no log part."""
+    from orchestration.errors import FMUError
+    path = tmp_path / "dl.toml"
+    path.write_text(f'description = "x"\n[experiment]\nstop_time = 0.3\nstep_size = {H}\n'
+                    f'[components.dl]\nfmu = "{ensure_delay_line()}"\nstart = {{ step_size = 0.2 }}\n')
+    for kwargs, logged in (({}, True), ({"logging_on": False}, False)):
+        m = Master(system_mod.load(path), {})
+        with pytest.raises(FMUError) as info:
+            m.run(lambda row: None, **kwargs)
+        msg = str(info.value)
+        assert msg.startswith("FMU dl (") and "fmi2DoStep failed" in msg, msg
+        assert ("; FMU log: [ERROR] dl: doStep failed at t = 0.0: step size 0.1 s" in msg) == logged, msg
+
+
+def counted(slave, name, calls):
+    """Count the calls of ``slave.<name>`` (get_real, set_real) in ``calls``, passing them on."""
+    orig = getattr(slave, name)
+    setattr(slave, name, lambda *a, _o=orig: (calls.append(name), _o(*a))[1])
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_a_feedthrough_fmu_with_delayed_inputs_only_is_read_once_per_point(tf, tmp_path, algorithm):
+    """counter.ramp -> acc.u and acc.y -> echo.r_in, each delayed 1 step. Gauss-Seidel reads acc's
+    outputs after its step only if a later FMU takes them undelayed, and none does: its inputs move
+    on at every point (the delayed ramp), so outputs read after the step would be stale. One getReal
+    per communication point (11 in 10 steps), as in Jacobi; the values by hand (acc: k = 2)."""
+    text = mixed_text(tf, algorithm).split("[connections.now]")[0] + \
+        '[connections.now]\nfrom = "counter.ramp"\nto = "acc.u"\ndelay = 0.1\n' \
+        '[connections.on]\nfrom = "acc.y"\nto = "echo.r_in"\ndelay = 0.1\n'
+    _, system = load(tmp_path, text)
+    m = Master(system, {})
+    calls = []
+    counted(m.slaves["acc"], "get_real", calls)
+    rows = []
+    m.run(rows.append)
+    res = {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
+    ramp = [GAIN * (k + OFFSET) for k in range(11)]
+    assert res["acc.u"] == [0.0] + ramp[:-1]
+    assert res["acc.y"] == [2.0 * v for v in res["acc.u"]]
+    assert res["echo.r_in"] == [0.0] + res["acc.y"][:-1]
+    assert len(calls) == 11
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_a_no_feedthrough_fmu_after_another_in_gauss_seidel(tf, tmp_path, algorithm):
+    """Two delay_line FMUs (no feedthrough, steps_1 = steps_2 = 1): counter.ramp -> d1.in_1,
+    d1.out_1 -> d2.in_1 and acc.y -> d2.in_2 (acc: y = u = ramp, feedthrough), all undelayed.
+    Gauss-Seidel steps d1, d2, then counter and acc: d2's step gets d1's new out_1 (of t_(k+1)) but
+    acc's y of t_k (acc steps after d2). So d1.out_1[k] = ramp_(k-1) and d2.out_2[k] = ramp_(k-1) in
+    both orderings, d2.out_1[k] = ramp_(k-1) in Gauss-Seidel, ramp_(k-2) in Jacobi; 0.0 before."""
+    text = f"""
+description = "two no-feedthrough FMUs in a row and a feedthrough one into the second"
+[experiment]
+stop_time = 1.0
+step_size = {H}
+algorithm = "{algorithm}"
+[components.counter]
+fmu = "{tf['types_counter']}"
+start = {{ gain = {GAIN}, offset = {OFFSET} }}
+[components.d1]
+fmu = "{ensure_delay_line()}"
+start = {{ steps_1 = 1, step_size = {H} }}
+[components.d2]
+fmu = "{ensure_delay_line()}"
+start = {{ steps_1 = 1, steps_2 = 1, step_size = {H} }}
+[components.acc]
+fmu = "{tf['real_acc']}"
+[connections.a]
+from = "counter.ramp"
+to = "d1.in_1"
+[connections.b]
+from = "d1.out_1"
+to = "d2.in_1"
+[connections.c]
+from = "acc.y"
+to = "d2.in_2"
+[connections.d]
+from = "counter.ramp"
+to = "acc.u"
+"""
+    _, system = load(tmp_path, text)
+    m, res = run(system)
+    assert m.no_feedthrough == ["d1", "d2"] and m.feedthrough_order == ["counter", "acc"]
+
+    def late(values, n=1):
+        return [0.0] * n + values[:len(values) - n]
+    ramp = [GAIN * (k + OFFSET) for k in range(11)]
+    assert res["d1.in_1"] == ramp and res["acc.y"] == ramp and res["d2.in_2"] == ramp
+    assert res["d1.out_1"] == late(ramp) and res["d2.in_1"] == late(ramp)
+    assert res["d2.out_1"] == (late(ramp, 2) if algorithm == "jacobi" else late(ramp))
+    assert res["d2.out_2"] == late(ramp)
+
+
+# ---- model descriptions the test FMUs do not have: an FMI 3.0 Enumeration and Binary, a missing start --
+def edited_fmu(src, dst, edits):
+    """A copy of the FMU ``src`` at ``dst`` with its modelDescription.xml edited by ``edits`` (pairs of
+    text replaced, each present once): the same binary, a model description it lacks."""
+    import zipfile
+    with zipfile.ZipFile(src) as z:
+        entries = [(i, z.read(i.filename)) for i in z.infolist()]
+    with zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as z:
+        for info, data in entries:
+            if info.filename == "modelDescription.xml":
+                xml = data.decode()
+                for old, new in edits:
+                    assert xml.count(old) == 1, old
+                    xml = xml.replace(old, new)
+                data = xml.encode()
+            z.writestr(info, data)
+    return str(dst)
+
+
+def fmi3_with(tf, tmp_path, variable, output=None):
+    """fmi3_gain with one more variable declared (and an Output entry for it), not run: the master's
+    wiring is checked on it."""
+    if "fmi3_gain" not in tf:
+        pytest.skip("pythonfmu3 is not installed (test extra): no FMI 3.0 test FMU")
+    edits = [('\t\t<Int32 name="n"', f'\t\t{variable}\n\t\t<Int32 name="n"'),
+             ("\t<LogCategories>", '\t<TypeDefinitions><EnumerationType name="Mode"><Item name="a" value="1"/>'
+                                   '<Item name="b" value="2"/></EnumerationType></TypeDefinitions>\n\t<LogCategories>')]
+    if output is not None:
+        edits.append(('<Output valueReference="4"/>', f'<Output valueReference="4"/><Output valueReference="{output}"/>'))
+    return edited_fmu(tf["fmi3_gain"], tmp_path / "fmi3_edited.fmu", edits)
+
+
+def test_an_fmi3_enumeration_is_recorded_as_int64(tf, tmp_path):
+    """FMI 3.0 exchanges an Enumeration as an Int64 (fmi3GetInt64), so its results column is Int64
+    (an FMI 2.0 Enumeration column stays Enumeration: echo.e_out); Float64 is Real, Int32 Integer."""
+    fmu = fmi3_with(tf, tmp_path, '<Enumeration name="e" valueReference="6" causality="output" '
+                                  'variability="discrete" declaredType="Mode"/>', output=6)
+    text = counter_echo(tf).replace("[components.echo]", f'[components.gain]\nfmu = "{fmu}"\n[components.echo]')
+    _, system = load(tmp_path, text)
+    m = Master(system, {})
+    types = dict(zip(m.columns, m.column_types))
+    assert [types[c] for c in ("gain.y", "gain.e", "gain.n", "gain.u")] == ["Real", "Int64", "Integer", "Real"]
+    assert types["echo.e_out"] == "Enumeration" and types["counter.mode"] == "Enumeration"
+
+
+BINARY = '<Binary name="b" valueReference="5" causality="input"/>'
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_a_connection_to_or_from_an_fmi3_binary_is_refused_whole(tf, tmp_path, reverse):
+    """A Binary (FMI 3.0) is no type the master moves: connected to a Real it is refused by the type
+    check, with the whole reason (whichever side it is on)."""
+    if reverse:
+        fmu = fmi3_with(tf, tmp_path, BINARY.replace("input", "output"), output=5)
+        conn, names = ('[connections.c]\nfrom = "gain.b"\nto = "echo.r_in"\n', "gain.b is Binary, echo.r_in is Real")
+    else:
+        fmu = fmi3_with(tf, tmp_path, BINARY)
+        conn, names = ('[connections.c]\nfrom = "counter.ramp"\nto = "gain.b"\n', "counter.ramp is Real, gain.b is Binary")
+    text = counter_echo(tf, connections=conn).replace("[components.echo]",
+                                                      f'[components.gain]\nfmu = "{fmu}"\n[components.echo]')
+    src, dst = ("gain.b", "echo.r_in") if reverse else ("counter.ramp", "gain.b")
+    refused(tmp_path, text, re.escape(f"connections.c ({src} -> {dst}): a connection joins variables of one "
+                                      f"type ({names}; an Enumeration connects to an Integer or an Enumeration)"))
+
+
+def test_an_unconnected_fmi3_binary_input_is_refused_whole(tf, tmp_path):
+    """An unconnected input is recorded (its start value): a Binary one cannot be, so it is refused,
+    the message naming the file, the recorded inputs, the variable, the FMU and its type."""
+    fmu = fmi3_with(tf, tmp_path, BINARY)
+    text = counter_echo(tf).replace("[components.echo]", f'[components.gain]\nfmu = "{fmu}"\n[components.echo]')
+    refused(tmp_path, text, re.escape(f"recorded inputs: gain.b ({fmu}) has type Binary, which the master cannot "
+                                      f"exchange (scalar Real, Integer, Boolean, String, Enumeration and their "
+                                      f"FMI 3.0 kinds only)"))
+
+
+def test_inputs_without_a_start_value_hold_the_zero_of_their_type(tf, tmp_path):
+    """echo with no start declared for i_in, b_in, s_in (FMI 2.0 wants one; the master does not rely
+    on it): unconnected, they are recorded as 0, false, "" -- what the FMU holds, as its outputs show
+    (i_out = i_in + 1 = 1, b_out = not b_in = true) -- and a delayed r_in gives 0.0 before the delay."""
+    edits = [('<Integer start="0"/>', "<Integer/>"), ('<Boolean start="false"/>', "<Boolean/>"),
+             ('<String start=""/>', "<String/>"), ('<Real start="0"/>', "<Real/>")]
+    fmu = edited_fmu(tf["types_feedthrough"], tmp_path / "echo_nostart.fmu", edits)
+    text = counter_echo({**tf, "types_feedthrough": fmu}, stop=0.3,
+                        connections='[connections.r]\nfrom = "counter.ramp"\nto = "echo.r_in"\ndelay = 0.1\n')
+    _, system = load(tmp_path, text)
+    _, res = run(system)
+    assert res["echo.i_in"] == [0] * 4 and res["echo.b_in"] == [False] * 4 and res["echo.s_in"] == [""] * 4
+    assert res["echo.i_out"] == [1] * 4 and res["echo.b_out"] == [True] * 4
+    assert res["echo.r_in"] == [0.0] + [GAIN * (k + OFFSET) for k in range(3)]
