@@ -620,10 +620,11 @@ def test_by_default_the_run_passes_the_fmus_log_into_its_error(tmp_path):
         assert ("; FMU log: [ERROR] dl: doStep failed at t = 0.0: step size 0.1 s" in msg) == logged, msg
 
 
-def counted(slave, name, calls):
-    """Count the calls of ``slave.<name>`` (get_real, set_real) in ``calls``, passing them on."""
+def counted(slave, name, calls, tag=None):
+    """Count the calls of ``slave.<name>`` (get_real, get_typed, ...): each appends ``tag`` (default
+    ``name``) to ``calls``, then the call goes on."""
     orig = getattr(slave, name)
-    setattr(slave, name, lambda *a, _o=orig: (calls.append(name), _o(*a))[1])
+    setattr(slave, name, lambda *a, _o=orig: (calls.append(tag or name), _o(*a))[1])
 
 
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
@@ -687,8 +688,19 @@ from = "counter.ramp"
 to = "acc.u"
 """
     _, system = load(tmp_path, text)
-    m, res = run(system)
+    m = Master(system, {})
+    calls = []
+    for n in ("d1", "d2", "acc"):
+        counted(m.slaves[n], "get_real", calls, n)
+    counted(m.slaves["counter"], "get_typed", calls, "counter")
+    rows = []
+    m.run(rows.append)
+    res = {c: [r[i] for r in rows] for i, c in enumerate(m.columns)}
     assert m.no_feedthrough == ["d1", "d2"] and m.feedthrough_order == ["counter", "acc"]
+    # one read per FMU per communication point (11 in 10 steps), in both orderings: Gauss-Seidel
+    # reads d1, d2 (no feedthrough) and counter (acc takes it undelayed) after their steps, and
+    # those outputs are still theirs at t_(k+1) (no inputs changed since), so it reads them once
+    assert {n: calls.count(n) for n in ("d1", "d2", "counter", "acc")} == dict.fromkeys(("d1", "d2", "counter", "acc"), 11)
 
     def late(values, n=1):
         return [0.0] * n + values[:len(values) - n]
@@ -788,3 +800,63 @@ def test_inputs_without_a_start_value_hold_the_zero_of_their_type(tf, tmp_path):
     assert res["echo.i_in"] == [0] * 4 and res["echo.b_in"] == [False] * 4 and res["echo.s_in"] == [""] * 4
     assert res["echo.i_out"] == [1] * 4 and res["echo.b_out"] == [True] * 4
     assert res["echo.r_in"] == [0.0] + [GAIN * (k + OFFSET) for k in range(3)]
+
+
+def test_components_named_by_catalogue_fmu_names(tf, tmp_path):
+    """``fmu = "acc"`` is a catalogue name: Master(system, fmus) takes its path from ``fmus``."""
+    text = acc_text({"real_acc": "acc"}, "{ u = 2.0, k = 1.5 }", stop=0.2)
+    _, system = load(tmp_path, text)
+    assert system.components["acc"].fmu == "acc"
+    m = Master(system, {"acc": tf["real_acc"], "other": "nowhere.fmu"})
+    assert m.slaves["acc"].path == tf["real_acc"]
+    rows = []
+    m.run(rows.append)
+    assert [r[m.columns.index("acc.y")] for r in rows] == [3.0] * 3
+    assert [r[m.columns.index("acc.s")] for r in rows] == [0.0, H * 2.0, H * 2.0 + H * 2.0]
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_a_route_of_mixed_delays_refreshes_only_its_undelayed_elements(tf, tmp_path, algorithm):
+    """counter -> a1 is one route of two elements: u undelayed, in.u delayed 1 step. Gauss-Seidel
+    refreshes u before a1's step (ramp_(k+1)) but keeps in.u's history (ramp_(k-1)), so a1.out.y =
+    3 in.u after the step is 3 ramp_(k-1), which a2 (a second accumulator, u = a1.out.y undelayed)
+    integrates: a2.s_(k+1) = a2.s_k + h 3 ramp_(k-1), in both orderings."""
+    text = mixed_text(tf, algorithm).split("[components.echo]")[0] + f"""
+[components.acc2]
+fmu = "{tf['real_acc']}"
+[connections.now]
+from = "counter.ramp"
+to = "acc.u"
+[connections.late]
+from = "counter.ramp"
+to = "acc.in.u"
+delay = 0.1
+[connections.on]
+from = "acc.out.y"
+to = "acc2.u"
+"""
+    _, system = load(tmp_path, text)
+    m, res = run(system)
+    assert len(m.routes) == 2 and m.routes[0].zero == (True, False)
+    ramp = [GAIN * (k + OFFSET) for k in range(11)]
+    late = [0.0] + ramp[:-1]
+    assert res["acc2.u"] == [3.0 * v for v in late]
+    s = [0.0]
+    for k in range(10):
+        s.append(s[-1] + H * 3.0 * late[k])
+    np.testing.assert_allclose(res["acc2.s"], s, rtol=1e-15, atol=0)
+
+
+def test_gauss_seidel_holds_typed_input_lists_with_strings(tf, tmp_path):
+    """Gauss-Seidel compares an input list with the one the FMU holds before setting it: for a
+    typed list (here String and Real: counter.label, counter.ramp -> echo) by value and type. The
+    outputs of every point are those of its inputs: s_out = label + "!", r_out = 2 ramp."""
+    text = counter_echo(tf, stop=0.5, connections='[connections.r]\nfrom = "counter.ramp"\nto = "echo.r_in"\n'
+                                                  '[connections.s]\nfrom = "counter.label"\nto = "echo.s_in"\n',
+                        experiment='algorithm = "gauss-seidel"')
+    _, system = load(tmp_path, text)
+    m, res = run(system)
+    assert "echo" in m._typed_in
+    assert res["echo.s_in"] == [f"n{k + OFFSET}" for k in range(6)]
+    assert res["echo.s_out"] == [f"n{k + OFFSET}!" for k in range(6)]
+    assert res["echo.r_out"] == [2.0 * GAIN * (k + OFFSET) for k in range(6)]
