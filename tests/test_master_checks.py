@@ -860,3 +860,12 @@ def test_gauss_seidel_holds_typed_input_lists_with_strings(tf, tmp_path):
     assert res["echo.s_in"] == [f"n{k + OFFSET}" for k in range(6)]
     assert res["echo.s_out"] == [f"n{k + OFFSET}!" for k in range(6)]
     assert res["echo.r_out"] == [2.0 * GAIN * (k + OFFSET) for k in range(6)]
+
+
+def test_a_bad_start_value_is_refused_naming_the_file_and_field(tf, tmp_path):
+    """A start value of the wrong type: the message names the file, components.<name>.start.<var>,
+    the variable, its type and the value."""
+    refused(tmp_path, counter_echo(tf, echo_start='{ r_in = "fast" }'),
+            re.escape("components.echo.start.r_in: echo.r_in is Real, got 'fast' (not a number)"))
+    refused(tmp_path, counter_echo(tf, echo_start="{ i_in = 2.5 }"),
+            re.escape("components.echo.start.i_in: echo.i_in is Integer, got 2.5 (not an integer)"))
