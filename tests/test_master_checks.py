@@ -2,8 +2,10 @@
 
 The truth is the test FMUs' closed forms (``types_counter``: after k steps ``ramp = gain (k +
 offset)``; ``types_feedthrough``: ``r_out = 2 r_in``; ``real_acc``, all Real: ``y = k u``,
-``s_(k+1) = s_k + h u_k``), hand-computed recursions, and each error message checked whole: the
-project's errors name the file, the field and the value.
+``s_(k+1) = s_k + h u_k``; the delay_line FMU: ``out_i[k] = in_i[k - steps_i]``), hand-computed
+recursions, and each error message checked whole: the project's errors name the file, the field
+and the value. Model descriptions the test FMUs lack (an FMI 3.0 Enumeration or Binary, inputs
+without a start) are copies of ``fmi3_gain`` / ``types_feedthrough`` with the XML edited here.
 """
 
 import math
