@@ -253,9 +253,7 @@ class Allocator:
         self.t_ref = t_ref = float(np.mean(layout.t_max))
         self._S = np.array([1.0 / t_ref, 1.0 / t_ref, 1.0 / (t_ref * layout.moment_arm)])
         self._D = np.repeat(layout.t_max if self.unlimited else self.t_max, 2)
-        A = self._S[:, None] * self.B * self._D[None, :]
-        self._A = A
-        self._AT = np.ascontiguousarray(A.T)
+        A = self._S[:, None] * self.B * self._D[None, :]      # A = S B diag(T_max) (class docstring)
         self._Apinv = A.T @ np.linalg.inv(A @ A.T)            # least-norm solution of A g = t
         self._AAinv = np.linalg.inv(A @ A.T)
         self._mu = float(layout.eps)

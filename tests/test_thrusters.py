@@ -48,11 +48,24 @@ def test_axis_capacity(alloc):
 
 
 # ---- allocation ---------------------------------------------------------------------------------------
+def _matrix(al):
+    """The allocation problem's A = W B diag(T_max) (normalised thrusts g_i = F_i / T_max,i), built
+    from the module docstring: W = diag(1, 1, 1 / l_N) / T_ref, T_ref the mean maximum thrust of the
+    layout; B by hand from the thruster positions (X = Fx, Y = Fy, N = x Fy - y Fx)."""
+    pos = al.layout.positions
+    t_ref = np.mean(al.layout.t_max)
+    B = np.zeros((3, 2 * len(pos)))
+    for i, (x, y) in enumerate(pos):
+        B[:, 2 * i], B[:, 2 * i + 1] = (1.0, 0.0, -y), (0.0, 1.0, x)
+    W = np.diag([1.0, 1.0, 1.0 / al.layout.moment_arm]) / t_ref
+    return W @ B @ np.diag(np.repeat(al.t_max, 2))
+
+
 def _scipy_least_error(alloc, tau):
     """min |W (B f - tau)|^2 subject to |F_i| <= T_max,i with scipy's SLSQP (normalised)."""
     from scipy.optimize import minimize
 
-    A, t = alloc._A, alloc._S * np.asarray(tau, dtype=float)
+    A, t = _matrix(alloc), alloc._S * np.asarray(tau, dtype=float)
     cons = [{"type": "ineq", "fun": lambda g: 1.0 - np.sum(g.reshape(-1, 2) ** 2, axis=1),
              "jac": lambda g: -2.0 * np.kron(np.eye(6), np.ones((1, 2))) * g[None, :]}]
     best = None
@@ -163,7 +176,7 @@ def _constructed(alloc, rng, log_r=(-5.0, 1.5)):
     space of A_j^T, |w| = r / mu (r: the force error, 10^log_r T_ref); the others get
     g_i = v_i / |v_i| (at full thrust, v_i = A_i^T w) and t = A g + mu w. These are the optimality
     conditions of the allocation problem (class docstring of Allocator), so g is its solution."""
-    A, mu = alloc._A, alloc._mu
+    A, mu = _matrix(alloc), alloc._mu
     j = rng.integers(6)
     Aj = A[:, 2 * j:2 * j + 2]
     n = np.linalg.svd(Aj.T)[2][-1]
@@ -185,7 +198,7 @@ def test_constructed_worst_cases_give_the_known_allocation(alloc):
         tau, g = _constructed(alloc, rng)
         a = alloc.allocate(tau)
         assert a.converged
-        exact = np.linalg.norm(alloc._A @ g - alloc._S * tau)
+        exact = np.linalg.norm(_matrix(alloc) @ g - alloc._S * tau)
         err = np.linalg.norm(alloc._S * (a.tau - tau))
         assert abs(err - exact) <= 1e-6, (tau, err, exact)
         assert np.all(np.hypot(a.f[0::2], a.f[1::2]) <= alloc.t_max * (1 + 1e-12))
@@ -237,7 +250,7 @@ def test_continuation_agrees_with_newton_where_newton_converges(alloc):
         # the force errors agree to the test bar; the share of a thruster below its limit, far
         # outside (|w| ~ error / mu ~ 1e8), is fixed by either path only to the dual tolerance:
         # 7.8e-4 apart at [2.5e6, 4.0e6, -6.0e8], 6 T_ref outside, errors 7e-8 apart
-        err, errc = (np.linalg.norm(alloc._A @ x.ravel() - t) for x in (g, gc))
+        err, errc = (np.linalg.norm(_matrix(alloc) @ x.ravel() - t) for x in (g, gc))
         assert abs(errc - err) < 1e-6
         assert np.abs(gc - g).max() < 1e-2
         worst = max(worst, abs(errc - err))
@@ -519,3 +532,249 @@ def test_compensation_is_exact_under_saturation_with_known_limits(tmp_path):
     # only to O(sqrt(mu)) ~ 1e-5 T_ref (docs/thrusters.md); 4 orders of magnitude below the other
     assert errs["known"] < 5e-4
     assert errs["unknown"] > 0.1
+
+
+# ---- issue 17: the allocation, the limits and the dynamics against hand-computed values ---------------
+def _unit_layout(t_max, eps=1e-8):
+    """Two azimuths at x = +1 m and x = -1 m on the centreline, each of maximum thrust ``t_max`` [N]
+    (DNV factors chosen so that T = eta1 (1 m * 1 kW * 1)^(2/3) = eta1 exactly), l_N = 1 m. By hand:
+    surge and sway capacity 2 t_max (both thrusters ahead / to starboard, no moment), yaw capacity
+    2 t_max * 1 m (one to starboard, one to port: no net force)."""
+    return th.Layout(thrusters=(th.Thruster("fwd", 1.0, 0.0, brake_power_kw=1.0, diameter=1.0, eta1=t_max, eta_m=1.0),
+                                th.Thruster("aft", -1.0, 0.0, brake_power_kw=1.0, diameter=1.0, eta1=t_max, eta_m=1.0)),
+                     moment_arm=1.0, eps=eps)
+
+
+def test_nominal_thrust_factors_of_dnv_st_0111():
+    """T = eta1 eta2 (D P_B eta_M)^(2/3) with the standard's figures typed here: eta1 = 800 (open),
+    900 (tunnel), 1200 (ducted) N / (m kW)^(2/3); eta_M = 0.93 (azimuth, tunnel), 0.97 (shaft)."""
+    assert th.ETA1 == {"open": 800.0, "tunnel": 900.0, "ducted": 1200.0}
+    assert th.ETA_M == {"azimuth": 0.93, "tunnel": 0.93, "shaft": 0.97}
+    # a reduction factor eta2 = 0.9 scales the thrust by 0.9 (it multiplies, DNV-ST-0111 [3.9.2])
+    assert th.nominal_thrust(4.0, 4500.0, eta2=0.9) == pytest.approx(0.9 * 1200.0 * 16740.0 ** (2 / 3), rel=1e-14)
+    # an open shaft propeller of 3 m and 2000 kW: 800 * (3 * 2000 * 0.97)^(2/3) = 800 * 5820^(2/3)
+    assert th.nominal_thrust(3.0, 2000.0, eta1=800.0, eta_m=0.97) == pytest.approx(800.0 * 5820.0 ** (2 / 3), rel=1e-14)
+    assert th.Thruster("t", 0.0, 0.0, brake_power_kw=2000.0, diameter=3.0, eta1=800.0, eta2=0.5,
+                       eta_m=0.97).t_max == pytest.approx(400.0 * 5820.0 ** (2 / 3), rel=1e-14)
+
+
+def test_axis_capacity_of_a_two_thruster_layout_by_hand():
+    # 0.25 N thrusters: [0.5 N, 0.5 N, 0.5 N m] (the bisection starts from 0, whatever the scale)
+    al = th.Allocator(_unit_layout(0.25))
+    assert th.axis_capacity(al) == pytest.approx([0.5, 0.5, 0.5], rel=1e-5)
+    # the bisection stops as soon as the bracket is at most tol * hi: with tol = 1/2 on 1 N thrusters,
+    # the bracket [0, 2] is halved once (1 is feasible) to [1, 2], whose width 1 is 1/2 * 2: result 1
+    assert th.axis_capacity(th.Allocator(_unit_layout(1.0)), tol=0.5) == pytest.approx([1.0, 1.0, 1.0], rel=1e-15)
+
+
+def test_pure_surge_at_full_capacity_is_met_exactly(alloc):
+    """X = 6 T_max, Y = N = 0: every thruster ahead at full thrust (by hand), the least-norm solution,
+    on the boundary of every disc, is the allocation (fast path): met exactly."""
+    T = 785268.57
+    a = th.Allocator().allocate([6 * alloc.t_max[0], 0.0, 0.0])
+    assert a.feasible and a.iterations == 0
+    assert a.f == pytest.approx(np.tile([T, 0.0], 6), rel=1e-8, abs=1e-9)
+    assert a.f[0::2] == pytest.approx(np.full(6, alloc.t_max[0]), rel=1e-13)
+    assert a.tau == pytest.approx([6 * alloc.t_max[0], 0.0, 0.0], rel=1e-13, abs=1e-9)
+
+
+def test_feasible_command_beyond_the_fast_path_keeps_every_disc_and_is_returned_by_saturate():
+    """A yaw moment near the capacity with a small surge and sway: the least-norm allocation puts a
+    thruster 11 % above its limit (by the closed form A^+ t), the allocation does not, meets the
+    command (feasible), and saturate() returns the command itself."""
+    al = th.Allocator()
+    tau = np.array([6e5, 5e5, -3.0e8])
+    A = _matrix(al)
+    t = np.array([6e5, 5e5, -3.0e8 / 92.5]) / np.mean(al.t_max)
+    g_ln = A.T @ np.linalg.solve(A @ A.T, t)
+    assert np.hypot(*g_ln.reshape(-1, 2).T).max() > 1.1
+    a = al.allocate(tau)
+    assert a.feasible and a.iterations > 0
+    assert np.all(np.hypot(a.f[0::2], a.f[1::2]) <= al.t_max * (1 + 1e-12))
+    assert np.linalg.norm((a.tau - tau) / [785268.57, 785268.57, 785268.57 * 92.5]) < 1e-6
+    assert np.array_equal(al.saturate(tau), tau)
+
+
+def test_integer_commands_give_float_forces():
+    al = th.Allocator()
+    a = al.allocate([1000000, -200000, 30000000])
+    assert a.tau.dtype == np.float64 and np.array_equal(a.tau, [1e6, -2e5, 3e7])
+    s = al.saturate([1000000, -200000, 30000000])
+    assert s.dtype == np.float64 and np.array_equal(s, [1e6, -2e5, 3e7])
+
+
+def test_capacity_scale_scales_every_thruster():
+    """capacity_scale = 0.5: each thruster's maximum is half the DNV figure, pure surge is met up to
+    3 T_max (six at half thrust) and not beyond, and a command far outside puts every thruster at
+    half its installed thrust."""
+    T = 785268.57
+    al = th.Allocator(capacity_scale=0.5)
+    assert al.t_max == pytest.approx(np.full(6, 0.5 * T), rel=1e-8)
+    assert al.allocate([0.999 * 3 * T, 0.0, 0.0]).feasible
+    assert not al.allocate([1.001 * 3 * T, 0.0, 0.0]).feasible
+    a = al.allocate([1.5e8, 1.2e8, -3e9])
+    assert np.hypot(a.f[0::2], a.f[1::2]) == pytest.approx(np.full(6, 0.5 * T), rel=1e-8)
+    assert al.power(np.full(6, 0.5 * T)) == pytest.approx(np.full(6, 4.5e6 * 0.5 ** 1.5), rel=1e-8)
+
+
+def test_unlimited_allocator_has_no_maximum_and_never_saturates():
+    al = th.Allocator(capacity_scale=math.inf)
+    assert np.all(np.isinf(al.t_max))
+    a = al.allocate([1.5e8, 1.2e8, -3e9])
+    assert not al.saturated(a)
+    # its thrusters follow the rate limit of an unlimited thruster: none (R = rate * inf)
+    T, _ = th.advance(np.zeros(6), np.zeros(6), np.full(6, 5e7), np.zeros(6), al.t_max,
+                      th.Dynamics(t_lag=1.0, thrust_rate=0.1, azimuth_rate=math.inf), 1.0)
+    assert T == pytest.approx(np.full(6, 5e7 * (1 - math.exp(-1.0))), rel=1e-12)
+
+
+def test_saturated_from_99_9_percent_of_the_maximum():
+    """The flag of a met command: a thruster set to at least 99.9 % of its maximum thrust (1 N
+    thrusters, so that the thrust fraction is exact)."""
+    al = th.Allocator(_unit_layout(1.0))
+    assert al.t_max.tolist() == [1.0, 1.0]
+    at = th.Allocation(np.array([0.999, 0.0, 0.0, 0.0]), np.array([0.999, 0.0, 0.0]), True, 0)
+    below = th.Allocation(np.array([0.0, 0.9989, 0.0, 0.0]), np.array([0.0, 0.9989, 0.9989]), True, 0)
+    assert al.saturated(at)
+    assert not al.saturated(below)
+
+
+def test_newton_on_a_quadratic_dual_is_the_regularised_least_squares_in_one_step():
+    """Where every thruster stays inside its disc the dual is quadratic, and one Newton step reaches
+    its optimum: g = A^T (A A^T + mu I)^-1 t, the closed form of min 1/2 |g|^2 + 1/(2 mu) |A g - t|^2
+    (mu = 1e-2 here, so that it differs from the least-norm solution). The count: one step, seen to
+    meet the tolerance at the start of the second iteration."""
+    al = th.Allocator()
+    A = _matrix(al)
+    tau = np.array([1e6, 5e5, 2e7])
+    t = tau / np.mean(al.t_max) * np.array([1.0, 1.0, 1 / 92.5])
+    assert np.linalg.norm(t) > 1.0                        # a tolerance tol (1 + |t|) above tol * 2
+    mu = 1e-2
+    exact = A.T @ np.linalg.solve(A @ A.T + mu * np.eye(3), t)
+    least_norm = A.T @ np.linalg.solve(A @ A.T, t)
+    assert np.abs(exact - least_norm).max() > 1e-4
+    g, iterations, converged, w = al._newton(t, mu)
+    assert converged and iterations == 1
+    assert g.ravel() == pytest.approx(exact, rel=1e-12, abs=1e-14)
+    assert w == pytest.approx(np.linalg.solve(A @ A.T + mu * np.eye(3), t), rel=1e-12)
+    # capped at one iteration: the step is taken (the optimum), not yet seen to converge
+    g, iterations, converged, _ = al._newton(t, mu, max_iter=1)
+    assert g.ravel() == pytest.approx(exact, rel=1e-12, abs=1e-14)
+    assert iterations == 1 and not converged
+
+
+def test_newton_gives_up_after_100_iterations(alloc):
+    """The class docstring's cap: Newton at mu stops after 100 iterations on a command where it
+    cycles (then the continuation runs)."""
+    g, iterations, converged, _ = th.Allocator()._newton(alloc._S * CYCLING[0], 1e-8)
+    assert iterations == 100 and not converged
+    assert np.all(np.hypot(*g.T) <= 1.0 + 1e-12)
+
+
+@pytest.mark.parametrize("eps, stages", [
+    (1e-8, [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]),
+    (6e-8, [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 6e-8]),
+    (1e-18, [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13, 1e-14, 1e-15,
+             1e-16, 1e-18]),
+], ids=["1e-8", "6e-8", "1e-18"])
+def test_continuation_schedule(eps, stages):
+    """The continuation of the class docstring, with Newton replaced by a recorder: the stages mu_k
+    = 1e-2, 1e-3, ... above mu, then mu; each stage starts from the previous optimum times
+    mu_(k-1) / mu_k; the iterations add up, including those spent before; converged is the last
+    stage's."""
+    al = th.Allocator(th.Layout(th.DRILLSHIP.thrusters, eps=eps))
+    calls = []
+
+    def newton(t, mu, w=None):
+        calls.append((mu, None if w is None else list(w)))
+        k = len(calls)
+        return np.zeros((6, 2)), k, k == len(stages), [1.0 * k, -2.0 * k, 3.0 * k]
+
+    al._newton = newton
+    g, iterations, converged = al._continuation(np.array([1.0, 2.0, 3.0]), 100)
+    assert [mu for mu, _ in calls] == pytest.approx(stages, rel=1e-15)
+    assert calls[0][1] is None
+    for k in range(1, len(stages)):
+        assert calls[k][1] == pytest.approx(np.array([1.0, -2.0, 3.0]) * k * stages[k - 1] / stages[k], rel=1e-14)
+    assert iterations == 100 + sum(range(1, len(stages) + 1))
+    assert converged
+
+
+# ---- issue 17: dynamics by hand --------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs, message", [
+    ({"t_lag": -1.0}, "t_lag = -1.0"), ({"t_lag": math.inf}, "t_lag = inf"), ({"t_lag": math.nan}, "t_lag = nan"),
+    ({"thrust_rate": 0.0}, "thrust_rate = 0.0"), ({"thrust_rate": -0.1}, "thrust_rate = -0.1"),
+    ({"azimuth_rate": 0.0}, "azimuth_rate = 0.0")])
+def test_dynamics_refuses_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=f"^{message}: t_lag must be finite >= 0, rates > 0"):
+        th.Dynamics(**kwargs)
+
+
+def test_dynamics_accepts_its_limits():
+    """t_lag = 0 (no lag), rates of 1 and infinite rates (none) are valid."""
+    for kwargs in ({"t_lag": 0.0, "thrust_rate": 1.0, "azimuth_rate": 1.0},
+                   {"t_lag": 1.0, "thrust_rate": math.inf, "azimuth_rate": math.inf}):
+        dyn = th.Dynamics(**kwargs)
+        assert (dyn.t_lag, dyn.thrust_rate, dyn.azimuth_rate) == tuple(kwargs.values())
+
+
+def test_instantaneous_thrust_with_a_rate_limited_azimuth():
+    """No lag and no thrust rate limit: the thrust is the set-point at once (respond and advance),
+    while the azimuth turns at 0.2 rad/s."""
+    dyn = th.Dynamics(t_lag=0.0, thrust_rate=math.inf, azimuth_rate=0.2)
+    T_ref, a_ref = np.array([3e5, -2e5, 0.0, 1e5, 7e5, 5e4]), np.full(6, 1.0)
+    T, a = th.respond(np.zeros(6), np.zeros(6), T_ref, a_ref, dyn)
+    assert np.array_equal(T, T_ref) and np.array_equal(a, np.zeros(6))
+    T, a = th.advance(np.zeros(6), np.zeros(6), T_ref, a_ref, np.full(6, 1e6), dyn, 2.0)
+    assert np.array_equal(T, T_ref)
+    assert a == pytest.approx(np.full(6, 0.4), rel=1e-15)
+
+
+def test_instantaneous_azimuth_with_a_lagged_thrust():
+    dyn = th.Dynamics(t_lag=2.0, thrust_rate=math.inf, azimuth_rate=math.inf)
+    a_ref = np.array([0.5, -1.0, 2.0, 3.0, -3.0, 0.0])
+    T, a = th.respond(np.zeros(6), np.zeros(6), np.full(6, 1e5), a_ref, dyn)
+    assert np.array_equal(a, a_ref) and np.array_equal(T, np.zeros(6))
+    T, a = th.advance(np.zeros(6), np.zeros(6), np.full(6, 1e5), a_ref, np.full(6, 1e6), dyn, 1.0)
+    assert np.array_equal(a, a_ref)
+    assert T == pytest.approx(np.full(6, 1e5 * (1 - math.exp(-0.5))), rel=1e-14)
+
+
+def test_rate_limit_then_lag_with_a_two_second_time_constant():
+    """t_lag = 2 s, rate 0.1 T_max/s, from 0 to T_max in 10 s: dT/dt = min(e / 2, 0.1 T_max) ramps at
+    0.1 T_max/s until e = 0.2 T_max (after 8 s), then e decays as 0.2 T_max exp(-(t - 8) / 2): at
+    10 s, e = 0.2 T_max / e. Thrusters of 1 N (a rate below 1 N/s) and of 1 MN."""
+    dyn = th.Dynamics(t_lag=2.0, thrust_rate=0.1, azimuth_rate=math.inf)
+    tmax = np.array([1.0, 1e6, 1.0, 1e6, 1.0, 1e6])
+    T, _ = th.advance(np.zeros(6), np.zeros(6), tmax, np.zeros(6), tmax, dyn, 10.0)
+    assert T == pytest.approx(tmax * (1 - 0.2 * math.exp(-1.0)), rel=1e-13)
+    # still on the ramp after 5 s: 0.5 T_max
+    T, _ = th.advance(np.zeros(6), np.zeros(6), tmax, np.zeros(6), tmax, dyn, 5.0)
+    assert T == pytest.approx(0.5 * tmax, rel=1e-13)
+    # starting below the knee (e = 0.1 T_max < 0.2 T_max): the lag alone, e = 0.1 T_max exp(-3 / 2)
+    T, _ = th.advance(0.9 * tmax, np.zeros(6), tmax, np.zeros(6), tmax, dyn, 3.0)
+    assert T == pytest.approx(tmax * (1 - 0.1 * math.exp(-1.5)), rel=1e-13)
+
+
+def test_thruster_of_zero_capacity_stays_at_zero_without_warnings():
+    """A thruster with T_max = 0 (its rate limit R = 0) at its zero set-point: no division by R."""
+    import warnings
+
+    dyn = th.Dynamics()
+    tmax = np.array([0.0, 1e6, 1e6, 1e6, 1e6, 1e6])
+    T_ref = np.array([0.0, 1e6, 1e6, 1e6, 1e6, 1e6])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        T, _ = th.advance(np.zeros(6), np.zeros(6), T_ref, np.zeros(6), tmax, dyn, 10.0)
+    assert T[0] == 0.0
+    assert T[1:] == pytest.approx(np.full(5, 1e6 - 1e5 * math.exp(-1.0)), rel=1e-12)
+
+
+def test_wrap_to_minus_pi_exclusive_pi_inclusive():
+    """(-pi, pi]: both pi and -pi map to pi, odd multiples of pi too; an angle of a float32 input is
+    wrapped in double precision (1000 rad = 318 pi + 0.97353615844576...)."""
+    assert th.wrap(math.pi) == math.pi
+    assert th.wrap(-math.pi) == math.pi
+    assert th.wrap(np.array([3 * math.pi, -3 * math.pi])) == pytest.approx([math.pi, math.pi], rel=1e-15)
+    assert th.wrap(np.array([0.5, -0.5, 2 * math.pi + 0.25])) == pytest.approx([0.5, -0.5, 0.25], rel=1e-14)
+    assert th.wrap(np.float32(1000.0)) == pytest.approx(1000.0 - 318 * math.pi, abs=1e-12)
