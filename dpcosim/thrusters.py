@@ -505,7 +505,9 @@ def advance(thrust, azimuth, T_ref, a_ref, t_max, dyn, h):
             mag = mag * math.exp(-h / dyn.t_lag)
         else:
             knee = R * dyn.t_lag                    # |e| below which the lag is slower than R
-            t_ramp = np.where(mag > knee, (mag - knee) / np.where(R > 0, R, 1.0), 0.0)
+            # time on the ramp: 0 below the knee; an unlimited thruster (R = knee = inf) has none, and
+            # max(., 0) keeps it from computing -inf / inf (a RuntimeWarning at every step)
+            t_ramp = np.maximum(mag - knee, 0.0) / np.where(R > 0, R, 1.0)
             ramp_only = t_ramp >= h
             after_ramp = np.minimum(mag, knee) * np.exp(-(h - np.minimum(t_ramp, h)) / dyn.t_lag)
             mag = np.where(ramp_only, mag - R * h, after_ramp)

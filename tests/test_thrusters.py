@@ -622,9 +622,15 @@ def test_unlimited_allocator_has_no_maximum_and_never_saturates():
     assert np.all(np.isinf(al.t_max))
     a = al.allocate([1.5e8, 1.2e8, -3e9])
     assert not al.saturated(a)
-    # its thrusters follow the rate limit of an unlimited thruster: none (R = rate * inf)
-    T, _ = th.advance(np.zeros(6), np.zeros(6), np.full(6, 5e7), np.zeros(6), al.t_max,
-                      th.Dynamics(t_lag=1.0, thrust_rate=0.1, azimuth_rate=math.inf), 1.0)
+    # its thrusters follow the rate limit of an unlimited thruster: none (R = rate * inf), the lag
+    # alone, without a floating-point warning (the thrusters FMU with capacity_scale = 0 runs this
+    # at every step)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        T, _ = th.advance(np.zeros(6), np.zeros(6), np.full(6, 5e7), np.zeros(6), al.t_max,
+                          th.Dynamics(t_lag=1.0, thrust_rate=0.1, azimuth_rate=math.inf), 1.0)
     assert T == pytest.approx(np.full(6, 5e7 * (1 - math.exp(-1.0))), rel=1e-12)
 
 
