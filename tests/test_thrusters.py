@@ -784,3 +784,46 @@ def test_wrap_to_minus_pi_exclusive_pi_inclusive():
     assert th.wrap(np.array([3 * math.pi, -3 * math.pi])) == pytest.approx([math.pi, math.pi], rel=1e-15)
     assert th.wrap(np.array([0.5, -0.5, 2 * math.pi + 0.25])) == pytest.approx([0.5, -0.5, 0.25], rel=1e-14)
     assert th.wrap(np.float32(1000.0)) == pytest.approx(1000.0 - 318 * math.pi, abs=1e-12)
+
+
+#: (command [N, N, N m], dual start w) where the full Newton step lowers the dual and the half step
+#: lands on the start's own dual value (to 1e-9 of the slope; found by bisection along a line of
+#: starts): the line search must go on to the quarter step
+ARMIJO_STARTS = [
+    ([-33764082.34733083, -40706578.898798645, -608953755.4228745], [-2.1434004275103065, 0.3906266749245993, 5.345618988269129]),
+    ([22082411.12362697, 13269357.953729728, -1860569023.2442012], [56.95696848995127, -37.84636998432232, 21.164039084338295]),
+]
+
+
+@pytest.mark.parametrize("tau, w0", ARMIJO_STARTS, ids=["start1", "start2"])
+def test_newton_step_is_the_newton_direction_with_sufficient_increase(tau, w0):
+    """One step of the dual's Newton iteration from a given start, against numpy: the step is a
+    power-of-two fraction a of d = K^-1 r (gradient r = t - mu w - sum A_i g_i, K = mu I + sum A_i H_i
+    A_i^T, H_i = I inside the disc, (I - v^ v^T) / |v| outside: the class docstring), and the dual
+    rises by at least 1e-4 a r.d (Armijo's sufficient increase, the backtracking's rule)."""
+    al = th.Allocator()
+    mu, A = 1e-8, _matrix(al)
+    t = np.asarray(tau) / np.mean(al.t_max) * np.array([1.0, 1.0, 1 / 92.5])
+
+    def dual(w):
+        v = (A.T @ w).reshape(-1, 2)
+        n = np.hypot(*v.T)
+        return w @ t - 0.5 * mu * w @ w - np.sum(np.where(n > 1, n - 0.5, 0.5 * n * n)), v, n
+
+    w0 = np.asarray(w0)
+    D0, v, n = dual(w0)
+    g = v / np.maximum(n, 1.0)[:, None]
+    r = t - mu * w0 - A @ g.ravel()
+    K = mu * np.eye(3)
+    for i in range(6):
+        H = np.eye(2) if n[i] <= 1 else (np.eye(2) - np.outer(v[i], v[i]) / n[i] ** 2) / n[i]
+        K += A[:, 2 * i:2 * i + 2] @ H @ A[:, 2 * i:2 * i + 2].T
+    d = np.linalg.solve(K, r)
+    # the full step lowers the dual; the half step lands on the start's value (to 1e-6 of the slope,
+    # far inside the band +-1e-4 a r.d where the sign of the sufficient-increase term decides)
+    assert dual(w0 + d)[0] < D0 and abs(dual(w0 + 0.5 * d)[0] - D0) < 1e-6 * (r @ d)
+    _, _, _, w1 = al._newton(t, mu, w=w0, max_iter=1)
+    a = np.linalg.norm(np.asarray(w1) - w0) / np.linalg.norm(d)
+    assert np.asarray(w1) - w0 == pytest.approx(a * d, rel=1e-7)
+    assert a == pytest.approx(0.25, rel=1e-7)                   # 1 and 1/2 refused, 1/4 taken
+    assert dual(np.asarray(w1))[0] - D0 >= 1e-4 * a * (r @ d)
