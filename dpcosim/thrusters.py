@@ -284,8 +284,11 @@ class Allocator:
 
     def _newton(self, t, mu, w=None, tol=1e-10, max_iter=100):
         """Maximise the dual D(w) for the weight ``mu`` by Newton's method with backtracking (class
-        docstring), from ``w`` (default: the dual of the least-norm solution, (A A^T)^-1 t);
-        returns (g (n, 2) ndarray, iterations, converged, w)."""
+        docstring), from ``w`` (default: the dual of the least-norm solution, (A A^T)^-1 t).
+        Each of at most ``max_iter`` iterations first tests the gradient, |t - mu w - sum A_i g_i| <=
+        tol (1 + |t|) (converged, after the steps taken so far), then takes one Newton step, backtracking
+        (halving) until the dual rises by at least 1e-4 a r.d (Armijo); returns (g (n, 2) ndarray,
+        iterations (the Newton steps taken), converged, w)."""
         s0 = self._s0
         t = [float(v) for v in t]
         w = (self._AAinv @ np.array(t)).tolist() if w is None else [float(v) for v in w]

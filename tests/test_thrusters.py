@@ -827,3 +827,27 @@ def test_newton_step_is_the_newton_direction_with_sufficient_increase(tau, w0):
     assert np.asarray(w1) - w0 == pytest.approx(a * d, rel=1e-7)
     assert a == pytest.approx(0.25, rel=1e-7)                   # 1 and 1/2 refused, 1/4 taken
     assert dual(np.asarray(w1))[0] - D0 >= 1e-4 * a * (r @ d)
+
+
+def test_newton_stops_at_the_first_iterate_within_its_tolerance():
+    """The stopping rule of Allocator._newton: |gradient| <= tol (1 + |t|), the gradient t - mu w -
+    sum A_i g_i computed here with numpy at each iterate w_k (the first k steps); for tolerances just
+    below each iterate's residual, the iteration stops exactly at the next iterate that meets it."""
+    al = th.Allocator()
+    mu, A = 1e-8, _matrix(al)
+    t = np.array([1.5e8, 1.2e8, -3e9]) / np.mean(al.t_max) * np.array([1.0, 1.0, 1 / 92.5])
+
+    def residual(w):
+        v = (A.T @ np.asarray(w)).reshape(-1, 2)
+        g = v / np.maximum(np.hypot(*v.T), 1.0)[:, None]
+        return np.linalg.norm(t - mu * np.asarray(w) - A @ g.ravel())
+
+    # w_0 (the least-norm dual start) and w_1 .. w_4 (Newton converges in 4 steps on this command)
+    res = [residual(np.linalg.solve(A @ A.T, t))] + [residual(al._newton(t, mu, max_iter=k)[3]) for k in range(1, 5)]
+    assert res[4] < 1e-12 < res[3]
+    scale = 1.0 + np.linalg.norm(t)
+    for k in range(4):
+        tol = res[k] / scale * (1 - 1e-3)                    # w_k just misses it
+        expected = next(j for j in range(5) if res[j] <= tol * scale)
+        _, iterations, converged, _ = al._newton(t, mu, tol=tol)
+        assert converged and iterations == expected > k, (k, res)
