@@ -253,9 +253,7 @@ class Allocator:
         self.t_ref = t_ref = float(np.mean(layout.t_max))
         self._S = np.array([1.0 / t_ref, 1.0 / t_ref, 1.0 / (t_ref * layout.moment_arm)])
         self._D = np.repeat(layout.t_max if self.unlimited else self.t_max, 2)
-        A = self._S[:, None] * self.B * self._D[None, :]
-        self._A = A
-        self._AT = np.ascontiguousarray(A.T)
+        A = self._S[:, None] * self.B * self._D[None, :]      # A = S B diag(T_max) (class docstring)
         self._Apinv = A.T @ np.linalg.inv(A @ A.T)            # least-norm solution of A g = t
         self._AAinv = np.linalg.inv(A @ A.T)
         self._mu = float(layout.eps)
@@ -286,8 +284,11 @@ class Allocator:
 
     def _newton(self, t, mu, w=None, tol=1e-10, max_iter=100):
         """Maximise the dual D(w) for the weight ``mu`` by Newton's method with backtracking (class
-        docstring), from ``w`` (default: the dual of the least-norm solution, (A A^T)^-1 t);
-        returns (g (n, 2) ndarray, iterations, converged, w)."""
+        docstring), from ``w`` (default: the dual of the least-norm solution, (A A^T)^-1 t).
+        Each of at most ``max_iter`` iterations first tests the gradient, |t - mu w - sum A_i g_i| <=
+        tol (1 + |t|) (converged, after the steps taken so far), then takes one Newton step, backtracking
+        (halving) until the dual rises by at least 1e-4 a r.d (Armijo); returns (g (n, 2) ndarray,
+        iterations (the Newton steps taken), converged, w)."""
         s0 = self._s0
         t = [float(v) for v in t]
         w = (self._AAinv @ np.array(t)).tolist() if w is None else [float(v) for v in w]
@@ -507,7 +508,9 @@ def advance(thrust, azimuth, T_ref, a_ref, t_max, dyn, h):
             mag = mag * math.exp(-h / dyn.t_lag)
         else:
             knee = R * dyn.t_lag                    # |e| below which the lag is slower than R
-            t_ramp = np.where(mag > knee, (mag - knee) / np.where(R > 0, R, 1.0), 0.0)
+            # time on the ramp: 0 below the knee; an unlimited thruster (R = knee = inf) has none, and
+            # max(., 0) keeps it from computing -inf / inf (a RuntimeWarning at every step)
+            t_ramp = np.maximum(mag - knee, 0.0) / np.where(R > 0, R, 1.0)
             ramp_only = t_ramp >= h
             after_ramp = np.minimum(mag, knee) * np.exp(-(h - np.minimum(t_ramp, h)) / dyn.t_lag)
             mag = np.where(ramp_only, mag - R * h, after_ramp)
