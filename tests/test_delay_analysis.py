@@ -82,11 +82,16 @@ def typed_sampled_loop(design, dofs, steps, h=0.1):
     M nu_dot + D nu = tau (eta_dot = nu) with tau held over each step (ZOH, scipy's expm of the
     augmented matrix), the controller's command u_k = -(Kp eta_k + Kd nu_k + Ki q_k) (q_{k+1} =
     q_k + h eta_k, the rectangle rule), and the thrust of channel i delayed by ``steps[i]`` whole
-    steps (a shift register per channel). Returns the one-step matrix of
+    steps (a shift register per channel). ``design``: a key of TYPED_DESIGNS (the paper's M, D), or
+    a tuple (Kp, Kd, Ki, M, D). Returns the one-step matrix of
     [eta, nu, q, u_{k-1} .. u_{k-n_i} per channel]."""
-    Kp, Kd, Ki = TYPED_DESIGNS[design]
+    if isinstance(design, str):
+        Kp, Kd, Ki = TYPED_DESIGNS[design]
+        M, D = M_T, D_T
+    else:
+        Kp, Kd, Ki, M, D = design
     ix = np.ix_(dofs, dofs)
-    Kp, Kd, M, D = Kp[ix], Kd[ix], M_T[ix], D_T[ix]
+    Kp, Kd, M, D = Kp[ix], Kd[ix], M[ix], D[ix]
     Ki = None if Ki is None else Ki[ix]
     n = len(dofs)
     A = np.zeros((2 * n, 2 * n))
@@ -234,3 +239,252 @@ def test_uncompensated_paper_designs_diverge_from_the_paper_initial_state():
     T = [15.0, 10.0, 12.0]
     run = cl.simulate(cl.BCFAAController(), "none", T, stop_time=400.0)
     assert run["diverged"] or np.nanmax(np.abs(run["e"][:, :2])) > 100.0
+
+
+# ---- closed forms of small delayed loops (mutation pass 3) ------------------------------------------
+def _design(M, D, Kp, Kd, Ki=None, name="test"):
+    f = lambda x: None if x is None else np.atleast_2d(np.asarray(x, dtype=float))
+    return da.LinearDesign(name, f(Kp), f(Kd), f(Ki), f(M), f(D))
+
+
+def _lambert_roots(m, d, k, T, branches):
+    """Roots of m s + d + k exp(-s T) = 0: s = -d/m + W_j(-(k T / m) exp(d T / m)) / T (Lambert W,
+    scipy), i.e. of the delayed velocity loop m nu_dot + d nu = -k nu(t - T)."""
+    from scipy.special import lambertw
+
+    return [-d / m + complex(lambertw(-(k * T / m) * math.exp(d * T / m), j)) / T for j in branches]
+
+
+@pytest.mark.parametrize("pid", [False, True], ids=["pd", "pid"])
+def test_characteristic_matrix_is_the_typed_quasi_polynomial_and_its_derivative(pid):
+    """Q(s) of a coupled 3-DOF loop typed here from the module docstring's definition (row i of the
+    controller term delayed by exp(-s T_i): the thrust of channel i), and dQ/ds against a central
+    finite difference of Q (no formula of the code)."""
+    rng = np.random.default_rng(7)
+    M = np.array([[2.0, 0.0, 0.0], [0.0, 3.0, 0.5], [0.0, 0.5, 4.0]])
+    D = np.array([[0.3, 0.0, 0.0], [0.0, 0.4, 0.1], [0.0, 0.2, 0.6]])
+    Kp, Kd = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    Ki = rng.normal(size=(3, 3)) if pid else None
+    des = da.LinearDesign("t", Kp, Kd, Ki, M, D)
+    T = np.array([1.5, 0.7, 2.2])
+    for s in (0.3 + 0.8j, -0.2 + 2.0j, 1.1 - 0.4j):
+        E = np.diag(np.exp(-s * T))
+        if pid:
+            typed = s ** 3 * M + s ** 2 * D + E @ (Ki + s * Kp + s ** 2 * Kd)
+        else:
+            typed = s ** 2 * M + s * D + E @ (Kp + s * Kd)
+        Q, dQ = da.char_matrix(des, s, T)
+        assert np.allclose(Q, typed, rtol=1e-13, atol=1e-13)
+        eps = 1e-6
+        fd = (da.char_matrix(des, s + eps, T)[0] - da.char_matrix(des, s - eps, T)[0]) / (2 * eps)
+        assert np.allclose(dQ, fd, rtol=1e-7, atol=1e-7)
+        fdi = (da.char_matrix(des, s + 1j * eps, T)[0] - da.char_matrix(des, s - 1j * eps, T)[0]) / (2j * eps)
+        assert np.allclose(dQ, fdi, rtol=1e-7, atol=1e-7)       # analytic: the same along jw
+
+
+@pytest.mark.parametrize("pid", [False, True], ids=["pd", "pid"])
+def test_newton_finds_the_lambert_w_roots_of_a_delayed_velocity_loop(pid):
+    """m nu_dot + d nu = -k nu(t - T) (Kp = 0, Ki = 0): det Q = s^a (m s + d + k exp(-s T)), whose
+    roots are Lambert W's branches. Newton from 2 % off converges to each."""
+    m, d, k, T = 1.0, 0.2, 1.0, 2.0
+    des = _design(m, d, 0.0, k, 0.0 if pid else None)
+    for s_true in _lambert_roots(m, d, k, T, (0, 1, 2)):
+        s, ok = da.newton_root(des, s_true * 1.02, [T])
+        assert ok
+        assert s == pytest.approx(s_true, abs=1e-10)
+
+
+def test_newton_reports_an_exact_root_and_a_failure():
+    """At an exact root (s = 0 of det Q = s (m s + d + k e^(-sT)): Q(0) is singular) Newton stops
+    there; with one iteration from far away it reports no convergence."""
+    des = _design(1.0, 0.2, 0.0, 1.0)
+    assert da.newton_root(des, 0.0, [2.0]) == (0.0, True)
+    s_true = _lambert_roots(1.0, 0.2, 1.0, 2.0, (0,))[0]
+    s, ok = da.newton_root(des, s_true + 0.3, [2.0], maxiter=1)
+    assert not ok and abs(s - s_true) > 1e-6
+    s, ok = da.newton_root(des, s_true + 0.3, [2.0])        # the default iterations reach it
+    assert ok and s == pytest.approx(s_true, abs=1e-10)
+
+
+def test_rightmost_roots_are_the_lambert_roots_in_order():
+    """The same loop, unstable (Re W_0 > 0): the rightmost continuous roots are, in order, the
+    principal Lambert root, the integrator's s = 0 and the next branch; ``count`` caps the list."""
+    m, d, k, T = 1.0, 0.2, 1.0, 2.0
+    des = _design(m, d, 0.0, k)
+    w0, w1 = _lambert_roots(m, d, k, T, (0, 1))
+    got = da.rightmost_roots_continuous(des, [T], count=3)
+    assert len(got) == 3
+    assert got[0] == pytest.approx(w0, abs=1e-9) and w0.real > 0
+    assert abs(got[1]) < 1e-9
+    assert got[2] == pytest.approx(w1, abs=1e-9)
+    assert np.all(got.imag >= 0)
+    two = da.rightmost_roots_continuous(des, [T], count=2)
+    assert len(two) == 2 and two[0] == pytest.approx(w0, abs=1e-9)
+    assert len(da.rightmost_roots_continuous(des, [T])) == 4          # default count: 4
+
+
+def fine_grid_run(des, delays, h, m, eta0, steps):
+    """The sampled loop simulated on a grid m times finer than h, written out here: the controller
+    samples at t_k = k h (u_k = -(Kp eta_k + Kd nu_k + Ki q_k), q_(k+1) = q_k + h eta_k), holds u_k
+    for h, and channel i receives it over [t_k + T_i, t_k + T_i + h) (T_i a multiple of h / m, so
+    the delivered input is constant on each fine step); the vessel by scipy's expm on each fine step.
+    Returns eta(t_k), k = 0..steps."""
+    n = des.size
+    dt = h / m
+    shift = np.rint(np.asarray(delays) / dt).astype(int)
+    assert np.allclose(shift * dt, delays)
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, n:] = -np.linalg.solve(des.M, des.D)
+    aug = np.zeros((3 * n, 3 * n))
+    aug[:2 * n, :2 * n] = A * dt
+    aug[n:2 * n, 2 * n:] = np.linalg.inv(des.M) * dt
+    E = expm(aug)
+    Phi, Gam = E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+    x = np.concatenate((np.asarray(eta0, float), np.zeros(n)))
+    q = np.zeros(n)
+    cmds = []
+    out = [x[:n].copy()]
+    for k in range(steps):
+        u = -(des.Kp @ x[:n] + des.Kd @ x[n:] + (0.0 if des.Ki is None else des.Ki @ q))
+        cmds.append(u)
+        q = q + h * x[:n]
+        for r in range(m):
+            j = k * m + r                                  # fine step [j dt, (j + 1) dt)
+            src = (j - shift) // m                         # the command each channel receives
+            tau = np.array([cmds[src[i]][i] if src[i] >= 0 else 0.0 for i in range(n)])
+            x = Phi @ x + Gam @ tau
+        out.append(x[:n].copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("pid", [False, True], ids=["pd", "pid"])
+def test_sampled_loop_with_fractional_delays_matches_a_fine_grid_simulation(pid):
+    """Delays that are not multiples of h (0.35 h, 1.6 h, 2.05 h: each with a fraction; and 0 and a
+    whole 2 h in a second case), a coupled sway-yaw-like block: A_cl^k X0 against the fine-grid run."""
+    M = np.array([[2.0, 0.0, 0.0], [0.0, 3.0, 0.5], [0.0, 0.5, 4.0]])
+    D = np.array([[0.3, 0.0, 0.0], [0.0, 0.4, 0.1], [0.0, 0.2, 0.6]])
+    Kp = np.array([[1.0, 0.0, 0.0], [0.0, 1.5, 0.2], [0.0, 0.1, 2.0]])
+    Kd = np.array([[1.5, 0.0, 0.0], [0.0, 2.0, 0.3], [0.0, 0.2, 2.5]])
+    des = da.LinearDesign("t", Kp, Kd, 0.05 * np.eye(3) if pid else None, M, D)
+    h, eta0, steps = 0.5, [1.0, -0.5, 0.3], 60
+    for delays in ([0.175, 0.8, 1.025], [0.0, 1.0, 0.325]):
+        A = da.sampled_closed_loop(des, delays, h)
+        nq = 3 if pid else 0
+        # states: eta, nu, q, then per channel ceil(T_i / h) delay-line entries
+        assert A.shape[0] == 6 + nq + int(np.sum(np.ceil(np.asarray(delays) / h - 1e-9)))
+        X = np.zeros(A.shape[0])
+        X[:3] = eta0
+        got = [X[:3].copy()]
+        for _ in range(steps):
+            X = A @ X
+            got.append(X[:3].copy())
+        truth = fine_grid_run(des, delays, h, 40, eta0, steps)
+        assert np.max(np.abs(truth)) > 0.1
+        assert np.max(np.abs(np.array(got) - truth)) < 1e-10, delays
+
+
+def test_sampled_roots_are_the_logarithms_of_the_typed_loops_eigenvalues():
+    """sampled_roots / spectral_radius against the typed loop (eq. 44-45 and eq. 14 typed above):
+    s = log(lambda) / h, upper half plane, the delay line's lambda = 0 dropped, rightmost first."""
+    des = da.backstepping_design().sub([1, 2])
+    Acl = typed_sampled_loop("backstepping", [1, 2], [3, 5])
+    lam = np.linalg.eigvals(Acl)
+    truth = np.log(lam[np.abs(lam) > 1e-12].astype(complex)) / 0.1
+    truth = truth[truth.imag >= 0]
+    got = da.sampled_roots(des, [0.3, 0.5])
+    assert len(got) == len(truth)
+    assert np.all(np.diff(got.real) <= 0)
+    for r in truth:
+        assert np.min(np.abs(got - r)) < 1e-9
+    assert da.spectral_radius(des, [0.3, 0.5]) == pytest.approx(np.max(np.abs(lam)), rel=1e-12)
+    # a different step: the same continuous delays, the loop typed at h = 0.05 (6 and 10 steps)
+    got05 = da.sampled_roots(des, [0.3, 0.5], h=0.05)
+    lam05 = np.linalg.eigvals(typed_sampled_loop("backstepping", [1, 2], [6, 10], h=0.05))
+    assert got05[0].real == pytest.approx(np.max(np.log(np.abs(lam05))) / 0.05, rel=1e-9)
+    # no feedback (Kp = Kd = 0): the delay line is a nilpotent shift register (lambda = 0, dropped) and
+    # the roots are the plant's, s = 0 and -d / m
+    free = _design(2.0, 0.6, 0.0, 0.0)
+    roots = da.sampled_roots(free, [0.5])
+    assert len(roots) == 2 and np.all(np.isfinite(roots))
+    assert roots[0] == pytest.approx(0.0, abs=1e-12) and roots[1] == pytest.approx(-0.3, rel=1e-9)
+
+
+# a decoupled 3-DOF toy loop whose every margin is a closed form (surge_margin_by_hand) and small
+# (quick sampled models); delays chosen so that sway, not yaw, limits the sway-yaw common scaling
+TOY = dict(M=[1.0, 2.0, 4.0], D=[0.2, 0.3, 0.5], kp=[1.0, 1.5, 2.0], kd=[1.2, 2.0, 3.0])
+TOY_T = np.array([2.0, 1.5, 1.0])
+
+
+@pytest.fixture(scope="module")
+def toy_table():
+    des = da.LinearDesign("toy", np.diag(TOY["kp"]), np.diag(TOY["kd"]), None, np.diag(TOY["M"]),
+                          np.diag(TOY["D"]))
+    return da.margins_table([des], delays=TOY_T)
+
+
+def test_margins_table_of_a_decoupled_loop_against_closed_forms(toy_table):
+    """Every entry of margins_table: per-channel margins = phase margin / crossover (by hand),
+    the sampled ones confirmed to one step on the typed loop; common scaling = min_i margin_i / T_i;
+    the delay-free roots = the quadratics' roots; the delayed roots solve the typed quasi-polynomial
+    and are the typed sampled loop's log(lambda) / h."""
+    assert len(toy_table) == 1
+    row = toy_table[0]
+    assert row["design"] == "toy"
+    assert [c["dof"] for c in row["channels"]] == ["surge", "sway", "yaw"]       # SPEC's DOF order
+    typed = (np.diag(TOY["kp"]), np.diag(TOY["kd"]), None, np.diag(TOY["M"]), np.diag(TOY["D"]))
+    hand = []
+    for i, ch in enumerate(row["channels"]):
+        m, d, kp, kd = (TOY[k][i] for k in ("M", "D", "kp", "kd"))
+        truth, wc = surge_margin_by_hand(m, d, kp, kd)
+        hand.append((truth, wc))
+        assert ch["margin_continuous"] == pytest.approx(truth, rel=1e-8)
+        assert ch["w_c"] == pytest.approx(wc, rel=1e-8)
+        assert ch["margin_sampled"] == pytest.approx(truth - 0.05, abs=0.01)     # half a step of ZOH
+        n = int(math.floor(ch["margin_sampled"] / 0.1 + 1e-9))
+        steps = [0, 0, 0]
+        steps[i] = n
+        r_n = float(np.abs(np.linalg.eigvals(typed_sampled_loop(typed, [0, 1, 2], steps))).max())
+        steps[i] = n + 1
+        r_n1 = float(np.abs(np.linalg.eigvals(typed_sampled_loop(typed, [0, 1, 2], steps))).max())
+        assert r_n <= 1.0 < r_n1, (i, n, r_n, r_n1)
+    subs = row["subsystems"]
+    assert list(subs) == ["surge", "sway-yaw"]
+    for name, dofs in (("surge", [0]), ("sway-yaw", [1, 2])):
+        sub = subs[name]
+        ratios = [hand[i][0] / TOY_T[i] for i in dofs]
+        lim = dofs[int(np.argmin(ratios))]
+        assert sub["common_continuous"] == pytest.approx(min(ratios), rel=1e-8)
+        assert sub["w_common"] == pytest.approx(hand[lim][1], rel=1e-8)
+        # the sampled common margin is the limiting channel's sampled margin over its delay
+        assert sub["common_sampled"] * TOY_T[lim] == pytest.approx(row["channels"][lim]["margin_sampled"], abs=1e-4)
+        # roots at the delays T: 3 sampled (the typed loop's), 3 continuous (typed quasi-polynomial)
+        A = typed_sampled_loop(typed, dofs, list(np.rint(TOY_T[dofs] / 0.1).astype(int)))
+        lam = np.linalg.eigvals(A)
+        s_typed = np.log(lam.astype(complex)) / 0.1
+        s_typed = np.sort_complex(s_typed[s_typed.imag >= 0])
+        s_typed = s_typed[np.argsort(-s_typed.real)]
+        assert len(sub["roots_sampled"]) == 3
+        assert np.allclose(sub["roots_sampled"], s_typed[:3], atol=1e-9)
+        assert len(sub["roots_continuous"]) == 3
+        for s in sub["roots_continuous"]:
+            vals = [TOY["M"][i] * s * s + TOY["D"][i] * s + np.exp(-s * TOY_T[i]) * (TOY["kp"][i] + TOY["kd"][i] * s)
+                    for i in dofs]
+            assert min(abs(v) for v in vals) < 1e-9 * abs(s) ** 2
+        assert sub["roots_continuous"][0].real > 0 and sub["roots_sampled"][0].real > 0
+        # no delay: the roots of M s^2 + (D + kd) s + kp, upper half plane, rightmost first
+        nd = np.concatenate([np.roots([TOY["M"][i], TOY["D"][i] + TOY["kd"][i], TOY["kp"][i]]) for i in dofs])
+        nd = nd[nd.imag >= 0]
+        nd = nd[np.argsort(-nd.real)]
+        assert np.allclose(sub["roots_nodelay"], nd, atol=1e-9)
+
+
+def test_paper_designs_are_eq14_eq43_eq42_in_that_order(paper):
+    des = da.paper_designs()
+    assert [d.name for d in des] == ["backstepping", "pid_eq43", "pid_eq42"]
+    assert np.allclose(des[0].Kp, np.eye(3) + np.diag(paper.K2 * paper.K1))
+    assert des[0].Ki is None
+    assert np.allclose(np.diag(des[1].Kp), paper.KP_delay) and np.allclose(np.diag(des[1].Ki), paper.KI_delay)
+    assert np.allclose(np.diag(des[2].Kp), paper.KP) and np.allclose(np.diag(des[2].Kd), paper.KD)
+    for d in des:
+        assert np.allclose(d.M, paper.M) and np.allclose(d.D, paper.D)
