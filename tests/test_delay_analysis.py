@@ -488,3 +488,115 @@ def test_paper_designs_are_eq14_eq43_eq42_in_that_order(paper):
     assert np.allclose(np.diag(des[2].Kp), paper.KP) and np.allclose(np.diag(des[2].Kd), paper.KD)
     for d in des:
         assert np.allclose(d.M, paper.M) and np.allclose(d.D, paper.D)
+
+
+def test_growth_rate_of_a_known_envelope():
+    """y = exp(sigma t) cos(w t + phi): the fitted rate is sigma (the envelope of |y| touches exp(sigma t)
+    at the peaks, to the sampling); only the window counts (a different rate before and after)."""
+    t = np.arange(0.0, 200.0, 0.01)
+    sigma, w = 0.03, 0.7
+    y = np.exp(sigma * t) * np.cos(w * t + 0.4)
+    assert da.growth_rate(t, y, 20.0, 180.0) == pytest.approx(sigma, rel=1e-3)
+    # decaying at -0.05 1/s up to t = 100 s, growing at +0.02 1/s after
+    z = np.where(t < 100.0, np.exp(-0.05 * t), np.exp(-5.0 + 0.02 * (t - 100.0))) * np.sin(w * t)
+    assert da.growth_rate(t, z, 110.0, 190.0) == pytest.approx(0.02, rel=1e-3)
+    assert da.growth_rate(t, z, 5.0, 95.0) == pytest.approx(-0.05, rel=1e-3)
+    assert da.growth_rate(list(t), list(z), 110.0, 190.0) == pytest.approx(0.02, rel=1e-3)   # sequences
+
+
+def test_growth_rate_needs_three_peaks():
+    t = np.arange(0.0, 20.0, 0.01)
+    y = np.sin(0.5 * t)                        # |y| peaks at t = pi, 3 pi, 5 pi: three in [0, 17]
+    assert da.growth_rate(t, y, 0.0, 17.0) == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="too few peaks to fit a growth rate"):
+        da.growth_rate(t, y, 0.0, 12.0)        # two peaks
+
+
+def test_controller_polynomial_is_the_typed_one():
+    """C(s) of Q = P + E C (module docstring): Kp + s Kd, or Ki + s Kp + s^2 Kd with the integral."""
+    rng = np.random.default_rng(3)
+    Kp, Kd, Ki = rng.normal(size=(3, 2, 2))
+    M, D = np.eye(2), np.zeros((2, 2))
+    s = 0.4 + 1.3j
+    assert np.allclose(da._controller_poly(da.LinearDesign("pd", Kp, Kd, None, M, D), s), Kp + s * Kd)
+    assert np.allclose(da._controller_poly(da.LinearDesign("pid", Kp, Kd, Ki, M, D), s),
+                       Ki + s * Kp + s * s * Kd, rtol=1e-14)
+
+
+@pytest.mark.parametrize("gains", ["delay", "nodelay"])
+def test_common_margin_of_the_pid_surge_loop_is_the_hand_margin_over_15_s(gains, paper):
+    """Surge alone: c* 15 s is the per-channel margin (phase margin / crossover, by hand, eq. 42/43
+    gains), w the crossover (< 1 rad/s here, and the PID's slow real roots are not the crossing);
+    Newton on (w, c) converges quadratically: 4 iterations from a guess 1 % off reach it to 1e-10."""
+    sfx = "_delay" if gains == "delay" else ""
+    T_hand, w_hand = surge_margin_by_hand(paper.M[0, 0], paper.D[0, 0], getattr(paper, "KP" + sfx)[0],
+                                          getattr(paper, "KD" + sfx)[0], getattr(paper, "KI" + sfx)[0])
+    des = da.pid_design(gains).sub([0])
+    c_true = T_hand / 15.0
+    c, w = da.common_margin_continuous(des, 1.01 * c_true, np.array([15.0]))
+    assert c == pytest.approx(c_true, rel=1e-10) and w == pytest.approx(w_hand, rel=1e-10)
+    c4, w4 = da.common_margin_continuous(des, 1.01 * c_true, np.array([15.0]), maxiter=4)
+    assert c4 == pytest.approx(c_true, rel=1e-10) and w4 == pytest.approx(w_hand, rel=1e-10)
+    c1, _ = da.common_margin_continuous(des, 1.01 * c_true, np.array([15.0]), maxiter=1)
+    assert abs(c1 / c_true - 1) > 1e-8                     # one iteration is not enough: the count matters
+
+
+def test_common_margin_of_the_coupled_sway_yaw_loop_solves_the_typed_determinant(paper):
+    """Sway-yaw of the PID eq. 43 (coupled through M23, D23): at (w, c*) the typed 2 x 2
+    quasi-polynomial determinant vanishes; 4 Newton iterations from 1 % off suffice."""
+    des = da.pid_design("delay").sub([1, 2])
+    T = np.array([10.0, 12.0])
+    c, w = da.common_margin_continuous(des, 0.4772 * 1.01, T)
+    c4, w4 = da.common_margin_continuous(des, 0.4772 * 1.01, T, maxiter=4)
+    assert c4 == pytest.approx(c, rel=1e-10) and w4 == pytest.approx(w, rel=1e-10)
+    s = 1j * w
+    M, D = paper.M[1:, 1:], paper.D[1:, 1:]
+    C = np.diag(paper.KI_delay[1:] + s * paper.KP_delay[1:] + s * s * paper.KD_delay[1:])
+    Q = s ** 3 * M + s * s * D + np.diag(np.exp(-s * c * T)) @ C
+    det = Q[0, 0] * Q[1, 1] - Q[0, 1] * Q[1, 0]
+    scale = abs(Q[0, 0] * Q[1, 1]) + abs(Q[0, 1] * Q[1, 0])
+    assert abs(det) < 1e-10 * scale
+    assert 0.1 < w < 0.2 and 0.45 < c < 0.5
+
+
+def test_common_margin_sampled_is_the_crossing_to_1e_7_and_follows_h():
+    """The sampled common margin of the toy surge loop: stable just below (c* - 2e-7), unstable just
+    above, on the sampled loop whose fractional delays the fine-grid test holds; at h = 0.5 s the
+    zero-order hold costs about h / 2 of the continuous margin (by hand) instead of 0.05 s."""
+    des = da.LinearDesign("toy", np.diag(TOY["kp"]), np.diag(TOY["kd"]), None, np.diag(TOY["M"]),
+                          np.diag(TOY["D"])).sub([0])
+    T_hand, _ = surge_margin_by_hand(TOY["M"][0], TOY["D"][0], TOY["kp"][0], TOY["kd"][0])
+    for h, zoh_cost in ((0.1, 0.05), (0.5, 0.25)):
+        c = da.common_margin_sampled(des, np.array([2.0]), h)
+        assert c * 2.0 == pytest.approx(T_hand - zoh_cost, abs=0.2 * zoh_cost), h
+        assert da.spectral_radius(des, [(c - 2e-7) * 2.0], h) <= da.UNSTABLE < da.spectral_radius(des, [(c + 2e-7) * 2.0], h)
+
+
+def test_channel_margin_finds_every_crossing_of_a_resonant_pid_loop():
+    """m s^3 + d s^2 + exp(-sT)(ki + kp s + kd s^2) with a lightly damped pair: |L(jw)| = 1 has three
+    roots W = w^2 of the cubic (by hand, two of them 2 % apart), each with its own smallest delay
+    (phase margin / w); the margin is the smallest of the three, not the usual crossover's."""
+    m, d, kd, kp, ki = 1.0, 0.05, 4.5, 0.4, 1.8
+    W = np.roots([m * m, d * d - kd * kd, 2 * ki * kd - kp * kp, -ki * ki])
+    assert np.all(abs(W.imag) < 1e-12) and np.all(W.real > 0)
+    ws = np.sort(np.sqrt(W.real))
+    L = lambda s: (ki + kp * s + kd * s * s) / (s * s * (m * s + d))
+    Ts = [((math.pi + np.angle(L(1j * w))) % (2 * math.pi)) / w for w in ws]
+    got = da.channel_margin_continuous(_design(m, d, kp, kd, ki), 0)
+    assert len(got["crossings"]) == 3
+    for (wg, Tg), w, T in zip(sorted(got["crossings"]), ws, Ts):
+        assert wg == pytest.approx(w, rel=1e-9) and Tg == pytest.approx(T, rel=1e-8)
+    k = int(np.argmin(Ts))
+    assert k == 0 and got["margin"] == pytest.approx(Ts[0], rel=1e-8) and got["w"] == pytest.approx(ws[0], rel=1e-9)
+
+
+def test_channel_margin_of_an_unstable_loop_and_of_a_window_without_crossing():
+    """Unstable without delay (negative net damping: s^2 - 0.1 s + 1, roots 0.05 +- 0.9987j): margin 0.
+    No crossing in [w_min, w_max] (the toy surge loop crosses at 1.386 rad/s): margin inf."""
+    got = da.channel_margin_continuous(_design(1.0, -0.3, 1.0, 0.2), 0)
+    assert got["margin"] == 0.0 and math.isnan(got["w"]) and got["crossings"] == []
+    toy = _design(TOY["M"][0], TOY["D"][0], TOY["kp"][0], TOY["kd"][0])
+    got = da.channel_margin_continuous(toy, 0, w_max=1.0)
+    assert got["margin"] == math.inf and math.isnan(got["w"]) and got["crossings"] == []
+    got = da.channel_margin_continuous(toy, 0, w_min=1.0, w_max=2.0, n_grid=11)
+    assert got["margin"] == pytest.approx(surge_margin_by_hand(TOY["M"][0], TOY["D"][0], TOY["kp"][0], TOY["kd"][0])[0], rel=1e-9)
