@@ -479,7 +479,6 @@ class CompensatedDesign:
     delays: np.ndarray = field(default_factory=lambda: DELAY_PAPER.copy())
     observer_time_constant: float = 10.0
     filter_time_constant: float = 0.0
-    filter_position: bool = True
 
 
 def _zoh6(M, D, tau):
@@ -572,8 +571,7 @@ def compensated_closed_loop(cdes, dofs=(0, 1, 2), true_delays=None, latency_step
     W = What + a * Gnu_inv @ (Y[n:] - NuP)              # observe(): the estimate at t_k
     Tf = float(cdes.filter_time_constant)
     beta = 1.0 if Tf == 0 else -math.expm1(-h / Tf)
-    bvec = np.concatenate((np.full(n, beta if cdes.filter_position else 1.0), np.full(n, beta)))
-    Xf = Xh + bvec[:, None] * (Y - Xh)                  # filtered state the prediction starts from
+    Xf = Xh + beta * (Y - Xh)                           # filtered state the prediction starts from
     # predictions, levels ascending (Predictor.command); Phi0^m and the response to w
     Nmax = int(n_ass.max())
     Ppow = [np.eye(2 * n)]
