@@ -149,3 +149,119 @@ def test_margins_compensated_table():
     lo, hi = rows[0]["common"]
     assert cells[6] == f"{lo:.3f} ... {hi:.3f}" and 0.95 < lo < 1.0 < hi < 1.05
     assert cells[7] == "0.1"
+
+
+def test_bad_arguments_are_refused_with_the_value():
+    cdes = _design(da.pid_design("delay"), P.UNFILTERED)
+    odd = da.CompensatedDesign("odd", da.pid_design("delay"), delays=np.array([15.05, 10.0, 12.0]))
+    with pytest.raises(ValueError, match=r"assumed delays \[15\.05\] s are not multiples of h = 0\.1 s"):
+        da.compensated_closed_loop(odd, (0,))
+    with pytest.raises(ValueError, match=r"true_delays must be 2 values >= 0 \[s\], got \[10\.0\]"):
+        da.compensated_closed_loop(cdes, (1, 2), true_delays=[10.0])
+    with pytest.raises(ValueError, match=r"true_delays must be 1 values >= 0 \[s\], got \[-0\.1\]"):
+        da.compensated_closed_loop(cdes, (0,), true_delays=[-0.1])
+    with pytest.raises(ValueError, match="latency_steps must be >= 0, got -1"):
+        da.compensated_closed_loop(cdes, (0,), latency_steps=-1)
+    # a multiple of h up to rounding (1e-9 relative) is accepted, 1e-6 s off is not
+    ok = da.CompensatedDesign("ok", da.pid_design("delay"), delays=np.array([15.0 + 1e-9, 10.0, 12.0]))
+    da.compensated_closed_loop(ok, (0,), true_delays=[15.0])
+    off = da.CompensatedDesign("off", da.pid_design("delay"), delays=np.array([15.0 + 1e-6, 10.0, 12.0]))
+    with pytest.raises(ValueError, match="not multiples of h"):
+        da.compensated_closed_loop(off, (0,), true_delays=[15.0])
+
+
+def test_compensated_design_defaults_are_the_first_predictor_at_the_paper_delays(paper):
+    """CompensatedDesign(name, law) is the predictor as first shipped (docs/notes.md: T_w = 10 s, the
+    prediction from the raw measurement, no filter) at the paper's delays T = [15, 10, 12] s."""
+    law = da.pid_design("delay")
+    d = da.CompensatedDesign("d", law)
+    assert np.array_equal(d.delays, paper.T)
+    typed = da.CompensatedDesign("t", law, delays=np.array([15.0, 10.0, 12.0]), observer_time_constant=10.0,
+                                 filter_time_constant=0.0)
+    for b in da.SUBSYSTEMS.values():
+        assert np.array_equal(da.compensated_closed_loop(d, b), da.compensated_closed_loop(typed, b))
+    # the delays default is a copy: changing one design's array leaves the next default alone
+    d.delays[0] = 1.0
+    assert da.CompensatedDesign("e", law).delays[0] == 15.0
+
+
+def test_compensated_designs_are_the_catalogues_four(paper):
+    """BCFAA (plain backstepping, theta = 0) and PID eq. 43, each with the first predictor
+    (T_w = 10 s, no filter) and the robust one (docs/notes.md: T_w = 100 s, T_f = 10 s)."""
+    des = da.compensated_designs()
+    assert [d.name for d in des] == ["backstepping+predictor (unfiltered)", "backstepping+predictor (robust)",
+                                     "pid_eq43+predictor (unfiltered)", "pid_eq43+predictor (robust)"]
+    assert [(d.observer_time_constant, d.filter_time_constant) for d in des] == [(10.0, 0.0), (100.0, 10.0)] * 2
+    for d in des:
+        assert np.array_equal(d.delays, paper.T)
+    assert np.allclose(des[0].law.Kp, np.eye(3) + np.diag(paper.K2 * paper.K1)) and des[0].law.Ki is None
+    assert np.allclose(np.diag(des[2].law.Kp), paper.KP_delay) and np.allclose(np.diag(des[2].law.Ki), paper.KI_delay)
+
+
+def fine_grid_compensated_run(ctrl, opts, true_delays, latency, ms, ds, m, stop_time, x0=1.0):
+    """The real controller and predictor (dpcosim.closed_loop / dpcosim.predictor, as in
+    cl.simulate) at t_k = k h, around a plant written out here: the linear vessel (mass x ms,
+    linear damping x ds; psi stays 0 in surge-only motion, so R = I) on a grid m times finer than h,
+    each channel receiving the command of t_k over [t_k + T_i, t_k + T_i + h) for true delays T_i
+    that are multiples of h / m (not of h), the measurement ``latency`` steps late (0 before).
+    Returns x(t_k)."""
+    from scipy.linalg import expm
+
+    dt = H / m
+    shift = np.rint(np.asarray(true_delays) / dt).astype(int)
+    assert np.allclose(shift * dt, true_delays)
+    Mt, Dt = ms * vessel.M_PAPER, ds * vessel.D_PAPER
+    aug = np.zeros((9, 9))
+    aug[:3, 3:6] = np.eye(3) * dt
+    aug[3:6, 3:6] = -np.linalg.solve(Mt, Dt) * dt
+    aug[3:6, 6:] = np.linalg.inv(Mt) * dt
+    E = expm(aug)
+    Phi, Gam = E[:6, :6], E[:6, 6:]
+    pred = P.Predictor(T, H, **opts)
+    pstate, cstate = pred.initial_state(), ctrl.initial_state()
+    x = np.array([x0, 0, 0, 0, 0, 0], dtype=float)
+    X, cmds = [], []
+    zero = np.zeros(3)
+    for k in range(int(round(stop_time / H)) + 1):
+        X.append(x.copy())
+        y = x if latency == 0 else (X[k - latency] if k >= latency else np.zeros(6))
+        u, eta_p, nu_p, aux = ctrl.compensated(pred, pstate, cstate, y[:3], y[3:], zero, zero)
+        cmds.append(np.array(u, dtype=float))
+        for r in range(m):
+            src = (k * m + r - shift) // m
+            tau = np.array([cmds[src[i]][i] if src[i] >= 0 else 0.0 for i in range(3)])
+            x = Phi @ x + Gam @ tau
+        cstate = ctrl.advance_predicted(cstate, eta_p, nu_p, H, aux=aux)
+        pstate = pred.update(pstate, y[:3], y[3:], u, load=zero)
+    return np.array(X)
+
+
+CASES = {   # law, predictor options, true surge delay (a fraction of h off the grid), latency, vessel
+    "pid_unfiltered_frac": ("pid", P.UNFILTERED, 15.37, 0, (1.0, 1.0)),
+    "pid_robust_frac": ("pid", P.ROBUST, 14.23, 2, (1.1, 0.8)),
+    "bs_observer_off": ("bs", {"observer_time_constant": None, "filter_time_constant": 0.0}, 15.55, 1, (0.9, 1.2)),
+    "bs_observer_instant": ("bs", {"observer_time_constant": 0.0, "filter_time_constant": 3.0}, 16.09, 1, (1.0, 1.0)),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_compensated_loop_with_fractional_true_delays_matches_a_fine_grid_run(case):
+    """True delays between grid points (the co-simulation's delay line is on the grid, the analysis's
+    ranges bisect in c), the observer off or instantaneous, with and without the filter, both laws:
+    the analysis's A^k X0 against the real predictor and law around a fine-grid plant."""
+    law, opts, Tt, lat, (ms, ds) = CASES[case]
+    if law == "pid":
+        ctrl, des = cl.PIDController.paper("delay"), da.pid_design("delay")
+    else:
+        ctrl, des = cl.BCFAAController(cl.bcfaa.BCFAAParams(gamma=np.zeros(3))), da.backstepping_design()
+    sim = fine_grid_compensated_run(ctrl, opts, [Tt, 10.0, 12.0], lat, ms, ds, 10, 40.0)
+    A = da.compensated_closed_loop(_design(des, opts), (0,), true_delays=[Tt], latency_steps=lat,
+                                   M_true=ms * vessel.M_PAPER, D_true=ds * vessel.D_PAPER, h=H)
+    X = np.zeros(A.shape[0])
+    X[0] = 1.0
+    xs = []
+    for _ in range(len(sim)):
+        xs.append(X[0])
+        X = A @ X
+    assert np.max(np.abs(sim[:, 0])) > 0.5
+    assert np.max(np.abs(np.array(xs) - sim[:, 0])) < 1e-9
