@@ -600,3 +600,26 @@ def test_channel_margin_of_an_unstable_loop_and_of_a_window_without_crossing():
     assert got["margin"] == math.inf and math.isnan(got["w"]) and got["crossings"] == []
     got = da.channel_margin_continuous(toy, 0, w_min=1.0, w_max=2.0, n_grid=11)
     assert got["margin"] == pytest.approx(surge_margin_by_hand(TOY["M"][0], TOY["D"][0], TOY["kp"][0], TOY["kd"][0])[0], rel=1e-9)
+
+
+def test_channel_margin_sampled_scan_start_guess_and_limits():
+    """The sampled per-channel margin of the toy surge loop (phase margin / crossover by hand, less
+    about h / 2): the same with or without the guess (the scan then starts at 0, or 1 s below a
+    guess above 1 s), with a guess below 1 s; at h = 0.5 s the hold costs about 0.25 s; 0 for a loop
+    unstable without delay; inf, without a scan, for a guess beyond T_max (the model grows as T / h),
+    while a guess at T_max is scanned."""
+    toy = _design(TOY["M"][0], TOY["D"][0], TOY["kp"][0], TOY["kd"][0])
+    T_hand, _ = surge_margin_by_hand(TOY["M"][0], TOY["D"][0], TOY["kp"][0], TOY["kd"][0])
+    free = da.channel_margin_sampled(toy, 0)
+    assert free == pytest.approx(T_hand - 0.05, abs=0.01)
+    assert da.channel_margin_sampled(toy, 0, guess=T_hand) == pytest.approx(free, abs=2e-5)     # guess < 1 s
+    assert da.channel_margin_sampled(toy, 0, guess=1.5) == pytest.approx(free, abs=2e-5)        # starts at 0.5 s
+    assert da.channel_margin_sampled(toy, 0, guess=math.inf) == pytest.approx(free, abs=2e-5)
+    assert da.channel_margin_sampled(toy, 0, h=0.5) == pytest.approx(T_hand - 0.25, abs=0.05)
+    assert da.channel_margin_sampled(toy, 0, tol=1e-9) == pytest.approx(free, abs=1e-5)
+    assert da.channel_margin_sampled(_design(1.0, -0.3, 1.0, 0.2), 0) == 0.0
+    assert da.channel_margin_sampled(toy, 0, T_max=5.0, guess=5.5) == math.inf
+    assert da.channel_margin_sampled(toy, 0, T_max=5.0, guess=5.0) == pytest.approx(free, abs=2e-5)
+    assert da.channel_margin_sampled(toy, 0, T_max=0.5) == math.inf          # stable up to T_max
+    # the default T_max is 60 s: a guess of 60.5 s is not scanned
+    assert da.channel_margin_sampled(toy, 0, guess=60.5) == math.inf
