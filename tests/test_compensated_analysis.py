@@ -265,3 +265,40 @@ def test_compensated_loop_with_fractional_true_delays_matches_a_fine_grid_run(ca
         X = A @ X
     assert np.max(np.abs(sim[:, 0])) > 0.5
     assert np.max(np.abs(np.array(xs) - sim[:, 0])) < 1e-9
+
+
+def test_ranges_of_an_unstable_law_stop_at_the_nominal_radius():
+    """A law unstable without delay (backstepping with its derivative gain negated): the exact
+    predictor at c = 1 (no observer, nominal vessel, T_y = T_n so that it is exact: see
+    test_exact_predictor_on_the_nominal_model_gives_the_delay_free_roots) has the delay-free loop's
+    spectral radius, > 1,
+    and compensated_ranges returns it with no ranges; on a mismatched vessel, at h = 0.2 s, the
+    radius is that of the loop on that vessel at that step, without latency."""
+    bs = da.backstepping_design()
+    bad = da.LinearDesign("bad", bs.Kp, -bs.Kd, None, bs.M, bs.D)
+    cdes = da.CompensatedDesign("bad", bad, delays=np.array([15.0, 12.0, 12.0]), observer_time_constant=None,
+                                filter_time_constant=0.0)
+    r = da.compensated_ranges(cdes)
+    free = max(float(np.max(np.abs(np.linalg.eigvals(da.sampled_closed_loop(bad.sub(list(b)), np.zeros(len(b)), H)))))
+               for b in da.SUBSYSTEMS.values())
+    assert free > 1.0
+    assert r == {"channels": {}, "common": None, "latency": None, "nominal_radius": pytest.approx(free, rel=1e-9)}
+    Mt, Dt = 1.2 * vessel.M_PAPER, 0.7 * vessel.D_PAPER
+    r2 = da.compensated_ranges(cdes, M_true=Mt, D_true=Dt, h=0.2)
+    want = max(da.compensated_spectral_radius(cdes, b, 1.0, 0, Mt, Dt, 0.2) for b in da.SUBSYSTEMS.values())
+    assert r2["nominal_radius"] == pytest.approx(want, rel=1e-12)
+    for other in (max(da.compensated_spectral_radius(cdes, b, 1.0, 0, None, Dt, 0.2) for b in da.SUBSYSTEMS.values()),
+                  max(da.compensated_spectral_radius(cdes, b, 1.0, 0, Mt, None, 0.2) for b in da.SUBSYSTEMS.values()),
+                  max(da.compensated_spectral_radius(cdes, b, 1.0, 0, Mt, Dt, 0.1) for b in da.SUBSYSTEMS.values()),
+                  max(da.compensated_spectral_radius(cdes, b, 1.0, 1, Mt, Dt, 0.2) for b in da.SUBSYSTEMS.values())):
+        assert abs(other / want - 1) > 1e-9          # each ingredient matters
+
+
+def test_ranges_stable_to_the_ends_of_the_scan_are_open():
+    """The robust predictor (docs/notes.md: stable over 0.8 ... 1.2 T and 0.5 s of latency) scanned over
+    0.95 ... 1.05 and up to 2 steps of latency: every end is None (still stable there), not a number."""
+    cdes = _design(da.pid_design("delay"), P.ROBUST)
+    r = da.compensated_ranges(cdes, c_min=0.95, c_max=1.05, dc=0.1, max_latency_steps=2)
+    assert r["nominal_radius"] < 1.0
+    assert r["channels"] == {"surge": (None, None), "sway": (None, None), "yaw": (None, None)}
+    assert r["common"] == (None, None) and r["latency"] is None

@@ -623,3 +623,12 @@ def test_channel_margin_sampled_scan_start_guess_and_limits():
     assert da.channel_margin_sampled(toy, 0, T_max=0.5) == math.inf          # stable up to T_max
     # the default T_max is 60 s: a guess of 60.5 s is not scanned
     assert da.channel_margin_sampled(toy, 0, guess=60.5) == math.inf
+
+
+def test_newton_stops_at_a_stationary_point_that_is_no_root():
+    """det Q = s^2 + 1 (no damping, no delay, kd = 0): at s = 0 its derivative vanishes and it is not a
+    root (the roots are +-j); Newton cannot move and reports no convergence."""
+    des = _design(1.0, 0.0, 1.0, 0.0)
+    assert da.newton_root(des, 0.0, [0.0]) == (0.0, False)
+    s, ok = da.newton_root(des, 0.1 + 0.9j, [0.0])
+    assert ok and s == pytest.approx(1j, abs=1e-12)
