@@ -632,3 +632,24 @@ def test_newton_stops_at_a_stationary_point_that_is_no_root():
     assert da.newton_root(des, 0.0, [0.0]) == (0.0, False)
     s, ok = da.newton_root(des, 0.1 + 0.9j, [0.0])
     assert ok and s == pytest.approx(1j, abs=1e-12)
+
+
+def test_common_margin_continuous_stops_on_an_exactly_singular_q(monkeypatch):
+    """An exactly singular Q(jw; c T) means (w, c) is on the crossing: the Newton iteration returns it
+    as it is. Q is made singular by numpy's inverse refusing every complex matrix (the real ones of
+    the sampled seed are untouched); the result is then the seed: c_guess and the imaginary part of
+    the rightmost sampled root (typed loop) at c_guess T."""
+    inv = np.linalg.inv
+
+    def refuse_complex(a, *args, **kw):
+        if np.iscomplexobj(a):
+            raise np.linalg.LinAlgError("singular (test)")
+        return inv(a, *args, **kw)
+
+    des = da.backstepping_design().sub([0])
+    lam = np.linalg.eigvals(typed_sampled_loop("backstepping", [0], [12]))     # c_guess 0.08: 1.2 s
+    s = np.log(lam.astype(complex)) / 0.1
+    s = s[s.imag > 1e-6]
+    monkeypatch.setattr(np.linalg, "inv", refuse_complex)
+    c, w = da.common_margin_continuous(des, 0.08, np.array([15.0]))
+    assert c == 0.08 and w == pytest.approx(s[np.argmax(s.real)].imag, rel=1e-9)
