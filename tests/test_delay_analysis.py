@@ -541,22 +541,34 @@ def test_common_margin_of_the_pid_surge_loop_is_the_hand_margin_over_15_s(gains,
     assert abs(c1 / c_true - 1) > 1e-8                     # one iteration is not enough: the count matters
 
 
-def test_common_margin_of_the_coupled_sway_yaw_loop_solves_the_typed_determinant(paper):
-    """Sway-yaw of the PID eq. 43 (coupled through M23, D23): at (w, c*) the typed 2 x 2
-    quasi-polynomial determinant vanishes; 4 Newton iterations from 1 % off suffice."""
-    des = da.pid_design("delay").sub([1, 2])
+@pytest.mark.parametrize("design", ["pid_eq43", "backstepping"])
+def test_common_margin_of_the_coupled_sway_yaw_loop_solves_the_typed_determinant(design, paper):
+    """Sway-yaw (coupled through M23, D23): at (w, c*) the typed 2 x 2 quasi-polynomial determinant
+    vanishes (PID eq. 43 typed from eq. 43, backstepping from eq. 8/14 as in TYPED_DESIGNS); 4 Newton
+    iterations from the sampled estimate suffice; the seed from the default step h = 0.1 s."""
     T = np.array([10.0, 12.0])
-    c, w = da.common_margin_continuous(des, 0.4772 * 1.01, T)
-    c4, w4 = da.common_margin_continuous(des, 0.4772 * 1.01, T, maxiter=4)
+    M, D = paper.M[1:, 1:], paper.D[1:, 1:]
+    if design == "pid_eq43":
+        des, guess = da.pid_design("delay").sub([1, 2]), 0.4772 * 1.01
+        C = lambda s: np.diag(paper.KI_delay[1:] + s * paper.KP_delay[1:] + s * s * paper.KD_delay[1:])
+        P = lambda s: s ** 3 * M + s * s * D
+    else:
+        des, guess = da.backstepping_design().sub([1, 2]), 0.0983       # the sampled estimate (docs)
+        Kp, Kd, _ = TYPED_DESIGNS["backstepping"]
+        C = lambda s: Kp[1:, 1:] + s * Kd[1:, 1:]
+        P = lambda s: s * s * M + s * D
+    c, w = da.common_margin_continuous(des, guess, T)
+    c4, w4 = da.common_margin_continuous(des, guess, T, maxiter=4)
     assert c4 == pytest.approx(c, rel=1e-10) and w4 == pytest.approx(w, rel=1e-10)
     s = 1j * w
-    M, D = paper.M[1:, 1:], paper.D[1:, 1:]
-    C = np.diag(paper.KI_delay[1:] + s * paper.KP_delay[1:] + s * s * paper.KD_delay[1:])
-    Q = s ** 3 * M + s * s * D + np.diag(np.exp(-s * c * T)) @ C
+    Q = P(s) + np.diag(np.exp(-s * c * T)) @ C(s)
     det = Q[0, 0] * Q[1, 1] - Q[0, 1] * Q[1, 0]
     scale = abs(Q[0, 0] * Q[1, 1]) + abs(Q[0, 1] * Q[1, 0])
     assert abs(det) < 1e-10 * scale
-    assert 0.1 < w < 0.2 and 0.45 < c < 0.5
+    if design == "pid_eq43":
+        assert 0.1 < w < 0.2 and 0.45 < c < 0.5
+    else:
+        assert 1.3 < w < 1.5 and 0.1 < c < 0.11          # docs/reproduction.md: 0.1032, 1.4092 rad/s
 
 
 def test_common_margin_sampled_is_the_crossing_to_1e_7_and_follows_h():
