@@ -411,23 +411,28 @@ def test_sampled_roots_are_the_logarithms_of_the_typed_loops_eigenvalues():
 
 
 # a decoupled 3-DOF toy loop whose every margin is a closed form (surge_margin_by_hand) and small
-# (quick sampled models); delays chosen so that sway, not yaw, limits the sway-yaw common scaling
-TOY = dict(M=[1.0, 2.0, 4.0], D=[0.2, 0.3, 0.5], kp=[1.0, 1.5, 2.0], kd=[1.2, 2.0, 3.0])
-TOY_T = np.array([2.0, 1.5, 1.0])
+# (quick sampled models), yaw overdamped (real roots); analysed at h = 0.2 s (not the default 0.1 s)
+# with delays under which sway-yaw stays stable up to beyond the scan's c = 4 (sway's sampled margin
+# 0.86 s over T_y = 0.2 s) and yaw is undelayed
+TOY = dict(M=[1.0, 2.0, 4.0], D=[0.2, 0.3, 0.5], kp=[1.0, 1.5, 2.0], kd=[1.2, 2.0, 8.0])
+TOY_T = np.array([2.0, 0.2, 0.0])
+TOY_H = 0.2
 
 
 @pytest.fixture(scope="module")
 def toy_table():
     des = da.LinearDesign("toy", np.diag(TOY["kp"]), np.diag(TOY["kd"]), None, np.diag(TOY["M"]),
                           np.diag(TOY["D"]))
-    return da.margins_table([des], delays=TOY_T)
+    return da.margins_table([des], delays=TOY_T, h=TOY_H)
 
 
 def test_margins_table_of_a_decoupled_loop_against_closed_forms(toy_table):
     """Every entry of margins_table: per-channel margins = phase margin / crossover (by hand),
-    the sampled ones confirmed to one step on the typed loop; common scaling = min_i margin_i / T_i;
-    the delay-free roots = the quadratics' roots; the delayed roots solve the typed quasi-polynomial
-    and are the typed sampled loop's log(lambda) / h."""
+    the sampled ones about h / 2 less and confirmed to one step on the typed loop; common scaling =
+    min_i margin_i / T_i (surge), none (inf, no crossing) within c <= 4 for sway-yaw; the delay-free
+    roots = the quadratics' roots; the delayed roots solve the typed quasi-polynomial and are the
+    typed sampled loop's log(lambda) / h."""
+    h = TOY_H
     assert len(toy_table) == 1
     row = toy_table[0]
     assert row["design"] == "toy"
@@ -440,29 +445,32 @@ def test_margins_table_of_a_decoupled_loop_against_closed_forms(toy_table):
         hand.append((truth, wc))
         assert ch["margin_continuous"] == pytest.approx(truth, rel=1e-8)
         assert ch["w_c"] == pytest.approx(wc, rel=1e-8)
-        assert ch["margin_sampled"] == pytest.approx(truth - 0.05, abs=0.01)     # half a step of ZOH
-        n = int(math.floor(ch["margin_sampled"] / 0.1 + 1e-9))
+        assert ch["margin_sampled"] == pytest.approx(truth - h / 2, abs=0.1 * h)   # the hold: half a step
+        n = int(math.floor(ch["margin_sampled"] / h + 1e-9))
         steps = [0, 0, 0]
         steps[i] = n
-        r_n = float(np.abs(np.linalg.eigvals(typed_sampled_loop(typed, [0, 1, 2], steps))).max())
+        r_n = float(np.abs(np.linalg.eigvals(typed_sampled_loop(typed, [0, 1, 2], steps, h))).max())
         steps[i] = n + 1
-        r_n1 = float(np.abs(np.linalg.eigvals(typed_sampled_loop(typed, [0, 1, 2], steps))).max())
+        r_n1 = float(np.abs(np.linalg.eigvals(typed_sampled_loop(typed, [0, 1, 2], steps, h))).max())
         assert r_n <= 1.0 < r_n1, (i, n, r_n, r_n1)
     subs = row["subsystems"]
     assert list(subs) == ["surge", "sway-yaw"]
+    surge = subs["surge"]
+    assert surge["common_continuous"] == pytest.approx(hand[0][0] / TOY_T[0], rel=1e-8)
+    assert surge["w_common"] == pytest.approx(hand[0][1], rel=1e-8)
+    # the sampled common margin of surge alone is its sampled margin over its delay
+    assert surge["common_sampled"] * TOY_T[0] == pytest.approx(row["channels"][0]["margin_sampled"], abs=1e-4)
+    # sway-yaw: stable for every c <= 4 (sway's sampled margin / T_y = 4.3, yaw undelayed)
+    assert row["channels"][1]["margin_sampled"] / TOY_T[1] > 4.0
+    sy = subs["sway-yaw"]
+    assert sy["common_sampled"] == math.inf and sy["common_continuous"] == math.inf and math.isnan(sy["w_common"])
     for name, dofs in (("surge", [0]), ("sway-yaw", [1, 2])):
         sub = subs[name]
-        ratios = [hand[i][0] / TOY_T[i] for i in dofs]
-        lim = dofs[int(np.argmin(ratios))]
-        assert sub["common_continuous"] == pytest.approx(min(ratios), rel=1e-8)
-        assert sub["w_common"] == pytest.approx(hand[lim][1], rel=1e-8)
-        # the sampled common margin is the limiting channel's sampled margin over its delay
-        assert sub["common_sampled"] * TOY_T[lim] == pytest.approx(row["channels"][lim]["margin_sampled"], abs=1e-4)
         # roots at the delays T: 3 sampled (the typed loop's), 3 continuous (typed quasi-polynomial)
-        A = typed_sampled_loop(typed, dofs, list(np.rint(TOY_T[dofs] / 0.1).astype(int)))
+        A = typed_sampled_loop(typed, dofs, list(np.rint(TOY_T[dofs] / h).astype(int)), h)
         lam = np.linalg.eigvals(A)
-        s_typed = np.log(lam.astype(complex)) / 0.1
-        s_typed = np.sort_complex(s_typed[s_typed.imag >= 0])
+        s_typed = np.log(lam.astype(complex)) / h
+        s_typed = s_typed[s_typed.imag >= -1e-12]
         s_typed = s_typed[np.argsort(-s_typed.real)]
         assert len(sub["roots_sampled"]) == 3
         assert np.allclose(sub["roots_sampled"], s_typed[:3], atol=1e-9)
@@ -471,12 +479,13 @@ def test_margins_table_of_a_decoupled_loop_against_closed_forms(toy_table):
             vals = [TOY["M"][i] * s * s + TOY["D"][i] * s + np.exp(-s * TOY_T[i]) * (TOY["kp"][i] + TOY["kd"][i] * s)
                     for i in dofs]
             assert min(abs(v) for v in vals) < 1e-9 * abs(s) ** 2
-        assert sub["roots_continuous"][0].real > 0 and sub["roots_sampled"][0].real > 0
-        # no delay: the roots of M s^2 + (D + kd) s + kp, upper half plane, rightmost first
+        # no delay: the roots of M s^2 + (D + kd) s + kp, upper half plane, the two rightmost first
         nd = np.concatenate([np.roots([TOY["M"][i], TOY["D"][i] + TOY["kd"][i], TOY["kp"][i]]) for i in dofs])
         nd = nd[nd.imag >= 0]
-        nd = nd[np.argsort(-nd.real)]
-        assert np.allclose(sub["roots_nodelay"], nd, atol=1e-9)
+        nd = nd[np.argsort(-nd.real)][:2]
+        assert len(sub["roots_nodelay"]) == len(nd) and np.allclose(sub["roots_nodelay"], nd, atol=1e-9)
+    assert surge["roots_continuous"][0].real > 0 and surge["roots_sampled"][0].real > 0
+    assert len(sy["roots_nodelay"]) == 2          # of three in the upper half plane (yaw's are real)
 
 
 def test_paper_designs_are_eq14_eq43_eq42_in_that_order(paper):
