@@ -109,6 +109,8 @@ def backstepping_design(params=None, M=M_PAPER, D=D_PAPER):
 
 def pid_design(gains="delay", M=M_PAPER, D=D_PAPER):
     """PID of eq. 41 with the gains of eq. 43 (``"delay"``) or eq. 42 (``"nodelay"``)."""
+    if gains not in ("delay", "nodelay"):
+        raise ValueError(f"gains must be 'delay' (eq. 43) or 'nodelay' (eq. 42), got {gains!r}")
     g = _pid.GAINS_DELAY if gains == "delay" else _pid.GAINS_NODELAY
     eq = 43 if gains == "delay" else 42
     return LinearDesign(f"pid_eq{eq}", np.diag(g["KP"]), np.diag(g["KD"]), np.diag(g["KI"]),
