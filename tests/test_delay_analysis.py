@@ -674,3 +674,10 @@ def test_common_margin_continuous_stops_on_an_exactly_singular_q(monkeypatch):
     monkeypatch.setattr(np.linalg, "inv", refuse_complex)
     c, w = da.common_margin_continuous(des, 0.08, np.array([15.0]))
     assert c == 0.08 and w == pytest.approx(s[np.argmax(s.real)].imag, rel=1e-9)
+
+
+def test_pid_design_refuses_unknown_gains(paper):
+    with pytest.raises(ValueError, match=r"gains must be 'delay' \(eq\. 43\) or 'nodelay' \(eq\. 42\), got 'eq43'"):
+        da.pid_design("eq43")
+    assert np.allclose(np.diag(da.pid_design("nodelay").Ki), paper.KI)
+    assert da.pid_design().name == "pid_eq43"                   # the default: the gains under the delay
