@@ -198,13 +198,14 @@ def test_compensated_designs_are_the_catalogues_four(paper):
     assert np.allclose(np.diag(des[2].law.Kp), paper.KP_delay) and np.allclose(np.diag(des[2].law.Ki), paper.KI_delay)
 
 
-def fine_grid_compensated_run(ctrl, opts, true_delays, latency, ms, ds, m, stop_time, x0=1.0):
+def fine_grid_compensated_run(ctrl, opts, true_delays, latency, ms, ds, m, stop_time, eta0=(1.0, 0.0, 0.0)):
     """The real controller and predictor (dpcosim.closed_loop / dpcosim.predictor, as in
     cl.simulate) at t_k = k h, around a plant written out here: the linear vessel (mass x ms,
     linear damping x ds; psi stays 0 in surge-only motion, so R = I) on a grid m times finer than h,
     each channel receiving the command of t_k over [t_k + T_i, t_k + T_i + h) for true delays T_i
     that are multiples of h / m (not of h), the measurement ``latency`` steps late (0 before).
-    Returns x(t_k)."""
+    Started off sway or yaw (psi != 0) the run is linear only to the amplitude (R(psi) in the
+    predictor and the laws): keep eta0 small there. Returns x(t_k)."""
     from scipy.linalg import expm
 
     dt = H / m
@@ -219,7 +220,7 @@ def fine_grid_compensated_run(ctrl, opts, true_delays, latency, ms, ds, m, stop_
     Phi, Gam = E[:6, :6], E[:6, 6:]
     pred = P.Predictor(T, H, **opts)
     pstate, cstate = pred.initial_state(), ctrl.initial_state()
-    x = np.array([x0, 0, 0, 0, 0, 0], dtype=float)
+    x = np.concatenate((np.asarray(eta0, dtype=float), np.zeros(3)))
     X, cmds = [], []
     zero = np.zeros(3)
     for k in range(int(round(stop_time / H)) + 1):
@@ -302,3 +303,30 @@ def test_ranges_stable_to_the_ends_of_the_scan_are_open():
     assert r["nominal_radius"] < 1.0
     assert r["channels"] == {"surge": (None, None), "sway": (None, None), "yaw": (None, None)}
     assert r["common"] == (None, None) and r["latency"] is None
+
+
+@pytest.mark.parametrize("law", ["pid", "bs"])
+def test_compensated_sway_yaw_loop_with_fractional_true_delays_matches_a_fine_grid_run(law):
+    """The coupled sway-yaw block (two channels predicted to different horizons, 10 and 12 s, the
+    yaw prediction holding the current sway command over the last 2 s) at a small amplitude, true
+    delays 10.13 s and 11.96 s, one step of latency, the first predictor: A^k X0 against the real
+    predictor and law around the fine-grid plant, to 1e-6 of the amplitude (the runs are linear to
+    the amplitude: R(psi) with psi ~ 1e-5 rad)."""
+    if law == "pid":
+        ctrl, des = cl.PIDController.paper("delay"), da.pid_design("delay")
+    else:
+        ctrl, des = cl.BCFAAController(cl.bcfaa.BCFAAParams(gamma=np.zeros(3))), da.backstepping_design()
+    eta0 = np.array([0.0, 1e-4, 1e-5])
+    sim = fine_grid_compensated_run(ctrl, P.UNFILTERED, [15.0, 10.13, 11.96], 1, 1.1, 0.8, 10, 30.0, eta0=eta0)
+    A = da.compensated_closed_loop(_design(des, P.UNFILTERED), (1, 2), true_delays=[10.13, 11.96], latency_steps=1,
+                                   M_true=1.1 * vessel.M_PAPER, D_true=0.8 * vessel.D_PAPER, h=H)
+    X = np.zeros(A.shape[0])
+    X[:2] = eta0[1:]
+    xs = []
+    for _ in range(len(sim)):
+        xs.append(X[:2].copy())
+        X = A @ X
+    amp = np.max(np.abs(sim[:, 1:3]), axis=0)
+    assert np.all(amp > 0.5 * np.abs(eta0[1:]))
+    assert np.all(np.max(np.abs(np.array(xs) - sim[:, 1:3]), axis=0) < 1e-6 * amp)
+    assert np.max(np.abs(sim[:, 0])) < 1e-4 * amp.max()   # surge: only the second-order coupling R(psi)
