@@ -681,3 +681,13 @@ def test_pid_design_refuses_unknown_gains(paper):
         da.pid_design("eq43")
     assert np.allclose(np.diag(da.pid_design("nodelay").Ki), paper.KI)
     assert da.pid_design().name == "pid_eq43"                   # the default: the gains under the delay
+
+
+def test_a_channel_without_feedback_has_no_delay_margin_to_lose():
+    """Kp = Kd = 0 (m s^2 + d s: roots 0 and -d / m exactly, the loop is no worse delayed): the delayed
+    row's controller term is zero, |a(jw)| = |b(jw)| never holds, the margin is inf."""
+    free = _design(2.0, 0.6, 0.0, 0.0)
+    roots = da.rightmost_roots_continuous(free, [0.0])
+    assert roots[0] == 0.0 and roots[1] == pytest.approx(-0.3, rel=1e-12)
+    got = da.channel_margin_continuous(free, 0)
+    assert got["margin"] == math.inf and math.isnan(got["w"]) and got["crossings"] == []
