@@ -691,3 +691,24 @@ def test_a_channel_without_feedback_has_no_delay_margin_to_lose():
     assert roots[0] == 0.0 and roots[1] == pytest.approx(-0.3, rel=1e-12)
     got = da.channel_margin_continuous(free, 0)
     assert got["margin"] == math.inf and math.isnan(got["w"]) and got["crossings"] == []
+
+
+def test_rightmost_roots_are_distinct():
+    """With the integral (det Q = s^2 (m s + d + k e^(-sT))) the double root s = 0 is listed once, next to
+    the Lambert roots; on the resonant PID loop at T = 0.3 s every listed root solves the typed
+    quasi-polynomial and none twice (several sampled seeds converge to the same root there)."""
+    m, d, k, T = 1.0, 0.2, 1.0, 2.0
+    w0, w1, w2 = _lambert_roots(m, d, k, T, (0, 1, 2))
+    got = da.rightmost_roots_continuous(_design(m, d, 0.0, k, 0.0), [T], count=4)
+    assert len(got) == 4
+    assert got[0] == pytest.approx(w0, abs=1e-9) and abs(got[1]) < 1e-6
+    assert got[2] == pytest.approx(w1, abs=1e-9) and got[3] == pytest.approx(w2, abs=1e-9)
+    m, d, kd, kp, ki, T = 1.0, 0.05, 4.5, 0.4, 1.8, 0.3
+    roots = da.rightmost_roots_continuous(_design(m, d, kp, kd, ki), [T], count=4)
+    assert len(roots) >= 2
+    for s in roots:
+        q = m * s ** 3 + d * s * s + np.exp(-s * T) * (ki + kp * s + kd * s * s)
+        assert abs(q) < 1e-9 * abs(s) ** 3
+    for a in range(len(roots)):
+        for b in range(a):
+            assert abs(roots[a] - roots[b]) > 1e-6
