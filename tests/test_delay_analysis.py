@@ -593,11 +593,12 @@ def test_common_margin_sampled_is_the_crossing_to_1e_7_and_follows_h():
         assert da.spectral_radius(des, [(c - 2e-7) * 2.0], h) <= da.UNSTABLE < da.spectral_radius(des, [(c + 2e-7) * 2.0], h)
 
 
-def test_channel_margin_finds_every_crossing_of_a_resonant_pid_loop():
+@pytest.mark.parametrize("m, d, kd, kp, ki, k_min", [(1.0, 0.05, 4.5, 0.4, 1.8, 0), (1.0, 0.3, 2.6, 0.06, 0.13, 2)])
+def test_channel_margin_finds_every_crossing_of_a_resonant_pid_loop(m, d, kd, kp, ki, k_min):
     """m s^3 + d s^2 + exp(-sT)(ki + kp s + kd s^2) with a lightly damped pair: |L(jw)| = 1 has three
-    roots W = w^2 of the cubic (by hand, two of them 2 % apart), each with its own smallest delay
-    (phase margin / w); the margin is the smallest of the three, not the usual crossover's."""
-    m, d, kd, kp, ki = 1.0, 0.05, 4.5, 0.4, 1.8
+    roots W = w^2 of the cubic (by hand, two of them 2 % / 10 % apart), each with its own smallest
+    delay (phase margin / w); the margin is the smallest of the three: at the lowest crossing in the
+    first loop, at the highest in the second."""
     W = np.roots([m * m, d * d - kd * kd, 2 * ki * kd - kp * kp, -ki * ki])
     assert np.all(abs(W.imag) < 1e-12) and np.all(W.real > 0)
     ws = np.sort(np.sqrt(W.real))
@@ -608,7 +609,7 @@ def test_channel_margin_finds_every_crossing_of_a_resonant_pid_loop():
     for (wg, Tg), w, T in zip(sorted(got["crossings"]), ws, Ts):
         assert wg == pytest.approx(w, rel=1e-9) and Tg == pytest.approx(T, rel=1e-8)
     k = int(np.argmin(Ts))
-    assert k == 0 and got["margin"] == pytest.approx(Ts[0], rel=1e-8) and got["w"] == pytest.approx(ws[0], rel=1e-9)
+    assert k == k_min and got["margin"] == pytest.approx(Ts[k], rel=1e-8) and got["w"] == pytest.approx(ws[k], rel=1e-9)
 
 
 def test_channel_margin_of_an_unstable_loop_and_of_a_window_without_crossing():
