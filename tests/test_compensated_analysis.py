@@ -330,3 +330,23 @@ def test_compensated_sway_yaw_loop_with_fractional_true_delays_matches_a_fine_gr
     assert np.all(amp > 0.5 * np.abs(eta0[1:]))
     assert np.all(np.max(np.abs(np.array(xs) - sim[:, 1:3]), axis=0) < 1e-6 * amp)
     assert np.max(np.abs(sim[:, 0])) < 1e-4 * amp.max()   # surge: only the second-order coupling R(psi)
+
+
+def test_range_scan_defaults_are_the_ones_the_table_states():
+    """The compensated table (orchestration/margins.py, docs/reproduction.md) tells its reader that c
+    was scanned over 0.5 ... 1.5 in steps of 0.1 and the latency up to 1 s: compensated_ranges'
+    defaults must be that scan (c_min, c_max, dc, max_latency_steps h), and the step of the unstable
+    threshold is the printed 1 + 1e-9."""
+    import inspect
+    import re
+
+    from orchestration import margins
+
+    text = margins.compensated_markdown([])
+    lo, hi, step = map(float, re.search(r"scanned over ([\d.]+) \.\.\. ([\d.]+) in steps of ([\d.]+)", text).groups())
+    lat = float(re.search(r"latency at c = 1 \(scanned up to ([\d.]+) s\)", text).group(1))
+    h = float(re.search(r"sampled at h = ([\d.]+) s", text).group(1))
+    p = inspect.signature(da.compensated_ranges).parameters
+    assert (p["c_min"].default, p["c_max"].default, p["dc"].default) == (lo, hi, step)
+    assert p["h"].default == h and p["max_latency_steps"].default * h == pytest.approx(lat)
+    assert "unstable means above 1 + 1e-9" in text and da.UNSTABLE == 1.0 + 1e-9
