@@ -350,3 +350,21 @@ def test_range_scan_defaults_are_the_ones_the_table_states():
     assert (p["c_min"].default, p["c_max"].default, p["dc"].default) == (lo, hi, step)
     assert p["h"].default == h and p["max_latency_steps"].default * h == pytest.approx(lat)
     assert "unstable means above 1 + 1e-9" in text and da.UNSTABLE == 1.0 + 1e-9
+
+
+def test_range_scan_stops_where_the_table_says():
+    """The first predictor with the backstepping law at short delays (1.5, 0.7, 0.8 s): the surge loop is
+    stable for c up to 2 and unstable from 2.1, and the loop tolerates 10 steps of latency, not 11.
+    With the default scan (0.5 ... 1.5, latency up to 1 s, as the table states) those ends are open
+    (None): beyond the scan, not an edge inside it."""
+    cdes = da.CompensatedDesign("short", da.backstepping_design(), delays=np.array([1.5, 0.7, 0.8]),
+                                observer_time_constant=10.0, filter_time_constant=0.0)
+    surge = lambda c, l=0: da.compensated_spectral_radius(cdes, (0,), c, l)
+    assert surge(2.0) < da.UNSTABLE < surge(2.2)
+    lat = lambda l: max(da.compensated_spectral_radius(cdes, b, 1.0, l) for b in da.SUBSYSTEMS.values())
+    assert lat(10) < da.UNSTABLE < lat(11)
+    r = da.compensated_ranges(cdes)
+    assert r["latency"] is None
+    assert r["channels"]["surge"][1] is None and r["common"][1] is None
+    for lo, hi in list(r["channels"].values()) + [r["common"]]:
+        assert (lo is None or 0.5 <= lo < 1.0) and (hi is None or 1.0 < hi <= 1.5)
