@@ -168,6 +168,9 @@ def test_bad_arguments_are_refused_with_the_value():
     off = da.CompensatedDesign("off", da.pid_design("delay"), delays=np.array([15.0 + 1e-6, 10.0, 12.0]))
     with pytest.raises(ValueError, match="not multiples of h"):
         da.compensated_closed_loop(off, (0,), true_delays=[15.0])
+    # a true delay of 0 or below 1 s is a valid plant (the docstring: any value >= 0)
+    assert da.compensated_closed_loop(cdes, (0,), true_delays=[0.0]).shape[0] > 0
+    assert da.compensated_closed_loop(cdes, (0,), true_delays=[0.55]).shape[0] > 0
     # below 1 s the tolerance is 1e-9 s absolute: 1.5e-9 s off is refused
     short = da.CompensatedDesign("short", da.pid_design("delay"), delays=np.array([1.0 + 1.5e-9, 0.5, 0.6]))
     with pytest.raises(ValueError, match="not multiples of h"):
