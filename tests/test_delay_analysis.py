@@ -713,3 +713,11 @@ def test_rightmost_roots_are_distinct():
     for a in range(len(roots)):
         for b in range(a):
             assert abs(roots[a] - roots[b]) > 1e-6
+
+
+def test_sampled_loop_default_step_is_the_cosimulations():
+    """The default step of the sampled analysis is the co-simulation's communication step, h = 0.1 s
+    (SPEC): the default loop is the one built at h = 0.1 s, and differs from h = 0.2 s."""
+    des = da.backstepping_design().sub([0])
+    assert np.array_equal(da.sampled_closed_loop(des, [1.0]), da.sampled_closed_loop(des, [1.0], 0.1))
+    assert da.sampled_closed_loop(des, [1.0]).shape != da.sampled_closed_loop(des, [1.0], 0.2).shape
