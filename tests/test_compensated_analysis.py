@@ -380,13 +380,15 @@ def test_range_scan_stops_where_the_table_says():
 def test_ranges_on_a_mismatched_vessel_at_another_step_are_crossings():
     """compensated_ranges on the strong-heavy vessel (mass x1.2, damping x0.7) at h = 0.05 s, short delays:
     every finite end is a crossing of that very loop (that vessel, that step; per channel with the
-    others at T, common with all channels at c T): stable 0.02 inside, unstable 0.02 outside; the
-    latency is the last stable one, the next step is unstable."""
+    others at T, common with all channels at c T): stable 0.006 inside, unstable 0.006 outside (the
+    ends move by ~0.015 with the damping of the nominal vessel); the latency is the last stable one,
+    the next step is unstable."""
     cdes = da.CompensatedDesign("short", da.backstepping_design(), delays=np.array([1.5, 0.7, 0.8]),
                                 observer_time_constant=10.0, filter_time_constant=0.0)
     Mt, Dt, h = 1.2 * vessel.M_PAPER, 0.7 * vessel.D_PAPER, 0.05
-    r = da.compensated_ranges(cdes, M_true=Mt, D_true=Dt, h=h, c_min=0.2, c_max=3.0, dc=0.25, tol=0.01,
-                              max_latency_steps=30)
+    # scanned up to 28 steps of latency: the first unstable one (1.4 s), at the end of the scan
+    r = da.compensated_ranges(cdes, M_true=Mt, D_true=Dt, h=h, c_min=0.2, c_max=3.0, dc=0.25, tol=2e-3,
+                              max_latency_steps=28)
     blocks = {"surge": ((0,), 0), "sway": ((1, 2), 0), "yaw": ((1, 2), 1)}
     finite = 0
     for name, (b, ch) in blocks.items():
@@ -394,13 +396,13 @@ def test_ranges_on_a_mismatched_vessel_at_another_step_are_crossings():
         lo, hi = r["channels"][name]
         if lo is not None:
             finite += 1
-            assert f(lo + 0.02) < da.UNSTABLE < f(lo - 0.02), (name, lo)
+            assert f(lo + 0.006) < da.UNSTABLE < f(lo - 0.006), (name, lo)
         if hi is not None:
             finite += 1
-            assert f(hi - 0.02) < da.UNSTABLE < f(hi + 0.02), (name, hi)
+            assert f(hi - 0.006) < da.UNSTABLE < f(hi + 0.006), (name, hi)
     assert finite >= 2                                # surge and sway have an upper edge
     common = lambda c: max(da.compensated_spectral_radius(cdes, b, c, 0, Mt, Dt, h) for b in da.SUBSYSTEMS.values())
-    assert r["common"][0] is None and common(r["common"][1] - 0.02) < da.UNSTABLE < common(r["common"][1] + 0.02)
+    assert r["common"][0] is None and common(r["common"][1] - 0.006) < da.UNSTABLE < common(r["common"][1] + 0.006)
     lat = lambda l: max(da.compensated_spectral_radius(cdes, b, 1.0, l, Mt, Dt, h) for b in da.SUBSYSTEMS.values())
     L = int(round(r["latency"] / h))
     assert lat(L) < da.UNSTABLE < lat(L + 1) and all(lat(l) < da.UNSTABLE for l in range(1, L))
