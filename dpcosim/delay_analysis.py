@@ -109,6 +109,8 @@ def backstepping_design(params=None, M=M_PAPER, D=D_PAPER):
 
 def pid_design(gains="delay", M=M_PAPER, D=D_PAPER):
     """PID of eq. 41 with the gains of eq. 43 (``"delay"``) or eq. 42 (``"nodelay"``)."""
+    if gains not in ("delay", "nodelay"):
+        raise ValueError(f"gains must be 'delay' (eq. 43) or 'nodelay' (eq. 42), got {gains!r}")
     g = _pid.GAINS_DELAY if gains == "delay" else _pid.GAINS_NODELAY
     eq = 43 if gains == "delay" else 42
     return LinearDesign(f"pid_eq{eq}", np.diag(g["KP"]), np.diag(g["KD"]), np.diag(g["KI"]),
@@ -479,7 +481,6 @@ class CompensatedDesign:
     delays: np.ndarray = field(default_factory=lambda: DELAY_PAPER.copy())
     observer_time_constant: float = 10.0
     filter_time_constant: float = 0.0
-    filter_position: bool = True
 
 
 def _zoh6(M, D, tau):
@@ -572,8 +573,7 @@ def compensated_closed_loop(cdes, dofs=(0, 1, 2), true_delays=None, latency_step
     W = What + a * Gnu_inv @ (Y[n:] - NuP)              # observe(): the estimate at t_k
     Tf = float(cdes.filter_time_constant)
     beta = 1.0 if Tf == 0 else -math.expm1(-h / Tf)
-    bvec = np.concatenate((np.full(n, beta if cdes.filter_position else 1.0), np.full(n, beta)))
-    Xf = Xh + bvec[:, None] * (Y - Xh)                  # filtered state the prediction starts from
+    Xf = Xh + beta * (Y - Xh)                           # filtered state the prediction starts from
     # predictions, levels ascending (Predictor.command); Phi0^m and the response to w
     Nmax = int(n_ass.max())
     Ppow = [np.eye(2 * n)]

@@ -149,3 +149,260 @@ def test_margins_compensated_table():
     lo, hi = rows[0]["common"]
     assert cells[6] == f"{lo:.3f} ... {hi:.3f}" and 0.95 < lo < 1.0 < hi < 1.05
     assert cells[7] == "0.1"
+
+
+def test_bad_arguments_are_refused_with_the_value():
+    cdes = _design(da.pid_design("delay"), P.UNFILTERED)
+    odd = da.CompensatedDesign("odd", da.pid_design("delay"), delays=np.array([15.05, 10.0, 12.0]))
+    with pytest.raises(ValueError, match=r"assumed delays \[15\.05\] s are not multiples of h = 0\.1 s"):
+        da.compensated_closed_loop(odd, (0,))
+    with pytest.raises(ValueError, match=r"true_delays must be 2 values >= 0 \[s\], got \[10\.0\]"):
+        da.compensated_closed_loop(cdes, (1, 2), true_delays=[10.0])
+    with pytest.raises(ValueError, match=r"true_delays must be 1 values >= 0 \[s\], got \[-0\.1\]"):
+        da.compensated_closed_loop(cdes, (0,), true_delays=[-0.1])
+    with pytest.raises(ValueError, match="latency_steps must be >= 0, got -1"):
+        da.compensated_closed_loop(cdes, (0,), latency_steps=-1)
+    # a multiple of h up to rounding (1e-9 relative) is accepted, 1e-6 s off is not
+    ok = da.CompensatedDesign("ok", da.pid_design("delay"), delays=np.array([15.0 + 1e-9, 10.0, 12.0]))
+    da.compensated_closed_loop(ok, (0,), true_delays=[15.0])
+    off = da.CompensatedDesign("off", da.pid_design("delay"), delays=np.array([15.0 + 1e-6, 10.0, 12.0]))
+    with pytest.raises(ValueError, match="not multiples of h"):
+        da.compensated_closed_loop(off, (0,), true_delays=[15.0])
+    # a true delay of 0 or below 1 s is a valid plant (the docstring: any value >= 0)
+    assert da.compensated_closed_loop(cdes, (0,), true_delays=[0.0]).shape[0] > 0
+    assert da.compensated_closed_loop(cdes, (0,), true_delays=[0.55]).shape[0] > 0
+    # below 1 s the tolerance is 1e-9 s absolute: 1.5e-9 s off is refused
+    short = da.CompensatedDesign("short", da.pid_design("delay"), delays=np.array([1.0 + 1.5e-9, 0.5, 0.6]))
+    with pytest.raises(ValueError, match="not multiples of h"):
+        da.compensated_closed_loop(short, (0,), true_delays=[1.0])
+
+
+def test_compensated_design_defaults_are_the_first_predictor_at_the_paper_delays(paper):
+    """CompensatedDesign(name, law) is the predictor as first shipped (docs/notes.md: T_w = 10 s, the
+    prediction from the raw measurement, no filter) at the paper's delays T = [15, 10, 12] s."""
+    law = da.pid_design("delay")
+    d = da.CompensatedDesign("d", law)
+    assert np.array_equal(d.delays, paper.T)
+    typed = da.CompensatedDesign("t", law, delays=np.array([15.0, 10.0, 12.0]), observer_time_constant=10.0,
+                                 filter_time_constant=0.0)
+    for b in da.SUBSYSTEMS.values():
+        assert np.array_equal(da.compensated_closed_loop(d, b), da.compensated_closed_loop(typed, b))
+    # the delays default is a copy: changing one design's array leaves the next default alone
+    d.delays[0] = 1.0
+    assert da.CompensatedDesign("e", law).delays[0] == 15.0
+
+
+def test_compensated_designs_are_the_catalogues_four(paper):
+    """BCFAA (plain backstepping, theta = 0) and PID eq. 43, each with the first predictor
+    (T_w = 10 s, no filter) and the robust one (docs/notes.md: T_w = 100 s, T_f = 10 s)."""
+    des = da.compensated_designs()
+    assert [d.name for d in des] == ["backstepping+predictor (unfiltered)", "backstepping+predictor (robust)",
+                                     "pid_eq43+predictor (unfiltered)", "pid_eq43+predictor (robust)"]
+    assert [(d.observer_time_constant, d.filter_time_constant) for d in des] == [(10.0, 0.0), (100.0, 10.0)] * 2
+    for d in des:
+        assert np.array_equal(d.delays, paper.T)
+    assert np.allclose(des[0].law.Kp, np.eye(3) + np.diag(paper.K2 * paper.K1)) and des[0].law.Ki is None
+    assert np.allclose(np.diag(des[2].law.Kp), paper.KP_delay) and np.allclose(np.diag(des[2].law.Ki), paper.KI_delay)
+
+
+def fine_grid_compensated_run(ctrl, opts, true_delays, latency, ms, ds, m, stop_time, eta0=(1.0, 0.0, 0.0)):
+    """The real controller and predictor (dpcosim.closed_loop / dpcosim.predictor, as in
+    cl.simulate) at t_k = k h, around a plant written out here: the linear vessel (mass x ms,
+    linear damping x ds; psi stays 0 in surge-only motion, so R = I) on a grid m times finer than h,
+    each channel receiving the command of t_k over [t_k + T_i, t_k + T_i + h) for true delays T_i
+    that are multiples of h / m (not of h), the measurement ``latency`` steps late (0 before).
+    Started off sway or yaw (psi != 0) the run is linear only to the amplitude (R(psi) in the
+    predictor and the laws): keep eta0 small there. Returns x(t_k)."""
+    from scipy.linalg import expm
+
+    dt = H / m
+    shift = np.rint(np.asarray(true_delays) / dt).astype(int)
+    assert np.allclose(shift * dt, true_delays)
+    Mt, Dt = ms * vessel.M_PAPER, ds * vessel.D_PAPER
+    aug = np.zeros((9, 9))
+    aug[:3, 3:6] = np.eye(3) * dt
+    aug[3:6, 3:6] = -np.linalg.solve(Mt, Dt) * dt
+    aug[3:6, 6:] = np.linalg.inv(Mt) * dt
+    E = expm(aug)
+    Phi, Gam = E[:6, :6], E[:6, 6:]
+    pred = P.Predictor(T, H, **opts)
+    pstate, cstate = pred.initial_state(), ctrl.initial_state()
+    x = np.concatenate((np.asarray(eta0, dtype=float), np.zeros(3)))
+    X, cmds = [], []
+    zero = np.zeros(3)
+    for k in range(int(round(stop_time / H)) + 1):
+        X.append(x.copy())
+        y = x if latency == 0 else (X[k - latency] if k >= latency else np.zeros(6))
+        u, eta_p, nu_p, aux = ctrl.compensated(pred, pstate, cstate, y[:3], y[3:], zero, zero)
+        cmds.append(np.array(u, dtype=float))
+        for r in range(m):
+            src = (k * m + r - shift) // m
+            tau = np.array([cmds[src[i]][i] if src[i] >= 0 else 0.0 for i in range(3)])
+            x = Phi @ x + Gam @ tau
+        cstate = ctrl.advance_predicted(cstate, eta_p, nu_p, H, aux=aux)
+        pstate = pred.update(pstate, y[:3], y[3:], u, load=zero)
+    return np.array(X)
+
+
+CASES = {   # law, predictor options, true surge delay (a fraction of h off the grid), latency, vessel
+    "pid_unfiltered_frac": ("pid", P.UNFILTERED, 15.37, 0, (1.0, 1.0)),
+    "pid_robust_frac": ("pid", P.ROBUST, 14.23, 2, (1.1, 0.8)),
+    "bs_observer_off": ("bs", {"observer_time_constant": None, "filter_time_constant": 0.0}, 15.55, 1, (0.9, 1.2)),
+    "bs_observer_instant": ("bs", {"observer_time_constant": 0.0, "filter_time_constant": 3.0}, 16.09, 1, (1.0, 1.0)),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_compensated_loop_with_fractional_true_delays_matches_a_fine_grid_run(case):
+    """True delays between grid points (the co-simulation's delay line is on the grid, the analysis's
+    ranges bisect in c), the observer off or instantaneous, with and without the filter, both laws:
+    the analysis's A^k X0 against the real predictor and law around a fine-grid plant."""
+    law, opts, Tt, lat, (ms, ds) = CASES[case]
+    if law == "pid":
+        ctrl, des = cl.PIDController.paper("delay"), da.pid_design("delay")
+    else:
+        ctrl, des = cl.BCFAAController(cl.bcfaa.BCFAAParams(gamma=np.zeros(3))), da.backstepping_design()
+    sim = fine_grid_compensated_run(ctrl, opts, [Tt, 10.0, 12.0], lat, ms, ds, 10, 40.0)
+    A = da.compensated_closed_loop(_design(des, opts), (0,), true_delays=[Tt], latency_steps=lat,
+                                   M_true=ms * vessel.M_PAPER, D_true=ds * vessel.D_PAPER, h=H)
+    X = np.zeros(A.shape[0])
+    X[0] = 1.0
+    xs = []
+    for _ in range(len(sim)):
+        xs.append(X[0])
+        X = A @ X
+    assert np.max(np.abs(sim[:, 0])) > 0.5
+    assert np.max(np.abs(np.array(xs) - sim[:, 0])) < 1e-9
+
+
+def test_ranges_of_an_unstable_law_stop_at_the_nominal_radius():
+    """A law unstable without delay (backstepping with its derivative gain negated): the exact
+    predictor at c = 1 (no observer, nominal vessel, T_y = T_n so that it is exact: see
+    test_exact_predictor_on_the_nominal_model_gives_the_delay_free_roots) has the delay-free loop's
+    spectral radius, > 1,
+    and compensated_ranges returns it with no ranges; on a mismatched vessel, at h = 0.2 s, the
+    radius is that of the loop on that vessel at that step, without latency."""
+    bs = da.backstepping_design()
+    bad = da.LinearDesign("bad", bs.Kp, -bs.Kd, None, bs.M, bs.D)
+    cdes = da.CompensatedDesign("bad", bad, delays=np.array([15.0, 12.0, 12.0]), observer_time_constant=None,
+                                filter_time_constant=0.0)
+    r = da.compensated_ranges(cdes)
+    free = max(float(np.max(np.abs(np.linalg.eigvals(da.sampled_closed_loop(bad.sub(list(b)), np.zeros(len(b)), H)))))
+               for b in da.SUBSYSTEMS.values())
+    assert free > 1.0
+    assert r == {"channels": {}, "common": None, "latency": None, "nominal_radius": pytest.approx(free, rel=1e-9)}
+    Mt, Dt = 1.2 * vessel.M_PAPER, 0.7 * vessel.D_PAPER
+    r2 = da.compensated_ranges(cdes, M_true=Mt, D_true=Dt, h=0.2)
+    want = max(da.compensated_spectral_radius(cdes, b, 1.0, 0, Mt, Dt, 0.2) for b in da.SUBSYSTEMS.values())
+    assert r2["nominal_radius"] == pytest.approx(want, rel=1e-12)
+    for other in (max(da.compensated_spectral_radius(cdes, b, 1.0, 0, None, Dt, 0.2) for b in da.SUBSYSTEMS.values()),
+                  max(da.compensated_spectral_radius(cdes, b, 1.0, 0, Mt, None, 0.2) for b in da.SUBSYSTEMS.values()),
+                  max(da.compensated_spectral_radius(cdes, b, 1.0, 0, Mt, Dt, 0.1) for b in da.SUBSYSTEMS.values()),
+                  max(da.compensated_spectral_radius(cdes, b, 1.0, 1, Mt, Dt, 0.2) for b in da.SUBSYSTEMS.values())):
+        assert abs(other / want - 1) > 1e-9          # each ingredient matters
+
+
+def test_ranges_stable_to_the_ends_of_the_scan_are_open():
+    """The robust predictor (docs/notes.md: stable over 0.8 ... 1.2 T and 0.5 s of latency) scanned over
+    0.95 ... 1.05 and up to 2 steps of latency: every end is None (still stable there), not a number."""
+    cdes = _design(da.pid_design("delay"), P.ROBUST)
+    r = da.compensated_ranges(cdes, c_min=0.95, c_max=1.05, dc=0.1, max_latency_steps=2)
+    assert r["nominal_radius"] < 1.0
+    assert r["channels"] == {"surge": (None, None), "sway": (None, None), "yaw": (None, None)}
+    assert r["common"] == (None, None) and r["latency"] is None
+
+
+@pytest.mark.parametrize("law", ["pid", "bs"])
+def test_compensated_sway_yaw_loop_with_fractional_true_delays_matches_a_fine_grid_run(law):
+    """The coupled sway-yaw block (two channels predicted to different horizons, 10 and 12 s, the
+    yaw prediction holding the current sway command over the last 2 s) at a small amplitude, true
+    delays 10.13 s and 11.96 s, one step of latency, the first predictor: A^k X0 against the real
+    predictor and law around the fine-grid plant, to 1e-6 of the amplitude (the runs are linear to
+    the amplitude: R(psi) with psi ~ 1e-5 rad)."""
+    if law == "pid":
+        ctrl, des = cl.PIDController.paper("delay"), da.pid_design("delay")
+    else:
+        ctrl, des = cl.BCFAAController(cl.bcfaa.BCFAAParams(gamma=np.zeros(3))), da.backstepping_design()
+    eta0 = np.array([0.0, 1e-4, 1e-5])
+    sim = fine_grid_compensated_run(ctrl, P.UNFILTERED, [15.0, 10.13, 11.96], 1, 1.1, 0.8, 10, 30.0, eta0=eta0)
+    A = da.compensated_closed_loop(_design(des, P.UNFILTERED), (1, 2), true_delays=[10.13, 11.96], latency_steps=1,
+                                   M_true=1.1 * vessel.M_PAPER, D_true=0.8 * vessel.D_PAPER, h=H)
+    X = np.zeros(A.shape[0])
+    X[:2] = eta0[1:]
+    xs = []
+    for _ in range(len(sim)):
+        xs.append(X[:2].copy())
+        X = A @ X
+    amp = np.max(np.abs(sim[:, 1:3]), axis=0)
+    assert np.all(amp > 0.5 * np.abs(eta0[1:]))
+    assert np.all(np.max(np.abs(np.array(xs) - sim[:, 1:3]), axis=0) < 1e-6 * amp)
+    assert np.max(np.abs(sim[:, 0])) < 1e-4 * amp.max()   # surge: only the second-order coupling R(psi)
+
+
+def test_range_scan_defaults_are_the_ones_the_table_states():
+    """The compensated table (orchestration/margins.py, docs/reproduction.md) tells its reader that c
+    was scanned over 0.5 ... 1.5 in steps of 0.1 and the latency up to 1 s: compensated_ranges'
+    defaults must be that scan (c_min, c_max, dc, max_latency_steps h), and the step of the unstable
+    threshold is the printed 1 + 1e-9."""
+    import inspect
+    import re
+
+    from orchestration import margins
+
+    text = margins.compensated_markdown([])
+    lo, hi, step = map(float, re.search(r"scanned over ([\d.]+) \.\.\. ([\d.]+) in steps of ([\d.]+)", text).groups())
+    lat = float(re.search(r"latency at c = 1 \(scanned up to ([\d.]+) s\)", text).group(1))
+    h = float(re.search(r"sampled at h = ([\d.]+) s", text).group(1))
+    p = inspect.signature(da.compensated_ranges).parameters
+    assert (p["c_min"].default, p["c_max"].default, p["dc"].default) == (lo, hi, step)
+    assert p["h"].default == h and p["max_latency_steps"].default * h == pytest.approx(lat)
+    assert "unstable means above 1 + 1e-9" in text and da.UNSTABLE == 1.0 + 1e-9
+
+
+def test_range_scan_stops_where_the_table_says():
+    """The first predictor with the backstepping law at short delays (1.5, 0.7, 0.8 s): the surge loop is
+    stable for c up to 2 and unstable from 2.1, and the loop tolerates 10 steps of latency, not 11.
+    With the default scan (0.5 ... 1.5, latency up to 1 s, as the table states) those ends are open
+    (None): beyond the scan, not an edge inside it."""
+    cdes = da.CompensatedDesign("short", da.backstepping_design(), delays=np.array([1.5, 0.7, 0.8]),
+                                observer_time_constant=10.0, filter_time_constant=0.0)
+    surge = lambda c, l=0: da.compensated_spectral_radius(cdes, (0,), c, l)
+    assert surge(2.0) < da.UNSTABLE < surge(2.2)
+    lat = lambda l: max(da.compensated_spectral_radius(cdes, b, 1.0, l) for b in da.SUBSYSTEMS.values())
+    assert lat(10) < da.UNSTABLE < lat(11)
+    r = da.compensated_ranges(cdes)
+    assert r["latency"] is None
+    assert r["channels"]["surge"][1] is None and r["common"][1] is None
+    for lo, hi in list(r["channels"].values()) + [r["common"]]:
+        assert (lo is None or 0.5 <= lo < 1.0) and (hi is None or 1.0 < hi <= 1.5)
+
+
+def test_ranges_on_a_mismatched_vessel_at_another_step_are_crossings():
+    """compensated_ranges on the strong-heavy vessel (mass x1.2, damping x0.7) at h = 0.05 s, short delays:
+    every finite end is a crossing of that very loop (that vessel, that step; per channel with the
+    others at T, common with all channels at c T): stable 0.006 inside, unstable 0.006 outside (the
+    ends move by ~0.015 with the damping of the nominal vessel); the latency is the last stable one,
+    the next step is unstable."""
+    cdes = da.CompensatedDesign("short", da.backstepping_design(), delays=np.array([1.5, 0.7, 0.8]),
+                                observer_time_constant=10.0, filter_time_constant=0.0)
+    Mt, Dt, h = 1.2 * vessel.M_PAPER, 0.7 * vessel.D_PAPER, 0.05
+    # scanned up to 28 steps of latency: the first unstable one (1.4 s), at the end of the scan
+    r = da.compensated_ranges(cdes, M_true=Mt, D_true=Dt, h=h, c_min=0.2, c_max=3.0, dc=0.25, tol=2e-3,
+                              max_latency_steps=28)
+    blocks = {"surge": ((0,), 0), "sway": ((1, 2), 0), "yaw": ((1, 2), 1)}
+    finite = 0
+    for name, (b, ch) in blocks.items():
+        f = lambda c: da.compensated_spectral_radius(cdes, b, c, 0, Mt, Dt, h, channel=ch)
+        lo, hi = r["channels"][name]
+        if lo is not None:
+            finite += 1
+            assert f(lo + 0.006) < da.UNSTABLE < f(lo - 0.006), (name, lo)
+        if hi is not None:
+            finite += 1
+            assert f(hi - 0.006) < da.UNSTABLE < f(hi + 0.006), (name, hi)
+    assert finite >= 2                                # surge and sway have an upper edge
+    common = lambda c: max(da.compensated_spectral_radius(cdes, b, c, 0, Mt, Dt, h) for b in da.SUBSYSTEMS.values())
+    assert r["common"][0] is None and common(r["common"][1] - 0.006) < da.UNSTABLE < common(r["common"][1] + 0.006)
+    lat = lambda l: max(da.compensated_spectral_radius(cdes, b, 1.0, l, Mt, Dt, h) for b in da.SUBSYSTEMS.values())
+    L = int(round(r["latency"] / h))
+    assert lat(L) < da.UNSTABLE < lat(L + 1) and all(lat(l) < da.UNSTABLE for l in range(1, L))
