@@ -12,7 +12,8 @@ systems and tests, with a ``[tool.mutmut]`` table written for that one module an
 that targets can run one after another or in parallel and the checkout itself is never mutated.
 The mutated code is the numpy reference: the runs set ``DPCOSIM_NUMBA=0`` (the compiled kernels
 are held to that reference by tests/test_kernels.py, and with numba on, the reference code would
-not run at all).
+not run at all). A target's optional ``env`` table (strings) is set on top, for the one module whose
+code runs only with numba on (kernels.py: ``env = {DPCOSIM_NUMBA = "1"}``).
 
 The score of a module is killed / (mutants - equivalent), where killed includes mutmut's
 "timeout" (the mutant hung the tests, which is a failure) and a "no tests" or "survived" mutant
@@ -64,6 +65,7 @@ class Target:
     module: str
     tests: list[str]
     threshold: float | None = None
+    env: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -106,7 +108,10 @@ def load_targets(path: Path = TARGETS) -> dict[str, Target]:
         thr = table.get("threshold")
         if thr is not None and not 0.0 < thr <= 1.0:
             raise MutationConfigError(f"{path}: [targets.{key}] threshold = {thr!r} is not in (0, 1]")
-        targets[key] = Target(key, table["module"], list(table["tests"]), thr)
+        env = table.get("env", {})
+        if not isinstance(env, dict) or not all(isinstance(v, str) for v in env.values()):
+            raise MutationConfigError(f"{path}: [targets.{key}] env = {env!r} is not a table of strings")
+        targets[key] = Target(key, table["module"], list(table["tests"]), thr, dict(env))
     return targets
 
 
@@ -156,8 +161,9 @@ def prepare(target: Target, work: Path) -> None:
     (work / "pyproject.toml").write_text(text + mutmut_table(target))
 
 
-def run_mutmut(work: Path, max_children: int, log: Path) -> None:
+def run_mutmut(work: Path, max_children: int, log: Path, extra_env: dict[str, str] | None = None) -> None:
     env = dict(os.environ, DPCOSIM_NUMBA="0", PYTHONDONTWRITEBYTECODE="1")
+    env.update(extra_env or {})           # the target's own `env` table (targets.toml)
     env.pop("DPCOSIM_FMU_DIR", None)      # the copy builds its own FMUs from its own (mutated) code
     cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)]
     with open(log, "w") as f:
@@ -255,7 +261,8 @@ def main(argv=None) -> int:
     if args.list:
         for t in targets.values():
             gate = "" if t.threshold is None else f"  (gate {t.threshold:.0%})"
-            print(f"{t.key:16s} {t.module}{gate}\n{'':16s} tests: {' '.join(t.tests)}")
+            env = "".join(f"  {k}={v}" for k, v in t.env.items())
+            print(f"{t.key:16s} {t.module}{gate}{env}\n{'':16s} tests: {' '.join(t.tests)}")
         return 0
     unknown = [k for k in args.targets if k not in targets]
     if unknown:
@@ -272,7 +279,7 @@ def main(argv=None) -> int:
         print(f"[{i}/{len(chosen)}] {t.key}: {t.module} against {' '.join(t.tests)}", flush=True)
         t0 = time.monotonic()
         prepare(t, work)
-        run_mutmut(work, args.max_children, args.out / f"{t.key}.log")
+        run_mutmut(work, args.max_children, args.out / f"{t.key}.log", t.env)
         o, diffs = collect(t, work)
         o.wall_s = time.monotonic() - t0
         o.measured = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())

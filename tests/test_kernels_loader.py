@@ -1,0 +1,597 @@
+"""The loader of the compiled kernels (dpcosim/kernels.py), in process and fast (issue 17).
+
+tests/test_kernels.py holds each compiled kernel to its numpy reference, bit for bit. This file
+holds the loading code around them to what docs/performance.md and the module's docstring promise:
+
+* the kernel source is copied once to ``<root>/dpcosim-kernels/<sha256[:16]>/`` with a fixed
+  modification time (2000-01-01), ``<root>`` being ``$NUMBA_CACHE_DIR``, else ``$XDG_CACHE_HOME`` or
+  ``~/.cache``, else the temporary folder; an unwritable root is skipped, none writable is an
+  OSError naming the cause;
+* the switch ``DPCOSIM_NUMBA`` (0 / false / no / off: numpy; fast: the fast horizons);
+* numpy's own routines are found at load (its float64 exp loop, the dgemv / ddot / dgemm of the
+  OpenBLAS its wheel bundles: checked here by calling them through ctypes against numpy), each kept
+  only if it reproduces numpy, else 0;
+* the exact mode's horizon: the lanes replay (ROUTINES[5]) if it passes its check at load, else the
+  trimmed product (ROUTINES[6]) if that passes, else numpy's full product; every path numpy's bits
+  (forced here by monkeypatching the checks);
+* ``status()`` names what runs, ``set_enabled`` switches every copy of the module in the process.
+
+No test compiles anything (the kernels come from numba's cache, loaded once with the module).
+"""
+
+import ctypes
+import datetime
+import glob
+import hashlib
+import math
+import os
+import sys
+import tempfile
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dpcosim import environment, kernels, predictor
+
+compiled = pytest.mark.skipif(kernels._jit is None, reason=f"no compiled kernels: {kernels.REASON}")
+WHEEL_BLAS = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
+JIT = kernels._jit                   # the loaded kernels (tests below may swap kernels._jit)
+blas = pytest.mark.skipif(not WHEEL_BLAS, reason="numpy is not a wheel with its bundled OpenBLAS")
+
+# 2000-01-01 00:00 UTC, the fixed stamp of the kernel copy (docs/performance.md: "a fixed modification time")
+Y2000 = datetime.datetime(2000, 1, 1, tzinfo=datetime.timezone.utc).timestamp()
+
+
+def bits(a):
+    return np.ascontiguousarray(a).tobytes()
+
+
+# ---- where the kernel source is copied -----------------------------------------------------------------
+def test_cache_roots_in_documented_order(monkeypatch, tmp_path):
+    tmp = Path(tempfile.gettempdir())
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "numba"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    roots = kernels.cache_roots()
+    assert roots[:2] == [tmp_path / "numba", tmp_path / "xdg"]
+    assert len(roots) == 3 and roots[2].parent == tmp
+    assert roots[2].name.startswith("dpcosim-") and roots[2].name.endswith(str(os.getuid()))
+    # without NUMBA_CACHE_DIR (unset or empty) and XDG_CACHE_HOME (unset or empty): ~/.cache, then tmp
+    for value in (None, ""):
+        if value is None:
+            monkeypatch.delenv("NUMBA_CACHE_DIR")
+            monkeypatch.delenv("XDG_CACHE_HOME")
+        else:
+            monkeypatch.setenv("NUMBA_CACHE_DIR", value)
+            monkeypatch.setenv("XDG_CACHE_HOME", value)
+        assert kernels.cache_roots() == [Path.home() / ".cache", roots[2]]
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert kernels.cache_roots() == [tmp_path / "xdg", roots[2]]
+
+
+def test_install_copies_once_to_a_content_addressed_folder_with_a_fixed_stamp(monkeypatch, tmp_path):
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    source = b"X = 1\n"
+    digest = hashlib.sha256(source).hexdigest()[:16]
+    path, name = kernels._install(source)
+    assert name == f"dpcosim_kernels_{digest}"
+    assert path == tmp_path / "dpcosim-kernels" / digest / f"{name}.py"
+    assert path.read_bytes() == source
+    assert os.stat(path).st_mtime == Y2000
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]        # no temporary file left
+    # found again: not rewritten (a new write would set the fixed stamp again)
+    os.utime(path, (Y2000 + 60, Y2000 + 60))
+    assert kernels._install(source) == (path, name)
+    assert os.stat(path).st_mtime == Y2000 + 60
+    # a damaged copy (same name, other content) is replaced
+    path.write_bytes(b"X = 2\n")
+    assert kernels._install(source) == (path, name)
+    assert path.read_bytes() == source and os.stat(path).st_mtime == Y2000
+    # another source: another folder
+    other, other_name = kernels._install(b"X = 3\n")
+    assert other.parent != path.parent and other_name != name and path.read_bytes() == source
+
+
+def test_install_skips_an_unwritable_root_and_refuses_when_none_is_writable(monkeypatch, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(blocker))              # mkdir below a file: OSError
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    path, _ = kernels._install(b"Y = 1\n")
+    assert path.is_relative_to(tmp_path / "xdg" / "dpcosim-kernels")
+    monkeypatch.setattr(kernels, "cache_roots", lambda: [blocker, blocker / "deeper"])
+    with pytest.raises(OSError, match=r"^no writable folder for the kernel cache \(.*a_file") as err:
+        kernels._install(b"Y = 1\n")
+    assert "None" not in str(err.value)
+
+
+def test_load_imports_the_copy_once_and_forgets_a_failed_import(monkeypatch, tmp_path):
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    src = tmp_path / "src.py"
+    src.write_text("import itertools\nCOUNT = next(itertools.count(7))\n")
+    monkeypatch.setattr(kernels, "_SOURCE", src)
+    name = f"dpcosim_kernels_{hashlib.sha256(src.read_bytes()).hexdigest()[:16]}"
+    try:
+        mod = kernels._load()
+        assert mod.__name__ == name and sys.modules[name] is mod and mod.COUNT == 7
+        assert Path(mod.__file__).is_relative_to(tmp_path / "dpcosim-kernels")
+        mod.COUNT = 8
+        assert kernels._load() is mod and mod.COUNT == 8      # not executed again
+    finally:
+        sys.modules.pop(name, None)
+    src.write_text("raise RuntimeError('broken kernel source')\n")
+    bad = f"dpcosim_kernels_{hashlib.sha256(src.read_bytes()).hexdigest()[:16]}"
+    with pytest.raises(RuntimeError, match="broken kernel source"):
+        kernels._load()
+    assert bad not in sys.modules
+
+
+# ---- numba's start without scipy's BLAS probe -------------------------------------------------------
+def test_start_numba_hides_scipy_blas_only_during_the_first_call(monkeypatch):
+    numba = pytest.importorskip("numba")
+    import numba.np.arraymath as arraymath
+
+    key = "scipy.linalg.cython_blas"
+    seen = []
+
+    def warm():
+        seen.append(key in sys.modules and sys.modules[key] is None)
+
+    monkeypatch.delitem(sys.modules, key, raising=False)
+    monkeypatch.setattr(arraymath, "_HAVE_BLAS", None)
+    kernels._start_numba(types.SimpleNamespace(warm=warm))
+    assert seen == [True] and key not in sys.modules
+    # the probe's flag: what it would have found (scipy is installed with the test extra)
+    assert arraymath._HAVE_BLAS is True
+    # already imported: left alone
+    sentinel = types.ModuleType(key)
+    monkeypatch.setitem(sys.modules, key, sentinel)
+    seen.clear()
+    kernels._start_numba(types.SimpleNamespace(warm=lambda: seen.append(sys.modules[key])))
+    assert seen == [sentinel] and sys.modules[key] is sentinel
+    # a failing first call does not leave the module hidden
+    monkeypatch.delitem(sys.modules, key)
+
+    def broken():
+        raise RuntimeError("no CPU target")
+
+    with pytest.raises(RuntimeError, match="no CPU target"):
+        kernels._start_numba(types.SimpleNamespace(warm=broken))
+    assert key not in sys.modules
+    del numba
+
+
+def test_start_numba_without_the_flag_is_harmless(monkeypatch):
+    pytest.importorskip("numba")
+    import numba.np.arraymath as arraymath
+
+    monkeypatch.delattr(arraymath, "_HAVE_BLAS", raising=False)
+    monkeypatch.setitem(sys.modules, "numba.np.arraymath", None)      # "a numba without that module"
+    kernels._start_numba(types.SimpleNamespace(warm=lambda: None))
+
+
+# ---- the switch ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("value, wanted, exact", [
+    (None, True, True), ("1", True, True), ("exact", True, True), ("fast", True, False), (" Fast ", True, False),
+    ("0", False, True), ("false", False, True), ("no", False, True), ("off", False, True), (" OFF ", False, True),
+    ("False", False, True), ("yes", True, True)])
+def test_switch_values(monkeypatch, value, wanted, exact):
+    if value is None:
+        monkeypatch.delenv("DPCOSIM_NUMBA", raising=False)
+    else:
+        monkeypatch.setenv("DPCOSIM_NUMBA", value)
+    assert kernels._wanted() is wanted
+    assert kernels._exact_wanted() is exact
+
+
+# ---- numpy's routines --------------------------------------------------------------------------------
+def _executable_ranges(fragment):
+    out = []
+    with open("/proc/self/maps") as f:
+        for line in f:
+            parts = line.split()
+            if len(parts) >= 6 and "x" in parts[1] and fragment in parts[5]:
+                lo, hi = (int(v, 16) for v in parts[0].split("-"))
+                out.append((lo, hi))
+    return out
+
+
+@compiled
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="no /proc/self/maps")
+def test_find_routines_finds_numpys_exp_loop_and_the_wheels_blas():
+    fp = kernels._find_routines()
+    assert fp.dtype == np.int64 and fp.shape == (7,)
+    # the exp loop: code of numpy's _multiarray_umath (checked before calling it), computing np.exp
+    assert any(lo <= fp[0] < hi for lo, hi in _executable_ranges("_multiarray_umath")), hex(fp[0])
+    loop = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t),
+                            ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_void_p)(int(fp[0]))
+    x = -np.linspace(0.0, 9.0, 37) ** 1.5
+    out = np.empty_like(x)
+    loop((ctypes.c_void_p * 2)(x.ctypes.data, out.ctypes.data), (ctypes.c_ssize_t * 1)(x.size),
+         (ctypes.c_ssize_t * 2)(8, 8), ctypes.c_void_p(int(fp[1]) or None))
+    assert bits(out) == bits(np.exp(x))
+    # numpy's float64 exp loop takes no data (numpy registers it with NULL)
+    assert fp[1] == 0
+    if not WHEEL_BLAS:
+        assert not fp[2:].any()
+        return
+    lib = ctypes.CDLL(WHEEL_BLAS[0])
+    for k, sym in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
+        assert fp[k] == ctypes.cast(getattr(lib, sym), ctypes.c_void_p).value, sym
+    assert fp[5] == 1 and fp[6] == 1          # the horizon paths, still to be checked
+    # the addresses called as the documented routines give numpy's products
+    i64, dbl, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
+    rng = np.random.default_rng(0)
+    v, w = rng.normal(size=11), rng.normal(size=11)
+    ddot = ctypes.CFUNCTYPE(dbl, i64, ptr, i64, ptr, i64)(int(fp[3]))
+    assert abs(ddot(11, v.ctypes.data, 1, w.ctypes.data, 1) - float(v @ w)) <= 1e-14 * np.abs(v * w).sum()
+    A = rng.normal(size=(5, 11))
+    y = np.empty(5)
+    dgemv = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int, i64, i64, dbl, ptr, i64, ptr, i64, dbl, ptr, i64)(int(fp[2]))
+    dgemv(101, 111, 5, 11, 1.0, A.ctypes.data, 11, v.ctypes.data, 1, 0.0, y.ctypes.data, 1)   # row-major, no trans
+    assert np.allclose(y, A @ v, rtol=1e-14, atol=1e-14)
+    B, C = rng.normal(size=(11, 3)), np.empty((5, 3))
+    dgemm = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int, ctypes.c_int, i64, i64, i64, dbl, ptr, i64, ptr, i64,
+                             dbl, ptr, i64)(int(fp[4]))
+    dgemm(101, 111, 111, 5, 3, 11, 1.0, A.ctypes.data, 11, B.ctypes.data, 3, 0.0, C.ctypes.data, 3)
+    assert np.allclose(C, A @ B, rtol=1e-14, atol=1e-14)
+
+
+@compiled
+def test_find_routines_without_the_wheels_blas_keeps_the_exp_loop(monkeypatch):
+    good = kernels._find_routines()
+    monkeypatch.setattr(glob, "glob", lambda pattern: [])
+    fp = kernels._find_routines()
+    assert fp[0] == good[0] and fp[1] == good[1] and not fp[2:].any()
+    # a library that cannot be loaded (or lacks a symbol): no BLAS, the exp loop kept
+    monkeypatch.setattr(glob, "glob", lambda pattern: [str(Path(__file__))])
+    fp = kernels._find_routines()
+    assert fp[0] == good[0] and not fp[2:].any()
+
+
+@compiled
+def test_find_routines_without_a_readable_exp_ufunc_keeps_the_blas(monkeypatch):
+    good = kernels._find_routines()
+    fake_np = types.SimpleNamespace(**{n: getattr(np, n) for n in ("zeros", "int64", "__file__")})
+    # an object whose header does not read as a ufunc with nin = 1, nout = 1, nargs = 2
+    fake_np.exp = types.SimpleNamespace(nin=1, nout=1, nargs=2, types=["d->d"])
+    monkeypatch.setattr(kernels, "np", fake_np)
+    fp = kernels._find_routines()
+    assert fp[0] == 0 and fp[1] == 0 and (fp[2:] == good[2:]).all()
+    fake_np.exp = object()                                   # no .nin at all: the exception path
+    fp = kernels._find_routines()
+    assert fp[0] == 0 and fp[1] == 0 and (fp[2:] == good[2:]).all()
+
+
+# ---- the checks at load and the exact mode's fallback order ---------------------------------------
+def _jit_with(**overrides):
+    """kernels._jit with some kernels replaced (a namespace: the real module is left alone)."""
+    ns = types.SimpleNamespace(**{k: v for k, v in vars(kernels._jit).items() if not k.startswith("__")})
+    for k, v in overrides.items():
+        setattr(ns, k, v)
+    return ns
+
+
+@compiled
+@blas
+def test_check_routines_keeps_every_routine_that_reproduces_numpy():
+    fp = kernels.ROUTINES.copy()
+    fp[5] = fp[6] = 1
+    got = kernels._check_routines(fp)
+    assert got is fp                      # in place, returned
+    assert (got[:5] == kernels.ROUTINES[:5]).all() and got[5] == 1 and got[6] == 1
+
+
+@compiled
+@blas
+@pytest.mark.parametrize("lanes, trimmed", [(True, True), (False, True), (True, False), (False, False)])
+def test_exact_mode_fallback_order(monkeypatch, lanes, trimmed):
+    """lanes replay -> trimmed product -> numpy's full product (docs/performance.md): each check
+    failing drops its path only, and whatever path remains gives numpy's bits on the predictor."""
+    monkeypatch.setattr(kernels, "_lanes_replay_ok", lambda fp, rng: lanes)
+    monkeypatch.setattr(kernels, "_trimmed_product_ok", lambda fp, rng: trimmed)
+    fp = kernels.ROUTINES.copy()
+    fp[5] = fp[6] = 1
+    fp = kernels._check_routines(fp)
+    assert (fp[:5] == kernels.ROUTINES[:5]).all()
+    assert (fp[5], fp[6]) == (int(lanes), int(trimmed))
+    monkeypatch.setattr(kernels, "ROUTINES", fp)
+    monkeypatch.setattr(kernels, "ENABLED", True)
+    monkeypatch.setattr(kernels, "EXACT", True)
+    s = kernels.status()
+    assert ("dgemv replayed on the horizon" in s) is lanes
+    assert ("dgemv on the horizon's trimmed columns" in s) is trimmed
+    # the paths themselves: numpy's bits for every horizon length of the catalogue's predictor
+    pred = predictor.Predictor((15.0, 10.0, 12.0), 0.1)
+    big, lda = pred._big, pred._big.shape[1]
+    P8, R = kernels._predictor_arrays(pred)[12:14]
+    rng = np.random.default_rng(3)
+    for m in range(1, pred.N + 1, 7):
+        cols = 7 + 3 * m
+        vec = rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols)
+        got = np.empty(4 * (m + 1))
+        kernels._jit.horizon_lanes(fp, big, P8, R, lda, m, vec, got)
+        assert bits(got) == bits(big[:4 * (m + 1), :cols] @ vec), m
+    # and through the predictor's end state, against the numpy reference
+    state_rng = np.random.default_rng(4)
+    U = state_rng.normal(size=(pred.N, 3)) * 1e6
+    eta, nu, w = np.array([-10.0, -5.0, -0.17]), np.array([0.3, -0.2, 0.01]), state_rng.normal(size=3) * 1e5
+    got = kernels.end_state(pred, eta, nu, U, w)
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    ref = pred._end_state(eta, nu, U, w)
+    assert bits(got[0]) == bits(ref[0]) and bits(got[1]) == bits(ref[1])
+
+
+def _wrong_by_one_ulp(fn, which):
+    """A kernel that calls the real one and then moves element ``which`` of its output by one ulp."""
+    def wrapped(*args):
+        out = fn(*args)
+        arr = args[which]
+        flat = arr.reshape(-1)
+        flat[-1] = np.nextafter(flat[-1], np.inf)
+        return out
+    return wrapped
+
+
+@compiled
+@blas
+def test_a_wrong_exp_loop_is_dropped_alone(monkeypatch):
+    monkeypatch.setattr(kernels, "_jit", _jit_with(np_exp=_wrong_by_one_ulp(kernels._jit.np_exp, 2)))
+    fp = kernels._check_routines(kernels.ROUTINES.copy())
+    assert fp[0] == 0 and fp[1] == 0 and (fp[2:] == kernels.ROUTINES[2:]).all()
+
+
+@compiled
+@blas
+@pytest.mark.parametrize("kernel", ["gemv_rows", "gemm_nt", "ddot"])
+def test_a_wrong_blas_routine_drops_the_blas_and_the_horizon_paths(monkeypatch, kernel):
+    real = getattr(kernels._jit, kernel)
+    if kernel == "ddot":
+        wrong = lambda *a: np.nextafter(real(*a), np.inf)
+    else:
+        wrong = _wrong_by_one_ulp(real, {"gemv_rows": 7, "gemm_nt": 8}[kernel])
+    monkeypatch.setattr(kernels, "_jit", _jit_with(**{kernel: wrong}))
+    fp = kernels._check_routines(kernels.ROUTINES.copy())
+    assert fp[0] == kernels.ROUTINES[0] and not fp[2:].any()
+
+
+@compiled
+@pytest.mark.parametrize("missing", [2, 3, 4])
+def test_an_incomplete_blas_is_not_used(missing):
+    fp = kernels.ROUTINES.copy()
+    fp[5] = fp[6] = 1
+    fp[missing] = 0
+    fp = kernels._check_routines(fp)
+    assert fp[0] == kernels.ROUTINES[0] and not fp[2:].any()
+
+
+@compiled
+def test_without_the_exp_loop_the_blas_is_still_checked():
+    fp = kernels.ROUTINES.copy()
+    fp[0] = fp[1] = 0
+    fp = kernels._check_routines(fp)
+    assert fp[0] == 0 and (fp[2:] == kernels.ROUTINES[2:]).all()
+
+
+@compiled
+def test_a_failing_check_disables_every_routine(monkeypatch):
+    def broken(*a):
+        raise ValueError("kernel failed")
+
+    monkeypatch.setattr(kernels, "_jit", _jit_with(gemm_nt=broken))
+    fp = kernels._check_routines(kernels.ROUTINES.copy())
+    assert not fp.any()
+
+
+@compiled
+@blas
+def test_lanes_and_trimmed_checks_detect_a_wrong_horizon_path(monkeypatch):
+    rng = np.random.default_rng(1)
+    fp = kernels.ROUTINES.copy()
+    assert kernels._lanes_replay_ok(fp, rng) and kernels._trimmed_product_ok(fp, rng)
+    # one ulp on the last row, only for the longest horizon / only for a zero vector / only for -0
+    for bad in (lambda m, v: m == 41, lambda m, v: not v.any() and not np.signbit(v).any(),
+                lambda m, v: np.signbit(v).all()):
+        def lanes(fp_, big, P8, R, lda, m, vec, Z, bad=bad):
+            JIT.horizon_lanes(fp_, big, P8, R, lda, m, vec, Z)
+            if bad(m, vec):
+                Z[-1] = np.nextafter(Z[-1], np.inf)
+
+        def product(fp_, big, lda, m, vec, Z, group, bad=bad):
+            JIT.horizon_product(fp_, big, lda, m, vec, Z, group)
+            if bad(m, vec):
+                Z[-1] = np.nextafter(Z[-1], np.inf)
+
+        monkeypatch.setattr(kernels, "_jit", _jit_with(horizon_lanes=lanes, horizon_product=product))
+        assert not kernels._lanes_replay_ok(fp, rng)
+        assert not kernels._trimmed_product_ok(fp, rng)
+
+
+@compiled
+@blas
+def test_the_checks_run_their_documented_samples(monkeypatch):
+    """Every horizon length 1..41 of the random matrix, random vectors over 8 decades, zero and
+    negative-zero vectors; the trimmed product with the kernel's group of blocks."""
+    calls = {"lanes": [], "product": []}
+
+    def lanes(fp_, big, P8, R, lda, m, vec, Z):
+        calls["lanes"].append((big.shape, lda, m, vec.copy(), P8.shape, R.shape))
+        JIT.horizon_lanes(fp_, big, P8, R, lda, m, vec, Z)
+
+    def product(fp_, big, lda, m, vec, Z, group):
+        calls["product"].append((big.shape, lda, m, vec.copy(), group))
+        JIT.horizon_product(fp_, big, lda, m, vec, Z, group)
+
+    monkeypatch.setattr(kernels, "_jit", _jit_with(horizon_lanes=lanes, horizon_product=product))
+    fp = kernels.ROUTINES.copy()
+    assert kernels._lanes_replay_ok(fp, np.random.default_rng(2))
+    assert kernels._trimmed_product_ok(fp, np.random.default_rng(2))
+    N = 41
+    for key, per_m in (("lanes", 4), ("product", 3)):
+        got = calls[key]
+        assert [c[2] for c in got] == [m for m in range(1, N + 1) for _ in range(per_m)], key
+        assert all(c[0] == (4 * (N + 1), 7 + 3 * N) and c[1] == 7 + 3 * N and c[3].shape == (7 + 3 * c[2],)
+                   for c in got)
+        vecs = [c[3] for c in got]
+        zeros = [v for v in vecs if not v.any()]
+        assert sum(not np.signbit(v).any() for v in zeros) == N and sum(np.signbit(v).all() for v in zeros) == N
+        wide = [v for v in vecs if v.any() and np.ptp(np.log10(np.abs(v))) > 6]
+        assert len(wide) >= N - 3                      # one random vector over ~8 decades per length
+        assert max(np.abs(v).max() for v in vecs) < 10.0 ** 4.7  # N(0, 1) 10^U(-4, 4)
+    assert all(c[4] == kernels._jit.HORIZON_GROUP for c in calls["product"])
+    assert all(c[4] == (4 * (N + 1), 8) and c[5] == (4, 3 * N + 8) for c in calls["lanes"])
+
+
+# ---- the horizon's structure -------------------------------------------------------------------------
+def _toeplitz(N, rng):
+    G = rng.normal(size=(N, 4, 3))
+    big = np.zeros((4 * (N + 1), 7 + 3 * N))
+    big[:, :7] = rng.normal(size=(4 * (N + 1), 7))
+    for l in range(1, N + 1):
+        for j in range(l):
+            big[4 * l: 4 * l + 4, 7 + 3 * j: 10 + 3 * j] = G[l - 1 - j]
+    return big, G
+
+
+def test_lanes_arrays_of_a_block_toeplitz_matrix():
+    N = 4
+    big, G = _toeplitz(N, np.random.default_rng(5))
+    P8, R = kernels._lanes_arrays(big)
+    assert P8.shape == (4 * (N + 1), 8) and bits(P8[:, :7]) == bits(big[:, :7]) and not P8[:, 7].any()
+    assert R.shape == (4, 3 * N + 8)
+    for i in range(N):
+        for q in range(4):
+            for c in range(3):
+                assert R[q, 3 * (N - 1 - i) + c] == G[i][q, c]
+    assert not R[:, 3 * N:].any()
+    # the replay reads block l's element k >= 7 at R[q, 3 (N - l) - 7 + k] (_kernels_jit.horizon_lanes)
+    for l in range(N + 1):
+        for k in range(7, 7 + 3 * l):
+            assert (R[:, 3 * (N - l) - 7 + k] == big[4 * l: 4 * l + 4, k]).all()
+    # more rows than the horizon's blocks: still its structure
+    P8, R2 = kernels._lanes_arrays(np.vstack((big, np.zeros((4, big.shape[1])))))
+    assert bits(R2) == bits(R)
+
+
+def test_lanes_arrays_refuse_a_matrix_without_the_structure():
+    N = 4
+    big, G = _toeplitz(N, np.random.default_rng(6))
+    cases = {}
+    b = big.copy(); b[8, 7 + 3 * 2] = 1.0; cases["non-zero right of block 2"] = b
+    b = big.copy(); b[12 + 1, 7 + 3 * 1] += 1e-9; cases["block 3 differs from block 2"] = b
+    cases["identical copy (control)"] = big.copy()
+    cases["a column too many"] = np.hstack((big, np.zeros((big.shape[0], 1))))
+    cases["a block too few"] = big[:-4]
+    cases["one row too few"] = big[:-1]
+    for what, b in cases.items():
+        P8, R = kernels._lanes_arrays(b)
+        if what.startswith("identical"):
+            assert R.shape == (4, 3 * N + 8), what
+        else:
+            assert P8.shape == (0, 8) and R.shape == (0, 8), what
+
+
+def test_lanes_arrays_compare_bits_not_values():
+    # a negative zero where the other blocks have +0: equal as floats, not the same bits
+    N = 3
+    big, G = _toeplitz(N, np.random.default_rng(7))
+    big[4 * 1: 4 * 2, 7: 10][0, 0] = 0.0                    # G[0][0, 0] = +0 in block 1 (R's source)
+    for l in range(2, N + 1):
+        big[4 * l, 7 + 3 * (l - 1)] = 0.0                     # ... and in blocks 2, 3
+    P8, R = kernels._lanes_arrays(big)
+    assert R.shape == (4, 3 * N + 8)
+    big[4 * 3, 7 + 3 * 2] = -0.0
+    P8, R = kernels._lanes_arrays(big)
+    assert R.shape == (0, 8)
+
+
+def test_random_horizon_matrix_has_the_horizons_shape_and_structure():
+    big, N = kernels._random_horizon_matrix(np.random.default_rng(8))
+    assert N == 41 and big.shape == (4 * (N + 1), 7 + 3 * N)
+    assert np.all(big[:, :7] != 0.0)
+    for l in range(N + 1):
+        blk = big[4 * l: 4 * l + 4]
+        assert np.all(blk[:, 7: 7 + 3 * l] != 0.0) and not blk[:, 7 + 3 * l:].any()
+        if l < N:                        # block-Toeplitz: block l + 1 is block l shifted by one input
+            assert bits(big[4 * (l + 1): 4 * (l + 2), 10: 10 + 3 * l]) == bits(blk[:, 7: 7 + 3 * l])
+    # the Toeplitz part over 6 decades: N(0, 1) 10^U(-3, 3)
+    T = np.abs(np.concatenate([big[4 * (l + 1): 4 * (l + 2), 7:10].ravel() for l in range(N)]))
+    assert 10.0 ** 2.5 < T.max() < 10.0 ** 3.7 and np.median(np.abs(np.log10(T))) > 1.0
+    assert np.abs(big[:, :7]).max() < 6.0                # the first 7 columns N(0, 1)
+    small, n = kernels._random_horizon_matrix(np.random.default_rng(8), N=3)
+    assert n == 3 and small.shape == (16, 16)
+
+
+# ---- status and set_enabled --------------------------------------------------------------------------
+@compiled
+def test_status_names_what_runs(monkeypatch):
+    import numba
+
+    monkeypatch.setattr(kernels, "ENABLED", True)
+    monkeypatch.setattr(kernels, "EXACT", True)
+    monkeypatch.setattr(kernels, "ROUTINES", np.array([5, 0, 7, 8, 9, 1, 1], dtype=np.int64))
+    s = kernels.status()
+    assert s == (f"compiled kernels (exact mode: numpy's bits; numpy routines: numpy exp loop, dgemv, ddot, dgemm, "
+                 f"dgemv replayed on the horizon, dgemv on the horizon's trimmed columns; numba {numba.__version__}, "
+                 f"{kernels._jit.__file__})")
+    monkeypatch.setattr(kernels, "EXACT", False)
+    monkeypatch.setattr(kernels, "ROUTINES", np.array([0, 3, 7, 0, 0, 0, 1], dtype=np.int64))
+    s = kernels.status()
+    assert s.startswith("compiled kernels (fast horizons; numpy routines: dgemv, dgemv on the horizon's trimmed columns; ")
+    monkeypatch.setattr(kernels, "ROUTINES", np.zeros(7, dtype=np.int64))
+    assert "; numpy routines: none; numba " in kernels.status()
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    monkeypatch.setattr(kernels, "REASON", "some reason")
+    assert kernels.status() == "numpy (some reason)"
+
+
+def test_set_enabled_switches_every_copy_of_the_module(monkeypatch):
+    def fake(jit):
+        return types.SimpleNamespace(_jit=jit, ENABLED=False, EXACT=True)
+
+    fmu = fake(object())                         # an FMU's private copy, kernels loaded
+    broken = fake(None)                          # a copy whose kernels could not be loaded
+    unrelated = fake(object())                   # another module with the same attributes
+    unrelated2 = fake(object())
+    monkeypatch.setitem(sys.modules, "dp_vessel_lib.dpcosim.kernels", fmu)
+    monkeypatch.setitem(sys.modules, "dp_controller_lib.dpcosim.kernels", broken)
+    monkeypatch.setitem(sys.modules, "someone.kernels", unrelated)
+    monkeypatch.setitem(sys.modules, "dpcosim.kernels_extra", unrelated2)
+    monkeypatch.setitem(sys.modules, "other_lib.dpcosim.kernels_without_jit", types.SimpleNamespace(ENABLED=7))
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    monkeypatch.setattr(kernels, "EXACT", True)
+    real_jit = kernels._jit
+    monkeypatch.setattr(kernels, "_jit", real_jit if real_jit is not None else object())
+    assert kernels.set_enabled(1, exact=0) is False
+    assert kernels.ENABLED is True and kernels.EXACT is False
+    assert fmu.ENABLED is True and fmu.EXACT is False
+    assert broken.ENABLED is False and broken.EXACT is False
+    assert unrelated.ENABLED is False and unrelated.EXACT is True
+    assert unrelated2.ENABLED is False and unrelated2.EXACT is True
+    assert kernels.set_enabled(0) is True                       # the previous state; exact unchanged
+    assert kernels.ENABLED is False and fmu.ENABLED is False and fmu.EXACT is False
+    kernels.set_enabled(True)
+    assert kernels.ENABLED is True and kernels.EXACT is False
+    kernels.set_enabled(True, exact=True)
+    assert fmu.EXACT is True and kernels.EXACT is True
+
+
+# ---- the wrappers' memos -----------------------------------------------------------------------------
+@compiled
+def test_svd_constants_memo_is_bounded(monkeypatch):
+    monkeypatch.setattr(kernels, "_SVD", {})
+    eta, nu = np.array([1.0, 2.0, 0.3]), np.array([0.5, -0.2, 0.01])
+    first = environment.EnvironmentParams(wind_speed=4.0)
+    memo = kernels._svd_constants(first)
+    assert kernels._svd_constants(first) is memo            # found again, not recomputed
+    sizes = []
+    for i in range(200):
+        p = environment.EnvironmentParams(wind_speed=5.0 + i)
+        got = kernels.svd_load(eta, nu, p)
+        with_numpy = kernels.ENABLED
+        monkeypatch.setattr(kernels, "ENABLED", False)
+        assert bits(got) == bits(environment.svd_load(eta, nu, p))
+        monkeypatch.setattr(kernels, "ENABLED", with_numpy)
+        sizes.append(len(kernels._SVD))
+    assert max(sizes) < 100 and min(sizes[100:]) >= 1
