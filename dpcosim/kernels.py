@@ -442,13 +442,6 @@ def inputs_range(pred, state, current, m0, m1):
     return _jit.inputs_range(state.history, int(state.head), lag, np.asarray(current, dtype=float))
 
 
-def one_step_nu(pred, nu, delivered, w):
-    """Predictor.update's nu_pred = Phi[1:, 1:] nu + Gamma[1:, :] (delivered + w)."""
-    arrays = _predictor_arrays(pred)
-    return _jit.one_step_nu(ROUTINES, arrays[0], arrays[1], np.ascontiguousarray(nu, dtype=float),
-                            np.asarray(delivered, dtype=float), np.broadcast_to(np.asarray(w, dtype=float), (3,)).copy())
-
-
 def _law_arrays(params):
     got = params.__dict__.get("_kernel_arrays")
     if got is None:
