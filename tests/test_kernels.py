@@ -138,7 +138,10 @@ def test_vessel_step_same_bits(both):
 
 
 @compiled
-def test_svd_load_same_bits(both):
+def test_svd_load_same_bits(both, monkeypatch):
+    # an empty memo of the parameter-only constants: they are computed here, not found from an
+    # earlier test (a forked mutation-test worker inherits the memo of its parent)
+    monkeypatch.setattr(kernels, "_SVD", {})
     rng = np.random.default_rng(2)
     params = [environment.EnvironmentParams(),
               environment.EnvironmentParams(wind_speed=20.0, wind_direction_deg=270.0, wave_direction_deg=-30.0,

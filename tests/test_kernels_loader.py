@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dpcosim import environment, kernels, predictor
+from dpcosim import bcfaa, environment, kernels, predictor, vessel
 
 compiled = pytest.mark.skipif(kernels._jit is None, reason=f"no compiled kernels: {kernels.REASON}")
 WHEEL_BLAS = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
@@ -595,3 +595,68 @@ def test_svd_constants_memo_is_bounded(monkeypatch):
         monkeypatch.setattr(kernels, "ENABLED", with_numpy)
         sizes.append(len(kernels._SVD))
     assert max(sizes) < 100 and min(sizes[100:]) >= 1
+
+
+@compiled
+def test_unhashable_environment_parameters_are_computed_not_memoised(monkeypatch):
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class Unhashable(environment.EnvironmentParams):
+        __hash__ = None
+
+    monkeypatch.setattr(kernels, "_SVD", {})
+    p = Unhashable(wind_speed=17.0, wave_direction_deg=40.0, wave_drift_g=1.0)
+    with pytest.raises(TypeError):
+        hash(p)
+    eta, nu = np.array([3.0, -2.0, 0.4]), np.array([0.2, 0.1, -0.02])
+    got = kernels.svd_load(eta, nu, p)
+    assert kernels._SVD == {}
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    assert bits(got) == bits(environment.svd_load(eta, nu, p))
+
+
+@compiled
+def test_parameter_arrays_are_built_once_per_parameter_object():
+    """The wrappers turn a parameter object into the kernels' plain arrays once and keep them on the
+    object (frozen dataclasses: the arrays of a parameter object never change)."""
+    vp = vessel.VesselParams()
+    first = kernels._vessel_arrays(vp)
+    assert kernels._vessel_arrays(vp) is first and vp.__dict__["_kernel_arrays"] is first
+    assert kernels._vessel_arrays(vessel.VesselParams()) is not first
+    assert all(a.dtype == np.float64 and a.flags.c_contiguous for a in first)
+    lp = bcfaa.BCFAAParams()
+    law = kernels._law_arrays(lp)
+    assert kernels._law_arrays(lp) is law and lp.__dict__["_kernel_arrays"] is law
+    assert all(a.dtype == np.float64 and a.flags.c_contiguous for a in law[:7]) and isinstance(law[7], float)
+    pred = predictor.Predictor((15.0, 10.0, 12.0), 0.1)
+    arrays = kernels._predictor_arrays(pred)
+    assert kernels._predictor_arrays(pred) is arrays and pred.__dict__["_kernel_arrays"] is arrays
+    assert [a.dtype for a in arrays[7:10]] == [np.int64] * 3
+    assert all(a.flags.c_contiguous for a in arrays if isinstance(a, np.ndarray))
+
+
+@compiled
+def test_fast_mode_uses_the_recursion_from_two_steps_on(monkeypatch):
+    """docs/performance.md: the fast mode computes every horizon of more than one step by the ZOH
+    recursion (measured: all 300 random horizons of 2-150 steps differ from numpy's product in
+    their last bits); one step: numpy's bits in both modes."""
+    pred = predictor.Predictor((15.0, 10.0, 12.0), 0.1)
+    rng = np.random.default_rng(9)
+    monkeypatch.setattr(kernels, "EXACT", False)
+    differ = 0
+    for _ in range(20):
+        for m in (1, 2):
+            U = rng.normal(size=(m, 3)) * [1e6, 1e6, 1e8]
+            eta, nu, w = rng.normal(size=3) * [10, 10, 1], rng.normal(size=3), rng.normal(size=3) * 1e5
+            got = kernels.end_state(pred, eta, nu, U, w)
+            monkeypatch.setattr(kernels, "ENABLED", False)
+            ref = pred._end_state(eta, nu, U, w)
+            monkeypatch.setattr(kernels, "ENABLED", True)
+            same = bits(got[0]) == bits(ref[0]) and bits(got[1]) == bits(ref[1])
+            if m == 1:
+                assert same
+            else:
+                differ += not same
+                assert np.allclose(got[0], ref[0], rtol=1e-13, atol=1e-13 * 10) and np.allclose(got[1], ref[1], rtol=1e-13, atol=1e-15)
+    assert differ > 0
