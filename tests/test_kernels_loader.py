@@ -125,6 +125,12 @@ def test_load_imports_the_copy_once_and_forgets_a_failed_import(monkeypatch, tmp
     with pytest.raises(RuntimeError, match="broken kernel source"):
         kernels._load()
     assert bad not in sys.modules
+    # not only an Exception: whatever stops the import (here SystemExit) leaves no half module
+    src.write_text("raise SystemExit(3)\n")
+    stopped = f"dpcosim_kernels_{hashlib.sha256(src.read_bytes()).hexdigest()[:16]}"
+    with pytest.raises(SystemExit):
+        kernels._load()
+    assert stopped not in sys.modules
 
 
 # ---- numba's start without scipy's BLAS probe -------------------------------------------------------
@@ -150,6 +156,10 @@ def test_start_numba_hides_scipy_blas_only_during_the_first_call(monkeypatch):
     seen.clear()
     kernels._start_numba(types.SimpleNamespace(warm=lambda: seen.append(sys.modules[key])))
     assert seen == [sentinel] and sys.modules[key] is sentinel
+    # the first call put a real module in the entry's place: kept
+    monkeypatch.delitem(sys.modules, key)
+    kernels._start_numba(types.SimpleNamespace(warm=lambda: sys.modules.__setitem__(key, sentinel)))
+    assert sys.modules[key] is sentinel
     # a failing first call does not leave the module hidden
     monkeypatch.delitem(sys.modules, key)
 
@@ -185,83 +195,99 @@ def test_switch_values(monkeypatch, value, wanted, exact):
     assert kernels._exact_wanted() is exact
 
 
-# ---- numpy's routines --------------------------------------------------------------------------------
-def _executable_ranges(fragment):
-    out = []
-    with open("/proc/self/maps") as f:
-        for line in f:
-            parts = line.split()
-            if len(parts) >= 6 and "x" in parts[1] and fragment in parts[5]:
-                lo, hi = (int(v, 16) for v in parts[0].split("-"))
-                out.append((lo, hi))
-    return out
+# ---- numpy's routines, found and checked at load -------------------------------------------------------
+# In a fresh process: the load runs there as it does for every user (and a wrong address read there
+# fails this test instead of crashing the test process).
+PROBE = r"""
+import ctypes, glob, json, os, sys, types
+import numpy as np
+import dpcosim.kernels as k
+
+out = {"enabled": k.ENABLED, "exact": k.EXACT, "reason": k.REASON, "routines": [int(a) for a in k.ROUTINES],
+       "file": k._jit.__file__ if k._jit is not None else "", "status": k.status()}
+fp = k._find_routines()
+out["found"] = [int(a) for a in fp]
+ranges = []
+with open("/proc/self/maps") as f:
+    for line in f:
+        parts = line.split()
+        if len(parts) >= 6 and "x" in parts[1] and "_multiarray_umath" in parts[5]:
+            ranges.append([int(v, 16) for v in parts[0].split("-")])
+out["exp_in_numpy"] = any(lo <= fp[0] < hi for lo, hi in ranges)
+if out["exp_in_numpy"]:           # called only once known to be numpy's code
+    loop = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t),
+                            ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_void_p)(int(fp[0]))
+    x = -np.linspace(0.0, 9.0, 37) ** 1.5
+    y = np.empty_like(x)
+    loop((ctypes.c_void_p * 2)(x.ctypes.data, y.ctypes.data), (ctypes.c_ssize_t * 1)(x.size),
+         (ctypes.c_ssize_t * 2)(8, 8), ctypes.c_void_p(int(fp[1]) or None))
+    out["exp_bits"] = y.tobytes() == np.exp(x).tobytes()
+libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
+out["symbols"] = []
+if libs:
+    lib = ctypes.CDLL(libs[0])
+    out["symbols"] = [ctypes.cast(getattr(lib, s), ctypes.c_void_p).value
+                      for s in ("scipy_cblas_dgemv64_", "scipy_cblas_ddot64_", "scipy_cblas_dgemm64_")]
+real = glob.glob
+glob.glob = lambda pattern: []                          # no bundled OpenBLAS
+out["no_blas"] = [int(a) for a in k._find_routines()]
+glob.glob = lambda pattern: [sys.argv[1]]               # a file that is no library
+out["bad_blas"] = [int(a) for a in k._find_routines()]
+glob.glob = real
+print(json.dumps(out))
+"""
 
 
 @compiled
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="no /proc/self/maps")
-def test_find_routines_finds_numpys_exp_loop_and_the_wheels_blas():
-    fp = kernels._find_routines()
-    assert fp.dtype == np.int64 and fp.shape == (7,)
-    # the exp loop: code of numpy's _multiarray_umath (checked before calling it), computing np.exp
-    assert any(lo <= fp[0] < hi for lo, hi in _executable_ranges("_multiarray_umath")), hex(fp[0])
-    loop = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t),
-                            ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_void_p)(int(fp[0]))
-    x = -np.linspace(0.0, 9.0, 37) ** 1.5
-    out = np.empty_like(x)
-    loop((ctypes.c_void_p * 2)(x.ctypes.data, out.ctypes.data), (ctypes.c_ssize_t * 1)(x.size),
-         (ctypes.c_ssize_t * 2)(8, 8), ctypes.c_void_p(int(fp[1]) or None))
-    assert bits(out) == bits(np.exp(x))
-    # numpy's float64 exp loop takes no data (numpy registers it with NULL)
-    assert fp[1] == 0
-    if not WHEEL_BLAS:
-        assert not fp[2:].any()
-        return
-    lib = ctypes.CDLL(WHEEL_BLAS[0])
-    for k, sym in ((2, "scipy_cblas_dgemv64_"), (3, "scipy_cblas_ddot64_"), (4, "scipy_cblas_dgemm64_")):
-        assert fp[k] == ctypes.cast(getattr(lib, sym), ctypes.c_void_p).value, sym
-    assert fp[5] == 1 and fp[6] == 1          # the horizon paths, still to be checked
-    # the addresses called as the documented routines give numpy's products
-    i64, dbl, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
-    rng = np.random.default_rng(0)
-    v, w = rng.normal(size=11), rng.normal(size=11)
-    ddot = ctypes.CFUNCTYPE(dbl, i64, ptr, i64, ptr, i64)(int(fp[3]))
-    assert abs(ddot(11, v.ctypes.data, 1, w.ctypes.data, 1) - float(v @ w)) <= 1e-14 * np.abs(v * w).sum()
-    A = rng.normal(size=(5, 11))
-    y = np.empty(5)
-    dgemv = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int, i64, i64, dbl, ptr, i64, ptr, i64, dbl, ptr, i64)(int(fp[2]))
-    dgemv(101, 111, 5, 11, 1.0, A.ctypes.data, 11, v.ctypes.data, 1, 0.0, y.ctypes.data, 1)   # row-major, no trans
-    assert np.allclose(y, A @ v, rtol=1e-14, atol=1e-14)
-    B, C = rng.normal(size=(11, 3)), np.empty((5, 3))
-    dgemm = ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_int, ctypes.c_int, i64, i64, i64, dbl, ptr, i64, ptr, i64,
-                             dbl, ptr, i64)(int(fp[4]))
-    dgemm(101, 111, 111, 5, 3, 11, 1.0, A.ctypes.data, 11, B.ctypes.data, 3, 0.0, C.ctypes.data, 3)
-    assert np.allclose(C, A @ B, rtol=1e-14, atol=1e-14)
+def test_a_fresh_process_finds_and_keeps_numpys_routines(monkeypatch):
+    import json
+    import subprocess
 
-
-@compiled
-def test_find_routines_without_the_wheels_blas_keeps_the_exp_loop(monkeypatch):
-    good = kernels._find_routines()
+    env = {k: v for k, v in os.environ.items() if k != "DPCOSIM_NUMBA"}
+    r = subprocess.run([sys.executable, "-c", PROBE, __file__], capture_output=True, text=True,
+                       cwd=str(Path(__file__).resolve().parent.parent), env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["enabled"] is True and out["exact"] is True and out["reason"] == ""
+    assert Path(out["file"]).parent.parent.name == "dpcosim-kernels"
+    fp = out["found"]
+    assert len(fp) == 7
+    # the exp loop: code of numpy's _multiarray_umath computing numpy's exp bits; no data (NULL)
+    assert out["exp_in_numpy"] and out["exp_bits"] and fp[1] == 0
+    if WHEEL_BLAS:
+        # the bundled OpenBLAS's cblas_dgemv, cblas_ddot, cblas_dgemm; the two horizon paths to check
+        assert fp[2:5] == out["symbols"] and all(out["symbols"]) and fp[5:] == [1, 1]
+        # kept by the checks at load (they reproduce numpy on this install, tests/test_kernels.py)
+        assert out["routines"] == fp
+        assert out["status"].startswith("compiled kernels (exact mode: numpy's bits; numpy routines: numpy exp loop, "
+                                        "dgemv, ddot, dgemm, dgemv replayed on the horizon, dgemv on the horizon's "
+                                        "trimmed columns; numba ")
+    else:
+        assert fp[2:] == [0] * 5
+    # without the wheel's BLAS, or with a file that is no library: no BLAS, the exp loop kept
+    assert out["no_blas"] == fp[:2] + [0] * 5 and out["bad_blas"] == fp[:2] + [0] * 5
+    # in this process too, without touching memory: an object that is no ufunc, no BLAS: nothing
     monkeypatch.setattr(glob, "glob", lambda pattern: [])
-    fp = kernels._find_routines()
-    assert fp[0] == good[0] and fp[1] == good[1] and not fp[2:].any()
-    # a library that cannot be loaded (or lacks a symbol): no BLAS, the exp loop kept
-    monkeypatch.setattr(glob, "glob", lambda pattern: [str(Path(__file__))])
-    fp = kernels._find_routines()
-    assert fp[0] == good[0] and not fp[2:].any()
+    fake_np = types.SimpleNamespace(zeros=np.zeros, int64=np.int64, __file__=np.__file__,
+                                    exp=types.SimpleNamespace(nin=1, nout=1, nargs=2, types=["d->d"]))
+    monkeypatch.setattr(kernels, "np", fake_np)
+    assert not kernels._find_routines().any()
 
 
 @compiled
+@blas
 def test_find_routines_without_a_readable_exp_ufunc_keeps_the_blas(monkeypatch):
-    good = kernels._find_routines()
     fake_np = types.SimpleNamespace(**{n: getattr(np, n) for n in ("zeros", "int64", "__file__")})
     # an object whose header does not read as a ufunc with nin = 1, nout = 1, nargs = 2
     fake_np.exp = types.SimpleNamespace(nin=1, nout=1, nargs=2, types=["d->d"])
     monkeypatch.setattr(kernels, "np", fake_np)
     fp = kernels._find_routines()
-    assert fp[0] == 0 and fp[1] == 0 and (fp[2:] == good[2:]).all()
+    assert fp.dtype == np.int64 and fp.shape == (7,)
+    assert fp[0] == 0 and fp[1] == 0 and (fp[2:5] == kernels.ROUTINES[2:5]).all() and fp[5] == fp[6] == 1
     fake_np.exp = object()                                   # no .nin at all: the exception path
     fp = kernels._find_routines()
-    assert fp[0] == 0 and fp[1] == 0 and (fp[2:] == good[2:]).all()
+    assert fp[0] == 0 and fp[1] == 0 and (fp[2:5] == kernels.ROUTINES[2:5]).all() and fp[5] == fp[6] == 1
 
 
 # ---- the checks at load and the exact mode's fallback order ---------------------------------------
