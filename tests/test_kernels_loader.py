@@ -686,3 +686,72 @@ def test_fast_mode_uses_the_recursion_from_two_steps_on(monkeypatch):
                 differ += not same
                 assert np.allclose(got[0], ref[0], rtol=1e-13, atol=1e-13 * 10) and np.allclose(got[1], ref[1], rtol=1e-13, atol=1e-15)
     assert differ > 0
+
+
+@compiled
+def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkeypatch):
+    """The wrappers hand the kernels float64 arrays whatever the caller passes (integer arrays,
+    lists, an integer step): the same results as the numpy code, and no kernel specialised for
+    another type at run time (numba would compile it then: a stall of seconds in a time step)."""
+    dispatchers = {n: d for n, d in vars(JIT).items() if hasattr(d, "signatures") and hasattr(d, "py_func")}
+
+    def compiled_signatures():
+        return {n: len(d.signatures) for n, d in dispatchers.items()}
+
+    pred = predictor.Predictor((0.3, 0.2, 0.4), 0.1)
+    rng = np.random.default_rng(11)
+    state = predictor.PredictorState(history=rng.normal(size=(pred.L, 3)) * 1e5, head=1,
+                                     w_hat=rng.normal(size=3) * 1e3, nu_pred=rng.normal(size=3) * 0.1, primed=True,
+                                     x_hat=rng.normal(size=6))
+    law = bcfaa.BCFAAParams(eta_d=np.array([1, -2, 0]))
+    theta = np.asfortranarray(rng.normal(size=(law.basis.size, 3)) * 1e5)
+    xi = law.basis.xi(np.ones(6))
+    cases = {
+        "xi": lambda i: law.basis.xi(np.array([1, 0, -1, 0, 1, 0]) if i else [1.0, 0.0, -1.0, 0.0, 1.0, 0.0]),
+        "vessel": lambda i: vessel.step([1, 2, 0, 1, 0, 0] if i else [1.0, 2.0, 0.0, 1.0, 0.0, 0.0],
+                                        np.array([100000, 0, 0, 0, 0, 0]) if i else np.array([1e5, 0, 0, 0, 0, 0.0]),
+                                        0.1, vessel.VesselParams()),
+        "svd": lambda i: environment.svd_load(np.array([3, -2, 0]) if i else np.array([3.0, -2.0, 0.0]),
+                                              [0, 1, 0] if i else [0.0, 1.0, 0.0], environment.EnvironmentParams()),
+        "theta": lambda i: bcfaa.theta_step_inplace(theta.copy(order="F"), xi, law, (0.1, -0.2, 0.3), 1 if i else 1.0),
+        "end": lambda i: pred._end_state(np.array([1, 2, 0]) if i else np.array([1.0, 2.0, 0.0]),
+                                         np.array([0, 1, 0]) if i else np.array([0.0, 1.0, 0.0]),
+                                         np.array([[1000, 0, 0], [0, 1000, 0]]) if i else np.array([[1e3, 0, 0], [0, 1e3, 0.0]]),
+                                         np.array([10, 0, 0]) if i else np.array([10.0, 0.0, 0.0])),
+        "inputs": lambda i: pred._inputs_range(state, np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0]), 0, pred.N),
+        "update": lambda i: pred.update(state, np.array([1, 2, 0]) if i else np.array([1.0, 2.0, 0.0]),
+                                        np.array([0, 1, 0]) if i else np.array([0.0, 1.0, 0.0]),
+                                        np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0]),
+                                        load=np.array([10, 0, 0]) if i else np.array([10.0, 0.0, 0.0])),
+        "command": lambda i: predictor.bcfaa_compensated(
+            pred, state, np.array([1, 2, 0]) if i else np.array([1.0, 2.0, 0.0]),
+            np.array([0, 1, 0]) if i else np.array([0.0, 1.0, 0.0]), theta,
+            np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0]), law),
+    }
+
+    def flat(result):
+        if isinstance(result, predictor.PredictorState):
+            result = [getattr(result, f) for f in predictor.PredictorState.FIELDS]
+        if isinstance(result, dict):
+            result = [result[k] for k in sorted(result)]
+        if isinstance(result, (tuple, list)):
+            return b"".join(flat(r) for r in result)
+        return bits(np.asarray(result, dtype=float))
+
+    monkeypatch.setattr(kernels, "ENABLED", True)
+    for exact in (True, False):
+        monkeypatch.setattr(kernels, "EXACT", exact)
+        for name, f in cases.items():
+            f(False)                                        # float inputs: the kernels' own signatures
+        before = compiled_signatures()
+        for name, f in cases.items():
+            got = f(True)
+            assert compiled_signatures() == before, name
+            monkeypatch.setattr(kernels, "ENABLED", False)
+            ref = f(True)
+            monkeypatch.setattr(kernels, "ENABLED", True)
+            if exact or name not in ("end", "command"):
+                assert flat(got) == flat(ref), (name, exact)
+            else:                       # the fast mode's horizons of more than one step: to rounding
+                g, r = np.frombuffer(flat(got)), np.frombuffer(flat(ref))
+                assert np.allclose(g, r, rtol=1e-12, atol=1e-12 * np.abs(r).max()), name
