@@ -68,6 +68,10 @@ def test_cache_roots_in_documented_order(monkeypatch, tmp_path):
         assert kernels.cache_roots() == [Path.home() / ".cache", roots[2]]
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert kernels.cache_roots() == [tmp_path / "xdg", roots[2]]
+    # a platform without os.getuid (Windows): still a folder of its own in the temporary folder
+    monkeypatch.delattr(os, "getuid")
+    last = kernels.cache_roots()[-1]
+    assert last.parent == tmp and last.name.startswith("dpcosim-") and last != roots[2]
 
 
 def test_install_copies_once_to_a_content_addressed_folder_with_a_fixed_stamp(monkeypatch, tmp_path):
@@ -160,8 +164,11 @@ def test_start_numba_hides_scipy_blas_only_during_the_first_call(monkeypatch):
     monkeypatch.delitem(sys.modules, key)
     kernels._start_numba(types.SimpleNamespace(warm=lambda: sys.modules.__setitem__(key, sentinel)))
     assert sys.modules[key] is sentinel
+    # the first call removed the entry itself: nothing to restore, no error
+    kernels._start_numba(types.SimpleNamespace(warm=lambda: sys.modules.pop(key)))
+    assert key not in sys.modules
     # a failing first call does not leave the module hidden
-    monkeypatch.delitem(sys.modules, key)
+    monkeypatch.delitem(sys.modules, key, raising=False)
 
     def broken():
         raise RuntimeError("no CPU target")
@@ -291,17 +298,51 @@ def test_find_routines_without_a_readable_exp_ufunc_keeps_the_blas(monkeypatch):
 
 
 # ---- the checks at load and the exact mode's fallback order ---------------------------------------
+def _contract(name, check):
+    real = getattr(JIT, name)
+
+    def call(*args):
+        assert check(*args), f"{name} called outside its contract"
+        return real(*args)
+    return call
+
+
+def _contracts():
+    """The kernels the load-time checks call, each checking first that it is called within its
+    documented contract (the argument shapes, types and extents of its docstring in _kernels_jit):
+    a kernel called outside it reads or writes memory it does not own. An AssertionError raised
+    here is caught by _check_routines like any failing check (all routines 0)."""
+    f64 = lambda *a: all(x.dtype == np.float64 and x.flags.c_contiguous for x in a)
+    return {
+        # out = exp(x), contiguous float64 of one shape; iw an int64 scratch of 5
+        "np_exp": _contract("np_exp", lambda fp, x, out, iw: f64(x, out) and x.shape == out.shape
+                            and iw.dtype == np.int64 and iw.size >= 5),
+        # y[:rows] = A[:rows, :cols] @ x, A C-ordered with row stride lda from element off
+        "gemv_rows": _contract("gemv_rows", lambda fp, A, off, lda, rows, cols, x, y: f64(A, x, y)
+                               and 0 < cols <= lda and off + (rows - 1) * lda + cols <= A.size
+                               and x.size >= cols and y.size >= rows),
+        # C (M, N) = A (M, K; row stride lda) @ B.T, B (N, K; row stride ldb)
+        "gemm_nt": _contract("gemm_nt", lambda fp, A, lda, B, ldb, M, N, K, C: f64(A, B, C) and K <= lda
+                             and K <= ldb and (M - 1) * lda + K <= A.size and (N - 1) * ldb + K <= B.size
+                             and C.shape == (M, N)),
+        # numpy.dot of two contiguous float64 vectors of length n
+        "ddot": _contract("ddot", lambda fp, n, a, b: f64(a, b) and n <= a.size and n <= b.size),
+    }
+
+
 def _jit_with(**overrides):
-    """kernels._jit with some kernels replaced (a namespace: the real module is left alone)."""
-    ns = types.SimpleNamespace(**{k: v for k, v in vars(kernels._jit).items() if not k.startswith("__")})
-    for k, v in overrides.items():
+    """kernels._jit with some kernels replaced (a namespace: the real module is left alone), those
+    the checks call wrapped in their contracts (_contracts)."""
+    ns = types.SimpleNamespace(**{k: v for k, v in vars(JIT).items() if not k.startswith("__")})
+    for k, v in {**_contracts(), **overrides}.items():
         setattr(ns, k, v)
     return ns
 
 
 @compiled
 @blas
-def test_check_routines_keeps_every_routine_that_reproduces_numpy():
+def test_check_routines_keeps_every_routine_that_reproduces_numpy(monkeypatch):
+    monkeypatch.setattr(kernels, "_jit", _jit_with())
     fp = kernels.ROUTINES.copy()
     fp[5] = fp[6] = 1
     got = kernels._check_routines(fp)
@@ -317,9 +358,11 @@ def test_exact_mode_fallback_order(monkeypatch, lanes, trimmed):
     failing drops its path only, and whatever path remains gives numpy's bits on the predictor."""
     monkeypatch.setattr(kernels, "_lanes_replay_ok", lambda fp, rng: lanes)
     monkeypatch.setattr(kernels, "_trimmed_product_ok", lambda fp, rng: trimmed)
+    monkeypatch.setattr(kernels, "_jit", _jit_with())
     fp = kernels.ROUTINES.copy()
     fp[5] = fp[6] = 1
     fp = kernels._check_routines(fp)
+    monkeypatch.setattr(kernels, "_jit", JIT)
     assert (fp[:5] == kernels.ROUTINES[:5]).all()
     assert (fp[5], fp[6]) == (int(lanes), int(trimmed))
     monkeypatch.setattr(kernels, "ROUTINES", fp)
@@ -384,7 +427,26 @@ def test_a_wrong_blas_routine_drops_the_blas_and_the_horizon_paths(monkeypatch, 
 
 @compiled
 @pytest.mark.parametrize("missing", [2, 3, 4])
-def test_an_incomplete_blas_is_not_used(missing):
+def test_an_incomplete_blas_is_not_used(monkeypatch, missing):
+    """One of dgemv, ddot, dgemm not found: none of the BLAS is used, even where the kernels' own
+    loops would pass the checks (here they are made to give numpy's bits)."""
+    def own(name, numpy_result):
+        real = _contracts()[name]
+
+        def call(fp, *args):
+            if fp[{"gemv_rows": 2, "ddot": 3, "gemm_nt": 4}[name]] == 0:
+                return numpy_result(*args)
+            return real(fp, *args)
+        return call
+
+    def gemv(A, off, lda, rows, cols, x, y):
+        y[:rows] = A.ravel()[off: off + rows * lda].reshape(rows, lda)[:, :cols] @ x[:cols]
+
+    def gemm(A, lda, B, ldb, M, N, K, C):
+        C[:, :] = A.reshape(-1, lda)[:M, :K] @ B.reshape(-1, ldb)[:N, :K].T
+
+    monkeypatch.setattr(kernels, "_jit", _jit_with(gemv_rows=own("gemv_rows", gemv), gemm_nt=own("gemm_nt", gemm),
+                                                   ddot=own("ddot", lambda n, a, b: float(np.dot(a[:n], b[:n])))))
     fp = kernels.ROUTINES.copy()
     fp[5] = fp[6] = 1
     fp[missing] = 0
@@ -393,7 +455,8 @@ def test_an_incomplete_blas_is_not_used(missing):
 
 
 @compiled
-def test_without_the_exp_loop_the_blas_is_still_checked():
+def test_without_the_exp_loop_the_blas_is_still_checked(monkeypatch):
+    monkeypatch.setattr(kernels, "_jit", _jit_with())
     fp = kernels.ROUTINES.copy()
     fp[0] = fp[1] = 0
     fp = kernels._check_routines(fp)
@@ -436,6 +499,32 @@ def test_lanes_and_trimmed_checks_detect_a_wrong_horizon_path(monkeypatch):
 
 @compiled
 @blas
+def test_a_horizon_without_the_lanes_structure_is_not_declared_replayable(monkeypatch):
+    monkeypatch.setattr(kernels, "_lanes_arrays", lambda big: (np.zeros((0, 8)), np.zeros((0, 8))))
+    assert kernels._lanes_replay_ok(kernels.ROUTINES.copy(), np.random.default_rng(1)) is False
+
+
+# log10 |x| of x = N(0, 1) 10^U(a, b), the sum of log10 |N| and U(a, b): mean E[log10 |N|] + (a + b) / 2,
+# variance Var[log10 |N|] + (b - a)^2 / 12, fourth cumulant k4[log10 |N|] - (b - a)^4 / 120, with
+# E[ln |N|] = -(gamma + ln 2) / 2, Var[ln |N|] = pi^2 / 8, k4[ln |N|] = pi^4 / 16 (polygamma at 1/2)
+LN10 = math.log(10.0)
+LOG_N = (-(0.5772156649015329 + math.log(2.0)) / 2.0 / LN10, math.pi ** 2 / 8.0 / LN10 ** 2, math.pi ** 4 / 16.0 / LN10 ** 4)
+
+
+def _assert_log_uniform_normal(values, a, b, what):
+    """The sample's mean and standard deviation of log10 |x| within 5 standard errors of theirs;
+    the standard error of a sample's standard deviation is sd sqrt((kurtosis - 1) / (4 n))."""
+    logs = np.log10(np.abs(values))
+    n = logs.size
+    var = LOG_N[1] + (b - a) ** 2 / 12.0
+    kurtosis = 3.0 + (LOG_N[2] - (b - a) ** 4 / 120.0) / var ** 2
+    sd = math.sqrt(var)
+    assert abs(logs.mean() - (LOG_N[0] + (a + b) / 2.0)) < 5 * sd / math.sqrt(n), (what, logs.mean())
+    assert abs(logs.std() - sd) < 5 * sd * math.sqrt((kurtosis - 1.0) / (4 * n)), (what, logs.std(), sd)
+
+
+@compiled
+@blas
 def test_the_checks_run_their_documented_samples(monkeypatch):
     """Every horizon length 1..41 of the random matrix, random vectors over 8 decades, zero and
     negative-zero vectors; the trimmed product with the kernel's group of blocks."""
@@ -456,6 +545,7 @@ def test_the_checks_run_their_documented_samples(monkeypatch):
     N = 41
     for key, per_m in (("lanes", 4), ("product", 3)):
         got = calls[key]
+        calls[key] = []
         assert [c[2] for c in got] == [m for m in range(1, N + 1) for _ in range(per_m)], key
         assert all(c[0] == (4 * (N + 1), 7 + 3 * N) and c[1] == 7 + 3 * N and c[3].shape == (7 + 3 * c[2],)
                    for c in got)
@@ -465,7 +555,20 @@ def test_the_checks_run_their_documented_samples(monkeypatch):
         wide = [v for v in vecs if v.any() and np.ptp(np.log10(np.abs(v))) > 6]
         assert len(wide) >= N - 3                      # one random vector over ~8 decades per length
         assert max(np.abs(v).max() for v in vecs) < 10.0 ** 4.7  # N(0, 1) 10^U(-4, 4)
-    assert all(c[4] == kernels._jit.HORIZON_GROUP for c in calls["product"])
+        # the random vectors (the first of each length): N(0, 1) 10^U(-4, 4), of both signs
+        first = [got[i][3] for i in range(0, len(got), per_m)]
+        assert all((v > 0).any() and (v < 0).any() for v in first), key
+    # their distribution, over the checks' samples of five generators
+    for seed in range(3, 8):
+        kernels._lanes_replay_ok(fp, np.random.default_rng(seed))
+        kernels._trimmed_product_ok(fp, np.random.default_rng(seed))
+    for key, per_m in (("lanes", 4), ("product", 3)):
+        got = calls[key]
+        _assert_log_uniform_normal(np.concatenate([got[i][3] for i in range(0, len(got), per_m)]), -4.0, 4.0, key)
+    # and the lanes' second vector of each length: N(0, 1)
+    got = calls["lanes"]
+    _assert_log_uniform_normal(np.concatenate([got[i][3] for i in range(1, len(got), 4)]), 0.0, 0.0, "N(0, 1)")
+    assert all(c[4] == JIT.HORIZON_GROUP for c in calls["product"])
     assert all(c[4] == (4 * (N + 1), 8) and c[5] == (4, 3 * N + 8) for c in calls["lanes"])
 
 
@@ -541,10 +644,17 @@ def test_random_horizon_matrix_has_the_horizons_shape_and_structure():
         assert np.all(blk[:, 7: 7 + 3 * l] != 0.0) and not blk[:, 7 + 3 * l:].any()
         if l < N:                        # block-Toeplitz: block l + 1 is block l shifted by one input
             assert bits(big[4 * (l + 1): 4 * (l + 2), 10: 10 + 3 * l]) == bits(blk[:, 7: 7 + 3 * l])
-    # the Toeplitz part over 6 decades: N(0, 1) 10^U(-3, 3)
-    T = np.abs(np.concatenate([big[4 * (l + 1): 4 * (l + 2), 7:10].ravel() for l in range(N)]))
-    assert 10.0 ** 2.5 < T.max() < 10.0 ** 3.7 and np.median(np.abs(np.log10(T))) > 1.0
-    assert np.abs(big[:, :7]).max() < 6.0                # the first 7 columns N(0, 1)
+    # the Toeplitz blocks G (row block l + 1's first 3 columns: G[l]) over 6 decades, N(0, 1) 10^U(-3, 3),
+    # of both signs; the first 7 columns N(0, 1); over 10 matrices
+    Gs, P = [], []
+    for seed in range(30):
+        b, _ = kernels._random_horizon_matrix(np.random.default_rng(100 + seed))
+        Gs.append(np.concatenate([b[4 * (l + 1): 4 * (l + 2), 7:10].ravel() for l in range(N)]))
+        P.append(b[:, :7].ravel())
+    for G in Gs:
+        assert (G > 0).any() and (G < 0).any()
+    _assert_log_uniform_normal(np.concatenate(Gs), -3.0, 3.0, "G")
+    _assert_log_uniform_normal(np.concatenate(P), 0.0, 0.0, "first 7 columns")
     small, n = kernels._random_horizon_matrix(np.random.default_rng(8), N=3)
     assert n == 3 and small.shape == (16, 16)
 
