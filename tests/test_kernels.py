@@ -146,7 +146,8 @@ def test_svd_load_same_bits(both, monkeypatch):
     params = [environment.EnvironmentParams(),
               environment.EnvironmentParams(wind_speed=20.0, wind_direction_deg=270.0, wave_direction_deg=-30.0,
                                             current_direction_deg=180.0, wave_length=150.0),
-              environment.EnvironmentParams(wave_drift_g=1.0, wave_direction_deg=100.0)]  # eq. 36 with g
+              environment.EnvironmentParams(wave_drift_g=1.0, wave_direction_deg=100.0),  # eq. 36 with g
+              environment.EnvironmentParams(wave_amplitude=2.5, wave_direction_deg=-60.0, current_speed=0.8)]
     cases = [(np.zeros(3), np.zeros(3)), (np.array([0.0, 0.0, math.pi]), np.zeros(3))]
     cases += [(rng.normal(size=3) * [20, 20, 3], rng.normal(size=3) * [2, 2, 0.1]) for _ in range(30)]
     for p in params:

@@ -808,8 +808,11 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
     def compiled_signatures():
         return {n: len(d.signatures) for n, d in dispatchers.items()}
 
+    monkeypatch.setattr(kernels, "_SVD", {})                # the constants computed here, not found
     pred = predictor.Predictor((0.3, 0.2, 0.4), 0.1)
     rng = np.random.default_rng(11)
+    # integer damping (and an integer scale): the parameter arrays handed over as float64 too
+    vp_int = vessel.VesselParams(D=np.rint(vessel.VesselParams().D).astype(np.int64), damping_scale=1)
     state = predictor.PredictorState(history=rng.normal(size=(pred.L, 3)) * 1e5, head=1,
                                      w_hat=rng.normal(size=3) * 1e3, nu_pred=rng.normal(size=3) * 0.1, primed=True,
                                      x_hat=rng.normal(size=6))
@@ -821,6 +824,8 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
         "vessel": lambda i: vessel.step([1, 2, 0, 1, 0, 0] if i else [1.0, 2.0, 0.0, 1.0, 0.0, 0.0],
                                         np.array([100000, 0, 0, 0, 0, 0]) if i else np.array([1e5, 0, 0, 0, 0, 0.0]),
                                         0.1, vessel.VesselParams()),
+        "vessel_int_params": lambda i: vessel.step([1.0, 2.0, 0.0, 1.0, 0.0, 0.0], np.array([1e5, 0, 0, 0, 0, 0.0]),
+                                                   0.1, vp_int if i else vessel.VesselParams()),
         "svd": lambda i: environment.svd_load(np.array([3, -2, 0]) if i else np.array([3.0, -2.0, 0.0]),
                                               [0, 1, 0] if i else [0.0, 1.0, 0.0], environment.EnvironmentParams()),
         "theta": lambda i: bcfaa.theta_step_inplace(theta.copy(order="F"), xi, law, (0.1, -0.2, 0.3), 1 if i else 1.0),
@@ -838,6 +843,11 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
             np.array([0, 1, 0]) if i else np.array([0.0, 1.0, 0.0]), theta,
             np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0]), law),
     }
+    # a row-major theta (bcfaa.initial_theta makes it column-major): copied to the kernel's layout,
+    # equal to the reference to rounding (the reference's np.dot then runs on strided columns)
+    theta_c = np.ascontiguousarray(theta)
+    c_order = lambda i: predictor.bcfaa_compensated(pred, state, np.array([1.0, 2.0, 0.0]), np.array([0.0, 1.0, 0.0]),
+                                                    theta_c if i else theta, np.array([1e3, 0, 5.0]), law)
 
     def flat(result):
         if isinstance(result, predictor.PredictorState):
@@ -853,14 +863,22 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
         monkeypatch.setattr(kernels, "EXACT", exact)
         for name, f in cases.items():
             f(False)                                        # float inputs: the kernels' own signatures
+        c_order(False)
         before = compiled_signatures()
+        got = c_order(True)
+        assert compiled_signatures() == before, "row-major theta"
+        monkeypatch.setattr(kernels, "ENABLED", False)
+        ref = c_order(True)
+        monkeypatch.setattr(kernels, "ENABLED", True)
+        g, r = np.frombuffer(flat(got)), np.frombuffer(flat(ref))
+        assert np.allclose(g, r, rtol=1e-12, atol=1e-12 * np.abs(r).max()), "row-major theta"
         for name, f in cases.items():
             got = f(True)
             assert compiled_signatures() == before, name
             monkeypatch.setattr(kernels, "ENABLED", False)
             ref = f(True)
             monkeypatch.setattr(kernels, "ENABLED", True)
-            if exact or name not in ("end", "command"):
+            if exact or name not in ("end", "command", "command_c_order"):
                 assert flat(got) == flat(ref), (name, exact)
             else:                       # the fast mode's horizons of more than one step: to rounding
                 g, r = np.frombuffer(flat(got)), np.frombuffer(flat(ref))
