@@ -883,3 +883,36 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
             else:                       # the fast mode's horizons of more than one step: to rounding
                 g, r = np.frombuffer(flat(got)), np.frombuffer(flat(ref))
                 assert np.allclose(g, r, rtol=1e-12, atol=1e-12 * np.abs(r).max()), name
+
+
+@compiled
+def test_compensated_command_with_a_measured_load(monkeypatch):
+    """predictor.bcfaa_compensated with ``use_measured_load``: the known load is the observer's
+    plus ``load`` (default: the feedforward ``ff``); numpy's bits for a load that differs from ff,
+    for the default, and for an integer load (handed over as float64, no run-time specialisation)."""
+    pred = predictor.Predictor((15.0, 10.0, 12.0), 0.1, use_measured_load=True)
+    law = bcfaa.BCFAAParams()
+    rng = np.random.default_rng(12)
+    state = predictor.PredictorState(history=rng.normal(size=(pred.L, 3)) * [1e6, 1e6, 1e8], head=3,
+                                     w_hat=rng.normal(size=3) * 1e4, nu_pred=rng.normal(size=3) * 0.1, primed=True,
+                                     x_hat=rng.normal(size=6) * [10, 10, 1, 1, 1, 0.1])
+    theta = np.asfortranarray(rng.normal(size=(law.basis.size, 3)) * 1e6)
+    eta, nu, ff = np.array([-10.0, -5.0, -0.17]), np.array([0.3, -0.2, 0.01]), np.array([2e4, -1e4, 3e5])
+    dispatchers = [d for d in vars(JIT).values() if hasattr(d, "signatures") and hasattr(d, "py_func")]
+    monkeypatch.setattr(kernels, "ENABLED", True)
+    monkeypatch.setattr(kernels, "EXACT", True)
+    results = {}
+    for name, load in (("float", np.array([5e4, 2e4, -1e6])), ("default", None), ("int", np.array([50000, 20000, -1000000]))):
+        got = predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, law, load)
+        if name == "float":
+            before = [len(d.signatures) for d in dispatchers]
+        else:
+            assert [len(d.signatures) for d in dispatchers] == before, name
+        monkeypatch.setattr(kernels, "ENABLED", False)
+        ref = predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, law, load)
+        monkeypatch.setattr(kernels, "ENABLED", True)
+        for a, b in zip(got[:3], ref[:3]):
+            assert bits(a) == bits(b), name
+        results[name] = got[0]
+    # the load is used: the commands differ (same load in float and integer: the same command)
+    assert bits(results["float"]) != bits(results["default"]) and bits(results["float"]) == bits(results["int"])
