@@ -165,6 +165,7 @@ def test_start_numba_hides_scipy_blas_only_during_the_first_call(monkeypatch):
     kernels._start_numba(types.SimpleNamespace(warm=lambda: sys.modules.__setitem__(key, sentinel)))
     assert sys.modules[key] is sentinel
     # the first call removed the entry itself: nothing to restore, no error
+    monkeypatch.delitem(sys.modules, key)
     kernels._start_numba(types.SimpleNamespace(warm=lambda: sys.modules.pop(key)))
     assert key not in sys.modules
     # a failing first call does not leave the module hidden
@@ -327,7 +328,17 @@ def _contracts():
                              and C.shape == (M, N)),
         # numpy.dot of two contiguous float64 vectors of length n
         "ddot": _contract("ddot", lambda fp, n, a, b: f64(a, b) and n <= a.size and n <= b.size),
+        # Z = big[:4 (m + 1), :7 + 3 m] @ vec, lda the row stride of big
+        "horizon_product": _contract("horizon_product", lambda fp, big, lda, m, vec, Z, group: f64(big, vec, Z)
+                                     and _horizon_fits(big, lda, m, vec, Z)),
+        "horizon_lanes": _contract("horizon_lanes", lambda fp, big, P8, R, lda, m, vec, Z: f64(big, P8, R, vec, Z)
+                                   and _horizon_fits(big, lda, m, vec, Z) and P8.shape[0] in (0, big.shape[0])),
     }
+
+
+def _horizon_fits(big, lda, m, vec, Z):
+    return (lda == big.shape[1] and big.shape[0] >= 4 * (m + 1) and big.shape[1] >= 7 + 3 * m
+            and vec.size >= 7 + 3 * m and Z.size >= 4 * (m + 1))
 
 
 def _jit_with(**overrides):
@@ -478,17 +489,18 @@ def test_a_failing_check_disables_every_routine(monkeypatch):
 def test_lanes_and_trimmed_checks_detect_a_wrong_horizon_path(monkeypatch):
     rng = np.random.default_rng(1)
     fp = kernels.ROUTINES.copy()
+    monkeypatch.setattr(kernels, "_jit", _jit_with())
     assert kernels._lanes_replay_ok(fp, rng) and kernels._trimmed_product_ok(fp, rng)
     # one ulp on the last row, only for the longest horizon / only for a zero vector / only for -0
     for bad in (lambda m, v: m == 41, lambda m, v: not v.any() and not np.signbit(v).any(),
                 lambda m, v: np.signbit(v).all()):
         def lanes(fp_, big, P8, R, lda, m, vec, Z, bad=bad):
-            JIT.horizon_lanes(fp_, big, P8, R, lda, m, vec, Z)
+            _contracts()["horizon_lanes"](fp_, big, P8, R, lda, m, vec, Z)
             if bad(m, vec):
                 Z[-1] = np.nextafter(Z[-1], np.inf)
 
         def product(fp_, big, lda, m, vec, Z, group, bad=bad):
-            JIT.horizon_product(fp_, big, lda, m, vec, Z, group)
+            _contracts()["horizon_product"](fp_, big, lda, m, vec, Z, group)
             if bad(m, vec):
                 Z[-1] = np.nextafter(Z[-1], np.inf)
 
@@ -532,11 +544,11 @@ def test_the_checks_run_their_documented_samples(monkeypatch):
 
     def lanes(fp_, big, P8, R, lda, m, vec, Z):
         calls["lanes"].append((big.shape, lda, m, vec.copy(), P8.shape, R.shape))
-        JIT.horizon_lanes(fp_, big, P8, R, lda, m, vec, Z)
+        _contracts()["horizon_lanes"](fp_, big, P8, R, lda, m, vec, Z)
 
     def product(fp_, big, lda, m, vec, Z, group):
         calls["product"].append((big.shape, lda, m, vec.copy(), group))
-        JIT.horizon_product(fp_, big, lda, m, vec, Z, group)
+        _contracts()["horizon_product"](fp_, big, lda, m, vec, Z, group)
 
     monkeypatch.setattr(kernels, "_jit", _jit_with(horizon_lanes=lanes, horizon_product=product))
     fp = kernels.ROUTINES.copy()
