@@ -915,16 +915,27 @@ def test_compensated_command_with_a_measured_load(monkeypatch):
     monkeypatch.setattr(kernels, "EXACT", True)
     results = {}
     for name, load in (("float", np.array([5e4, 2e4, -1e6])), ("default", None), ("int", np.array([50000, 20000, -1000000]))):
-        got = predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, law, load)
-        if name == "float":
+        if name == "float":                    # the kernels' own signatures loaded first
+            predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, law, load)
+            pred.update(state, eta, nu, ff, load=load)
             before = [len(d.signatures) for d in dispatchers]
-        else:
-            assert [len(d.signatures) for d in dispatchers] == before, name
+        got = predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, law, load)
+        assert [len(d.signatures) for d in dispatchers] == before, name
         monkeypatch.setattr(kernels, "ENABLED", False)
         ref = predictor.bcfaa_compensated(pred, state, eta, nu, theta, ff, law, load)
         monkeypatch.setattr(kernels, "ENABLED", True)
         for a, b in zip(got[:3], ref[:3]):
             assert bits(a) == bits(b), name
         results[name] = got[0]
+        # the predictor's update with the same measured load
+        got = pred.update(state, eta, nu, ff, load=load)
+        assert [len(d.signatures) for d in dispatchers] == before, name
+        monkeypatch.setattr(kernels, "ENABLED", False)
+        ref = pred.update(state, eta, nu, ff, load=load)
+        monkeypatch.setattr(kernels, "ENABLED", True)
+        for f in predictor.PredictorState.FIELDS:
+            assert bits(getattr(got, f)) == bits(getattr(ref, f)), (name, f)
+        results[name + " update"] = got.w_hat
     # the load is used: the commands differ (same load in float and integer: the same command)
     assert bits(results["float"]) != bits(results["default"]) and bits(results["float"]) == bits(results["int"])
+    assert bits(results["float update"]) == bits(results["int update"])
