@@ -828,7 +828,8 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
     state = predictor.PredictorState(history=rng.normal(size=(pred.L, 3)) * 1e5, head=1,
                                      w_hat=rng.normal(size=3) * 1e3, nu_pred=rng.normal(size=3) * 0.1, primed=True,
                                      x_hat=rng.normal(size=6))
-    law = bcfaa.BCFAAParams(eta_d=np.array([1, -2, 0]))
+    law = bcfaa.BCFAAParams(eta_d=np.array([1.0, -2.0, 0.0]))
+    law_int = bcfaa.BCFAAParams(eta_d=np.array([1, -2, 0]))       # an integer set-point, as a user may give it
     theta = np.asfortranarray(rng.normal(size=(law.basis.size, 3)) * 1e5)
     xi = law.basis.xi(np.ones(6))
     cases = {
@@ -853,7 +854,10 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
         "command": lambda i: predictor.bcfaa_compensated(
             pred, state, np.array([1, 2, 0]) if i else np.array([1.0, 2.0, 0.0]),
             np.array([0, 1, 0]) if i else np.array([0.0, 1.0, 0.0]), theta,
-            np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0]), law),
+            np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0]), law_int if i else law),
+        "update_without_load": lambda i: pred.update(state, np.array([1, 2, 0]) if i else np.array([1.0, 2.0, 0.0]),
+                                                     np.array([0, 1, 0]) if i else np.array([0.0, 1.0, 0.0]),
+                                                     np.array([1000, 0, 5]) if i else np.array([1e3, 0, 5.0])),
     }
     # a row-major theta (bcfaa.initial_theta makes it column-major): copied to the kernel's layout,
     # equal to the reference to rounding (the reference's np.dot then runs on strided columns)
@@ -895,6 +899,15 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
             else:                       # the fast mode's horizons of more than one step: to rounding
                 g, r = np.frombuffer(flat(got)), np.frombuffer(flat(ref))
                 assert np.allclose(g, r, rtol=1e-12, atol=1e-12 * np.abs(r).max()), name
+    # and no kernel of this process was ever handed a 0-d array (an absent input, e.g. no load, is
+    # never sent as np.asarray(None)) or an array of another element type
+    import numba
+
+    for name, d in dispatchers.items():
+        for sig in d.signatures:
+            for t in sig:
+                if isinstance(t, numba.types.Array):
+                    assert t.ndim > 0 and t.dtype in (numba.types.float64, numba.types.int64), (name, sig)
 
 
 @compiled

@@ -10,7 +10,7 @@ trampolines would replace the function the decorator compiled), and every functi
 Each mutant is one simple change inside the body of an ``@njit`` function, of the kinds mutmut
 makes: an arithmetic or comparison operator swapped (+ -, * /, < <=, > >=, == !=, & |, // /),
 an integer constant n -> n + 1, a float constant x -> x + 1. It is written into a copy of the
-repository (``build/jit_sample/<i>/``: dpcosim, tests, systems, pyproject.toml) with a fresh,
+repository (``build/jit_sample/<i>/``: what tests/mutation/run.py copies) with a fresh,
 empty ``NUMBA_CACHE_DIR``, so that the kernels compile from the mutated source (~20 s or more per
 mutant), and tests/test_kernels.py runs against it (``-x``; without the catalogue co-simulations,
 whose FMUs would carry the unmutated kernels). Outcomes:
@@ -21,7 +21,8 @@ whose FMUs would carry the unmutated kernels). Outcomes:
 * not loaded: the mutated module does not load (the loader then falls back to numpy and the
   compiled tests are skipped): reported apart, it is not a kill by a test.
 
-Output: one line per mutant and the totals; ``build/jit_sample/report.json``.
+First a control: the unmutated source through the same steps must load and pass (else nothing is
+measured). Output: one line per mutant and the totals; ``build/jit_sample/report.json``.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 SOURCE = ROOT / "dpcosim" / "_kernels_jit.py"
-COPIED = ("dpcosim", "tests", "systems", "pyproject.toml")
+COPIED = ("dpcosim", "fmus", "orchestration", "systems", "tests", "benchmarks", "README.md", "pyproject.toml")
 IGNORED = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "mutants", ".pytest_cache", "*.fmu")
 SWAP = {"+": "-", "-": "+", "*": "/", "/": "*", "<": "<=", "<=": "<", ">": ">=", ">=": ">",
         "==": "!=", "!=": "==", "&": "|", "|": "&", "//": "/"}
@@ -115,14 +116,14 @@ def run_one(work: Path, timeout: float) -> tuple[str, float, str]:
     if probe.returncode != 0 or not lines or lines[0] != "True":
         detail = (lines[1] if len(lines) > 1 else probe.stderr.strip().splitlines()[-1:] or ["?"])
         return "not loaded", time.monotonic() - t0, str(detail)[:200]
-    cmd = [sys.executable, "-m", "pytest", "tests/test_kernels.py", "-x", "-q", "-p", "no:randomly",
+    cmd = [sys.executable, "-m", "pytest", "tests/test_kernels.py", "-x", "-q", "-rfE", "-p", "no:randomly",
            "-p", "no:cacheprovider", "-k", "not catalogue"]
     try:
         r = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return "killed (timeout)", time.monotonic() - t0, f"> {timeout:.0f} s"
-    tail = r.stdout.strip().splitlines()[-1:] or [""]
-    failed = [ln.split(" ")[1] for ln in r.stdout.splitlines() if ln.startswith("FAILED ")]
+    tail = [ln for ln in r.stdout.splitlines() if ln.strip()][-1:] or [r.stderr.strip()[-200:]]
+    failed = [ln.split(" ")[1] for ln in r.stdout.splitlines() if ln.startswith(("FAILED ", "ERROR "))]
     if r.returncode == 0:
         if " skipped" in tail[0]:
             return "not loaded", time.monotonic() - t0, tail[0]
@@ -157,6 +158,14 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
     t_all = time.monotonic()
+    # the control: the unmutated source through the same steps must load and pass
+    prepare(args.out / "control", text)
+    outcome, secs, detail = run_one(args.out / "control", args.timeout)
+    print(f"[control] the unmutated source: {outcome} in {secs:.0f} s ({detail})", flush=True)
+    shutil.rmtree(args.out / "control", ignore_errors=True)
+    if outcome != "survived":
+        print("the control does not pass: no sample measured", flush=True)
+        return 1
     for i, m in enumerate(sample, 1):
         work = args.out / str(i)
         prepare(work, apply(text, m))
