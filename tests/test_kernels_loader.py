@@ -952,3 +952,49 @@ def test_compensated_command_with_a_measured_load(monkeypatch):
     # the load is used: the commands differ (same load in float and integer: the same command)
     assert bits(results["float"]) != bits(results["default"]) and bits(results["float"]) == bits(results["int"])
     assert bits(results["float update"]) == bits(results["int update"])
+
+
+@compiled
+@blas
+@pytest.mark.parametrize("null, missing", [("scipy_cblas_dgemv64_", None), (None, "scipy_cblas_ddot64_")])
+def test_find_routines_with_a_partial_blas(monkeypatch, null, missing):
+    """A BLAS library whose dgemv resolves to NULL, or without ddot: no address reported for what
+    is not there, and the horizon paths (which call dgemv) not offered without dgemv."""
+    import ctypes as ct
+
+    real = ct.CDLL(WHEEL_BLAS[0])
+    names = ("scipy_cblas_dgemv64_", "scipy_cblas_ddot64_", "scipy_cblas_dgemm64_")
+    lib = types.SimpleNamespace(**{n: (ct.c_void_p(None) if n == null else getattr(real, n)) for n in names if n != missing})
+    address = {n: ct.cast(getattr(real, n), ct.c_void_p).value for n in names}
+    monkeypatch.setattr(glob, "glob", lambda pattern: ["libscipy_openblas64_fake.so"])
+    monkeypatch.setattr(ct, "CDLL", lambda path: lib)
+    fake_np = types.SimpleNamespace(zeros=np.zeros, int64=np.int64, __file__=np.__file__, exp=object())
+    monkeypatch.setattr(kernels, "np", fake_np)       # the exp part fails harmlessly (exp is no ufunc)
+    fp = kernels._find_routines()
+    if missing:                                       # a symbol missing: no BLAS at all
+        assert not fp.any()
+    else:                                             # dgemv NULL: 0, the others found, no horizon path
+        assert list(fp) == [0, 0, 0, address["scipy_cblas_ddot64_"], address["scipy_cblas_dgemm64_"], 0, 0]
+
+
+@compiled
+def test_set_enabled_of_a_private_copy_switches_the_main_module_too(monkeypatch, tmp_path):
+    """An FMU's private copy of dpcosim (``dp_<fmu>_lib.dpcosim.kernels``) switches this
+    process's dpcosim.kernels as well, and the other copies."""
+    import importlib.util
+
+    name = "dp_test_lib.dpcosim.kernels"
+    spec = importlib.util.spec_from_file_location(name, kernels.__file__)
+    copy = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, copy)
+    spec.loader.exec_module(copy)
+    assert copy.__name__ == name and copy._jit is not None
+    other = types.SimpleNamespace(_jit=object(), ENABLED=False, EXACT=True)
+    monkeypatch.setitem(sys.modules, "dp_other_lib.dpcosim.kernels", other)
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    monkeypatch.setattr(kernels, "EXACT", True)
+    copy.set_enabled(True, exact=False)
+    assert copy.ENABLED is True and kernels.ENABLED is True and other.ENABLED is True
+    assert copy.EXACT is False and kernels.EXACT is False and other.EXACT is False
+    copy.set_enabled(False)
+    assert copy.ENABLED is False and kernels.ENABLED is False and other.ENABLED is False
