@@ -417,7 +417,7 @@ def _wrong_by_one_ulp(fn, which):
 @compiled
 @blas
 def test_a_wrong_exp_loop_is_dropped_alone(monkeypatch):
-    monkeypatch.setattr(kernels, "_jit", _jit_with(np_exp=_wrong_by_one_ulp(kernels._jit.np_exp, 2)))
+    monkeypatch.setattr(kernels, "_jit", _jit_with(np_exp=_wrong_by_one_ulp(_contracts()["np_exp"], 2)))
     fp = kernels._check_routines(kernels.ROUTINES.copy())
     assert fp[0] == 0 and fp[1] == 0 and (fp[2:] == kernels.ROUTINES[2:]).all()
 
@@ -426,7 +426,7 @@ def test_a_wrong_exp_loop_is_dropped_alone(monkeypatch):
 @blas
 @pytest.mark.parametrize("kernel", ["gemv_rows", "gemm_nt", "ddot"])
 def test_a_wrong_blas_routine_drops_the_blas_and_the_horizon_paths(monkeypatch, kernel):
-    real = getattr(kernels._jit, kernel)
+    real = _contracts()[kernel]
     if kernel == "ddot":
         wrong = lambda *a: np.nextafter(real(*a), np.inf)
     else:
