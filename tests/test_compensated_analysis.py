@@ -406,3 +406,130 @@ def test_ranges_on_a_mismatched_vessel_at_another_step_are_crossings():
     lat = lambda l: max(da.compensated_spectral_radius(cdes, b, 1.0, l, Mt, Dt, h) for b in da.SUBSYSTEMS.values())
     L = int(round(r["latency"] / h))
     assert lat(L) < da.UNSTABLE < lat(L + 1) and all(lat(l) < da.UNSTABLE for l in range(1, L))
+
+
+def zoh_loop_run(ctrl, opts, delays, h, latency, ds, steps, eta0):
+    """The real controller and predictor (dpcosim.closed_loop / dpcosim.predictor) at step h around
+    the linear vessel written out here (nominal mass, linear damping x ds, exact ZOH by the matrix
+    exponential of the augmented system, R = I), each channel receiving the command of t_(k - n_i),
+    the measurement ``latency`` steps late (0 before). Returns x(t_k), k = 0..steps."""
+    from scipy.linalg import expm
+
+    Mt, Dt = vessel.M_PAPER, ds * vessel.D_PAPER
+    aug = np.zeros((9, 9))
+    aug[:3, 3:6] = np.eye(3) * h
+    aug[3:6, 3:6] = -np.linalg.solve(Mt, Dt) * h
+    aug[3:6, 6:] = np.linalg.inv(Mt) * h
+    E = expm(aug)
+    Phi, Gam = E[:6, :6], E[:6, 6:]
+    n = np.rint(np.asarray(delays) / h).astype(int)
+    pred = P.Predictor(delays, h, **opts)
+    pstate, cstate = pred.initial_state(), ctrl.initial_state()
+    x = np.concatenate((np.asarray(eta0, dtype=float), np.zeros(3)))
+    X, cmds = [], []
+    zero = np.zeros(3)
+    for k in range(steps + 1):
+        X.append(x.copy())
+        y = x if latency == 0 else (X[k - latency] if k >= latency else np.zeros(6))
+        u, eta_p, nu_p, aux = ctrl.compensated(pred, pstate, cstate, y[:3], y[3:], zero, zero)
+        cmds.append(np.array(u, dtype=float))
+        tau = np.array([cmds[k - n[i]][i] if k >= n[i] else 0.0 for i in range(3)])
+        x = Phi @ x + Gam @ tau
+        cstate = ctrl.advance_predicted(cstate, eta_p, nu_p, h, aux=aux)
+        pstate = pred.update(pstate, y[:3], y[3:], u, load=zero)
+    return np.array(X)
+
+
+def _envelope_ratio(X, dof, early, late):
+    """max |x_dof| over the late window / over the early window (windows in steps)."""
+    a = np.abs(X[:, dof])
+    return a[late[0]:late[1]].max() / a[early[0]:early[1]].max()
+
+
+def test_ranges_latency_zero_when_one_step_destabilises():
+    """The first predictor (T_w = 10 s, no filter) with the backstepping law at the paper's delays,
+    sampled at h = 1 s (one step of latency: the measurement 1 s late; issue 11's co-simulation
+    diverges with 0.5 s): simulated with the real predictor and law around the linear vessel, the
+    loop decays without latency in surge and sway-yaw, and one step of latency makes surge grow.
+    compensated_ranges must report a tolerated latency of 0 s (not one step more)."""
+    h = 1.0
+    bs = cl.BCFAAController(cl.bcfaa.BCFAAParams(gamma=np.zeros(3)))
+    for eta0, dofs in (([1.0, 0.0, 0.0], (0,)), ([0.0, 1e-3, 1e-5], (1,))):
+        X0 = zoh_loop_run(bs, P.UNFILTERED, T, h, 0, 1.0, 100, eta0)
+        X1 = zoh_loop_run(bs, P.UNFILTERED, T, h, 1, 1.0, 100, eta0)
+        for d in dofs:
+            assert _envelope_ratio(X0, d, (20, 50), (70, 100)) < 0.1, ("no latency decays", d)
+        if dofs == (0,):
+            assert _envelope_ratio(X1, 0, (20, 50), (70, 100)) > 10.0     # one step: grows
+    cdes = _design(da.backstepping_design(), P.UNFILTERED)
+    r = da.compensated_ranges(cdes, h=h, c_min=0.9, c_max=1.1, dc=0.1, max_latency_steps=3)
+    assert r["nominal_radius"] < 1.0
+    assert r["latency"] == 0.0
+
+
+def test_ranges_latency_on_a_more_damped_vessel():
+    """A P-D law whose surge damping is mostly the hull's own (surge KP 4 x eq. 43, KD eq. 43, sway and
+    yaw eq. 43's KP, KD; no integral), observer off, no filter, paper delays, h = 1 s, on a vessel with
+    3 x the nominal linear damping: simulated with the real predictor and law around that vessel, it
+    decays with 1, 2 and 3 steps of latency (every DOF) and surge grows with 4; with the nominal
+    damping surge already grows with 2 steps. compensated_ranges(D_true=3 D) must give 3 s: the
+    latency of the true vessel, not of the nominal damping."""
+    h, ds = 1.0, 3.0
+    g = cl.pid.GAINS_DELAY
+    KP = np.array([4.0 * g["KP"][0], g["KP"][1], g["KP"][2]])
+    ctrl = cl.PIDController(cl.pid.PIDParams(KP=KP, KI=np.zeros(3), KD=g["KD"].copy()))
+    off = {"observer_time_constant": None, "filter_time_constant": 0.0}
+    eta0 = [1.0, 1e-3, 1e-5]          # surge exactly linear; sway-yaw linear to the amplitude
+    early, late = (100, 200), (400, 500)
+    for lat in (1, 2, 3):
+        X = zoh_loop_run(ctrl, off, T, h, lat, ds, 500, eta0)
+        for d in (0, 1, 2):
+            assert _envelope_ratio(X, d, early, late) < 0.6, (lat, d)
+    X = zoh_loop_run(ctrl, off, T, h, 4, ds, 500, eta0)
+    assert _envelope_ratio(X, 0, early, late) > 5.0
+    X = zoh_loop_run(ctrl, off, T, h, 2, 1.0, 500, [1.0, 0.0, 0.0])
+    assert _envelope_ratio(X, 0, early, late) > 2.0            # the nominal damping: 2 steps too many
+    law = da.LinearDesign("pd", np.diag(KP), np.diag(g["KD"]), None, vessel.M_PAPER, vessel.D_PAPER)
+    cdes = da.CompensatedDesign("pd", law, delays=T.copy(), observer_time_constant=None, filter_time_constant=0.0)
+    r = da.compensated_ranges(cdes, M_true=vessel.M_PAPER, D_true=ds * vessel.D_PAPER, h=h, c_min=0.9,
+                              c_max=1.1, dc=0.1, max_latency_steps=6)
+    assert r["latency"] == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("dofs", [(0,), (1, 2)], ids=["surge", "sway_yaw"])
+def test_zero_delay_compensated_loop_is_the_typed_matrix(dofs):
+    """Assumed and true delays 0, no latency, observer off, no filter: the predictor predicts nothing
+    (x_hat = the measurement), so the loop is the plain sampled loop x+ = (Phi_t - Gam_t K) x on the
+    true vessel (mass x 1.1, damping x 0.8; ZOH by the matrix exponential here). The state is the
+    documented one: plant [eta, nu] (2n), the one-step prediction x_hat[k|k-1] (2n) and the observer's
+    nu prediction (n), both (Phi_0 - Gam_0 K) x on the nominal model, and one slot of command history
+    u[k-1] = -K x (n): (2n + 3n + n) square, every column but the plant's zero."""
+    from scipy.linalg import expm
+
+    dofs = list(dofs)
+    n = len(dofs)
+    bs = da.backstepping_design()
+    ix = np.ix_(dofs, dofs)
+    K = np.hstack((bs.Kp[ix], bs.Kd[ix]))
+
+    def zoh(M, D):
+        aug = np.zeros((3 * n, 3 * n))
+        aug[:n, n:2 * n] = np.eye(n) * H
+        aug[n:2 * n, n:2 * n] = -np.linalg.solve(M, D) * H
+        aug[n:2 * n, 2 * n:] = np.linalg.inv(M) * H
+        E = expm(aug)
+        return E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+
+    Mt, Dt = 1.1 * vessel.M_PAPER, 0.8 * vessel.D_PAPER
+    Phit, Gamt = zoh(Mt[ix], Dt[ix])
+    Phi0, Gam0 = zoh(vessel.M_PAPER[ix], vessel.D_PAPER[ix])
+    want = np.zeros((6 * n, 6 * n))
+    want[:2 * n, :2 * n] = Phit - Gamt @ K
+    want[2 * n:4 * n, :2 * n] = Phi0 - Gam0 @ K
+    want[4 * n:5 * n, :2 * n] = (Phi0 - Gam0 @ K)[n:]
+    want[5 * n:, :2 * n] = -K
+    cdes = da.CompensatedDesign("zero", bs, delays=np.zeros(3), observer_time_constant=None, filter_time_constant=0.0)
+    A = da.compensated_closed_loop(cdes, dofs, true_delays=np.zeros(n), M_true=Mt, D_true=Dt, h=H)
+    assert A.shape == want.shape
+    scale = np.abs(want).max(axis=1, keepdims=True)     # rows of very different units (N vs m)
+    assert np.all(np.abs(A - want) <= 1e-9 * scale)
