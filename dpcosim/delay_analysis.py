@@ -516,8 +516,9 @@ def compensated_closed_loop(cdes, dofs=(0, 1, 2), true_delays=None, latency_step
     -------
     (d, d) ndarray
         State: plant [eta, nu] (2 n), measurements x[k-1..k-l] (2 n l), observer estimate w_hat
-        (n), one-step prediction x_hat[k|k-1] (2 n), PID integral (n, when Ki is set), command
-        history u[k-1..k-H] (n H).
+        (n, when the observer is on), one-step prediction x_hat[k|k-1] (2 n) and the observer's
+        one-step prediction of nu (n), PID integral (n, when Ki is set), command history
+        u[k-1..k-H] (n H, H >= 1).
     """
     dofs = list(dofs)
     n = len(dofs)
