@@ -721,3 +721,125 @@ def test_sampled_loop_default_step_is_the_cosimulations():
     des = da.backstepping_design().sub([0])
     assert np.array_equal(da.sampled_closed_loop(des, [1.0]), da.sampled_closed_loop(des, [1.0], 0.1))
     assert da.sampled_closed_loop(des, [1.0]).shape != da.sampled_closed_loop(des, [1.0], 0.2).shape
+
+
+# ---- the scan-and-bisect helper, on spectral radii given in closed form ----------------------------
+def _window(lo, hi):
+    """A 'spectral radius' that is unstable (2.0) only on the open window (lo, hi), stable (0.5) else."""
+    return lambda x: 2.0 if lo < x < hi else 0.5
+
+
+def test_first_unstable_finds_a_narrow_window_scanning_in_steps_of_dx_either_way():
+    """A loop unstable only on (1.3, 1.45) (0.15 wide): a scan in steps of dx = 0.2 from 0 meets it at
+    x = 1.4 and bisects to its lower end 1.3; scanning downwards from 0 the mirrored window gives -1.3.
+    Steps of 0.4 (or 5, or one jump to x_max) would pass over it."""
+    assert da._first_unstable(_window(1.3, 1.45), 0.0, 10.0, 0.2, 1e-9) == pytest.approx(1.3, abs=1e-9)
+    assert da._first_unstable(_window(-1.45, -1.3), 0.0, -10.0, 0.2, 1e-9) == pytest.approx(-1.3, abs=1e-9)
+    # nothing unstable up to x_max: inf (either direction)
+    assert da._first_unstable(_window(20.0, 30.0), 0.0, 10.0, 0.2) == math.inf
+    assert da._first_unstable(_window(-30.0, -20.0), 0.0, -10.0, 0.2) == math.inf
+
+
+def test_first_unstable_never_looks_beyond_x_max():
+    """x_max = 1 with steps of 0.75: the scan checks 0.75 and then x_max itself, not 1.5; a loop
+    unstable only above 1.2 is stable on the whole scanned range: inf."""
+    seen = []
+
+    def f(x):
+        seen.append(x)
+        return 1.0 + (x - 1.2)
+
+    assert da._first_unstable(f, 0.0, 1.0, 0.75, 1e-9) == math.inf
+    assert seen == [0.75, 1.0]
+
+
+def test_first_unstable_default_tolerance_and_the_bisection_by_hand():
+    """Radius 1 + (x - 1.2345678), crossing at 1.2345678: the default tol (1e-6) gives it to 1e-6.
+    By hand with dx = 0.5, tol = 0.125 and a crossing at 1.3: scan 0.5, 1.0 (stable), 1.5 (unstable);
+    bracket [1, 1.5] -> 1.25 stable -> [1.25, 1.5] -> 1.375 unstable -> [1.25, 1.375], width 0.125 = tol:
+    stop, return the midpoint 1.3125."""
+    got = da._first_unstable(lambda x: 1.0 + (x - 1.2345678), 0.0, 10.0, 0.5)
+    assert abs(got - 1.2345678) <= 1e-6
+    seen = []
+
+    def f(x):
+        seen.append(x)
+        return 1.0 + (x - 1.3)
+
+    assert da._first_unstable(f, 0.0, 10.0, 0.5, 0.125) == 1.3125
+    assert seen == [0.5, 1.0, 1.5, 1.25, 1.375]
+
+
+def test_first_unstable_counts_a_radius_at_the_threshold_as_stable():
+    """The threshold is 'radius > 1 + 1e-9' (UNSTABLE's comment): a loop whose radius sits exactly at
+    1 + 1e-9 up to x = 2 and is 2 beyond is stable up to 2; the scan (steps 0.75) and the bisection
+    (midpoints 1.875, ... on the plateau) both go on past the plateau, to 2."""
+    f = lambda x: 1.0 + 1e-9 if x <= 2.0 else 2.0     # noqa: E731
+    assert da._first_unstable(f, 0.0, 10.0, 0.75, 1e-9) == pytest.approx(2.0, abs=1e-9)
+
+
+def test_growth_rate_window_is_closed_and_peaks_are_the_samples_themselves():
+    """|y| on integer times: a floor of 0.01 with sharp peaks exp(g t) at t = 3, 7, 11; the window
+    [2, 12] holds exactly these three peaks, the first one sample after t_start and the last one
+    sample before t_end (the floor samples at 2 and 12 belong to the closed window): the rate is g
+    exactly. The fit uses the peak samples (not their neighbours, which are the floor)."""
+    g = 0.1
+    t = np.arange(0.0, 15.0)
+    y = np.full(t.shape, 0.01)
+    for tk in (3, 7, 11):
+        y[tk] = math.exp(g * tk)
+    y[1::2] *= -1.0                                    # signs do not matter (|y|)
+    assert da.growth_rate(t, y, 2.0, 12.0) == pytest.approx(g, rel=1e-12)
+
+
+def test_growth_rate_counts_a_flat_top_once():
+    """Peaks that fall midway between two samples show as flat tops of two equal samples: each is one
+    peak. Tops exp(g t_k) at t_k = 2, 6, 10, 14 (held at t_k + 1), floor 0.01: the rate is g exactly
+    (a second point per top at t_k + 1 would bend the fit; none would leave no peak)."""
+    g = -0.07
+    t = np.arange(0.0, 18.0)
+    y = np.full(t.shape, 0.01)
+    for tk in (2, 6, 10, 14):
+        y[tk] = y[tk + 1] = math.exp(g * tk)
+    assert da.growth_rate(t, y, 0.0, 17.0) == pytest.approx(g, rel=1e-12)
+
+
+def test_growth_rate_error_message_is_exact():
+    t = np.arange(0.0, 20.0, 0.01)
+    with pytest.raises(ValueError, match=r"^too few peaks to fit a growth rate$"):
+        da.growth_rate(t, np.sin(0.5 * t), 0.0, 12.0)
+
+
+def test_margins_table_default_step_is_the_cosimulations(monkeypatch):
+    """margins_table's default h is the co-simulation's communication step 0.1 s (SPEC): every
+    sampled analysis it runs is at h = 0.1 (the analyses themselves are stubbed, this is only about
+    which step they get)."""
+    steps = []
+
+    def rec(ret):
+        def stub(*args, **kw):
+            steps.append(kw.get("h", args[2] if len(args) > 2 else None))
+            return ret
+        return stub
+
+    monkeypatch.setattr(da, "channel_margin_continuous", lambda des, i: {"margin": 5.0, "w": 0.3})
+    monkeypatch.setattr(da, "channel_margin_sampled", lambda des, i, h, guess=None: steps.append(h) or 4.9)
+    monkeypatch.setattr(da, "common_margin_sampled", lambda sub, dd, h: steps.append(h) or 2.0)
+    monkeypatch.setattr(da, "common_margin_continuous", lambda sub, cs, dd, h: steps.append(h) or (2.0, 0.3))
+    monkeypatch.setattr(da, "sampled_roots", lambda sub, dd, h: steps.append(h) or np.zeros(3, complex))
+    monkeypatch.setattr(da, "rightmost_roots_continuous",
+                        lambda sub, dd, h, count=4: steps.append(h) or np.zeros(count, complex))
+    da.margins_table([da.backstepping_design()])
+    assert len(steps) == 3 + 2 * 5 and set(steps) == {0.1}
+
+
+def test_sub_design_keeps_its_name_and_takes_the_blocks():
+    """sub(dofs) is the same design on the DOFs dofs: its name, and the (dofs, dofs) blocks typed here."""
+    K = np.arange(9.0).reshape(3, 3)
+    des = da.LinearDesign("law_x", K, K + 10, K + 20, K + 30, K + 40)
+    s = des.sub([1, 2])
+    assert s.name == "law_x"
+    blk = np.array([[4.0, 5.0], [7.0, 8.0]])
+    for got, off in ((s.Kp, 0), (s.Kd, 10), (s.Ki, 20), (s.M, 30), (s.D, 40)):
+        assert np.array_equal(got, blk + off)
+    assert des.sub([0]).name == "law_x" and da.LinearDesign("p", K, K).sub([2]).Ki is None
