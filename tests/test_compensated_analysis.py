@@ -533,3 +533,125 @@ def test_zero_delay_compensated_loop_is_the_typed_matrix(dofs):
     assert A.shape == want.shape
     scale = np.abs(want).max(axis=1, keepdims=True)     # rows of very different units (N vs m)
     assert np.all(np.abs(A - want) <= 1e-9 * scale)
+
+
+def _zoh_typed(M, D, h):
+    """ZOH of M nu' + D nu = tau, eta' = nu (R = I) by the matrix exponential, typed here."""
+    from scipy.linalg import expm
+
+    n = M.shape[0]
+    aug = np.zeros((3 * n, 3 * n))
+    aug[:n, n:2 * n] = np.eye(n) * h
+    aug[n:2 * n, n:2 * n] = -np.linalg.solve(M, D) * h
+    aug[n:2 * n, 2 * n:] = np.linalg.inv(M) * h
+    E = expm(aug)
+    return E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+
+
+@pytest.mark.parametrize("dofs", [(0,), (1, 2)], ids=["surge", "sway_yaw"])
+def test_zero_delay_loop_with_one_step_of_latency_is_the_typed_matrix(dofs):
+    """Every delay 0, the measurement one step late, observer off, no filter, true vessel mass x 1.1 and
+    damping x 0.8: the state is the documented one, plant x (2n), the measurement slot y = x[k-1] (2n),
+    x_hat[k|k-1] (2n), the nu prediction (n), one command slot (n): x+ = Phi_t x - Gam_t K y, y+ = x,
+    x_hat+ = (Phi_0 - Gam_0 K) y, nu_pred+ = its nu rows, u+ = -K y (typed here)."""
+    dofs = list(dofs)
+    n = len(dofs)
+    bs = da.backstepping_design()
+    ix = np.ix_(dofs, dofs)
+    K = np.hstack((bs.Kp[ix], bs.Kd[ix]))
+    Mt, Dt = 1.1 * vessel.M_PAPER, 0.8 * vessel.D_PAPER
+    Phit, Gamt = _zoh_typed(Mt[ix], Dt[ix], H)
+    Phi0, Gam0 = _zoh_typed(vessel.M_PAPER[ix], vessel.D_PAPER[ix], H)
+    want = np.zeros((8 * n, 8 * n))
+    y = slice(2 * n, 4 * n)
+    want[:2 * n, :2 * n] = Phit
+    want[:2 * n, y] = -Gamt @ K
+    want[y, :2 * n] = np.eye(2 * n)
+    want[4 * n:6 * n, y] = Phi0 - Gam0 @ K
+    want[6 * n:7 * n, y] = (Phi0 - Gam0 @ K)[n:]
+    want[7 * n:, y] = -K
+    cdes = da.CompensatedDesign("zero", bs, delays=np.zeros(3), observer_time_constant=None, filter_time_constant=0.0)
+    A = da.compensated_closed_loop(cdes, dofs, true_delays=np.zeros(n), latency_steps=1, M_true=Mt, D_true=Dt, h=H)
+    assert A.shape == want.shape
+    scale = np.abs(want).max(axis=1, keepdims=True) + 1e-300
+    assert np.all(np.abs(A - want) <= 1e-9 * scale)
+
+
+def test_two_step_delay_loop_reproduces_the_predictor_in_simulation():
+    """Assumed and true delays of 2 steps (h = 1 s, 2 s on every channel: two command slots), the first
+    predictor (observer T_w = 10 s, no filter) and the backstepping law, surge: A^k X0 is the run of the
+    real predictor and law around the linear vessel (zoh_loop_run), eta and nu, to rounding."""
+    h = 1.0
+    bs = cl.BCFAAController(cl.bcfaa.BCFAAParams(gamma=np.zeros(3)))
+    delays = np.array([2.0, 2.0, 2.0])
+    X = zoh_loop_run(bs, P.UNFILTERED, delays, h, 0, 1.0, 40, [1.0, 0.0, 0.0])
+    cdes = da.CompensatedDesign("bs", da.backstepping_design(), delays=delays,
+                                observer_time_constant=P.UNFILTERED["observer_time_constant"],
+                                filter_time_constant=P.UNFILTERED["filter_time_constant"])
+    A = da.compensated_closed_loop(cdes, (0,), h=h)
+    Z = np.zeros(A.shape[0])
+    Z[0] = 1.0
+    xs = []
+    for _ in range(len(X)):
+        xs.append(Z[:2].copy())
+        Z = A @ Z
+    xs = np.array(xs)
+    assert np.max(np.abs(X[:, 0])) > 0.5 and np.max(np.abs(X[:, 3])) > 1e-3
+    assert np.max(np.abs(xs[:, 0] - X[:, 0])) < 1e-9
+    assert np.max(np.abs(xs[:, 1] - X[:, 3])) < 1e-9
+
+
+def test_compensated_radius_default_is_the_assumed_delay(paper):
+    """The default c = 1 (true delay = assumed): on the nominal model without observer or filter the
+    predictor removes the delay, so the radius is the delay-free loop's, rho(Phi - Gam K), typed here
+    (surge, backstepping eq. 14 with the paper's K1, K2, h = 1 s, T = 15 s); c = 2 is not."""
+    h = 1.0
+    m, d = vessel.M_PAPER[:1, :1], vessel.D_PAPER[:1, :1]
+    k1, k2 = paper.K1[0], paper.K2[0]
+    K = np.array([[1.0 + k2 * k1, m[0, 0] * k1 + k2 - d[0, 0]]])
+    Phi, Gam = _zoh_typed(m, d, h)
+    rho = np.max(np.abs(np.linalg.eigvals(Phi - Gam @ K)))
+    cdes = da.CompensatedDesign("bs", da.backstepping_design(), observer_time_constant=None, filter_time_constant=0.0)
+    assert da.compensated_spectral_radius(cdes, (0,), h=h) == pytest.approx(rho, abs=1e-6)
+    assert abs(da.compensated_spectral_radius(cdes, (0,), c=2.0, h=h) - rho) > 1e-3
+
+
+def test_compensated_radius_of_one_channel_with_integer_delays():
+    """channel = 0 scales only sway's true delay (c T_v, yaw at T_r): the radius is that of the loop with
+    the true delays [c T_v, T_r] typed here, not of both scaled; and delays typed as integers (15, 12
+    s) are the same seconds as 15.0, 12.0 (1.05 x 12 = 12.6 s, not truncated to 12). Backstepping, no
+    observer or filter, h = 1 s."""
+    law = da.backstepping_design()
+    opts = dict(observer_time_constant=None, filter_time_constant=0.0)
+    cf = da.CompensatedDesign("f", law, delays=np.array([15.0, 12.0, 12.0]), **opts)
+    ci = da.CompensatedDesign("i", law, delays=[15, 12, 12], **opts)
+    h, c = 1.0, 1.05
+
+    def rho(true):
+        return np.max(np.abs(np.linalg.eigvals(da.compensated_closed_loop(cf, (1, 2), true_delays=true, h=h))))
+
+    one, both, none = rho([c * 12.0, 12.0]), rho([c * 12.0, c * 12.0]), rho([12.0, 12.0])
+    assert abs(one - both) > 1e-4 and abs(one - none) > 1e-4
+    for cdes in (cf, ci):
+        assert da.compensated_spectral_radius(cdes, (1, 2), c=c, h=h, channel=0) == pytest.approx(one, abs=1e-9)
+        assert da.compensated_spectral_radius(cdes, (1, 2), c=c, h=h) == pytest.approx(both, abs=1e-9)
+
+
+def test_designs_keep_the_vessel_they_are_given(paper):
+    """backstepping_design / pid_design with a vessel of mass x 1.1 and damping x 3 carry that vessel
+    (M, D): the backstepping gain Kd = M K1 + K2 - D cancels the damping, so the delay-free Q(s) is
+    M s^2 + (M K1 + K2) s + I + K2 K1; the PID's is M s^3 + D s^2 + Kd s^2 + Kp s + Ki (eq. 43's gains,
+    typed from the paper)."""
+    M, D = 1.1 * vessel.M_PAPER, 3.0 * vessel.D_PAPER
+    K1, K2 = np.diag(paper.K1), np.diag(paper.K2)
+    bs = da.backstepping_design(M=M, D=D)
+    pid = da.pid_design("delay", M=M, D=D)
+    for des in (bs, pid):
+        assert np.array_equal(des.M, M) and np.array_equal(des.D, D)
+    for s in (0.05 + 0.1j, -0.02 + 0.3j):
+        want_bs = s * s * M + s * (M @ K1 + K2) + np.eye(3) + K2 @ K1
+        want_pid = (s ** 3 * M + s * s * D + s * s * np.diag(paper.KD_delay) + s * np.diag(paper.KP_delay)
+                    + np.diag(paper.KI_delay))
+        for des, want in ((bs, want_bs), (pid, want_pid)):
+            Q, _ = da.char_matrix(des, s, np.zeros(3))
+            assert np.allclose(Q, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
