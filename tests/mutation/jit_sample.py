@@ -40,10 +40,11 @@ import time
 import tokenize
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run import copy_sources  # noqa: E402  (the runner beside this script)
+
 ROOT = Path(__file__).resolve().parents[2]
 SOURCE = ROOT / "dpcosim" / "_kernels_jit.py"
-COPIED = ("dpcosim", "fmus", "orchestration", "systems", "tests", "benchmarks", "README.md", "pyproject.toml")
-IGNORED = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "mutants", ".pytest_cache", "*.fmu")
 SWAP = {"+": "-", "-": "+", "*": "/", "/": "*", "<": "<=", "<=": "<", ">": ">=", ">=": ">",
         "==": "!=", "!=": "==", "&": "|", "|": "&", "//": "/"}
 
@@ -92,15 +93,8 @@ def apply(text: str, mutation: tuple[int, int, str, str]) -> str:
 
 
 def prepare(work: Path, mutated: str) -> None:
-    if work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
-    for name in COPIED:
-        src = ROOT / name
-        if src.is_dir():
-            shutil.copytree(src, work / name, ignore=IGNORED)
-        else:
-            shutil.copy2(src, work / name)
+    copy_sources(work)                     # what tests/mutation/run.py copies
+    shutil.copy2(ROOT / "pyproject.toml", work / "pyproject.toml")
     (work / "dpcosim" / "_kernels_jit.py").write_text(mutated)
 
 

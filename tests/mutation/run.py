@@ -144,8 +144,8 @@ def mutmut_table(target: Target) -> str:
     )
 
 
-def prepare(target: Target, work: Path) -> None:
-    """A fresh working copy for one target (the mutants/ folder of an earlier run is discarded)."""
+def copy_sources(work: Path) -> None:
+    """A fresh copy of the checkout's sources and tests (COPIED) in ``work`` (emptied first)."""
     if work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True)
@@ -155,6 +155,11 @@ def prepare(target: Target, work: Path) -> None:
             shutil.copytree(src, work / name, ignore=IGNORED)
         elif src.is_file():
             shutil.copy2(src, work / name)
+
+
+def prepare(target: Target, work: Path) -> None:
+    """A fresh working copy for one target (the mutants/ folder of an earlier run is discarded)."""
+    copy_sources(work)
     text = (ROOT / "pyproject.toml").read_text()
     if "[tool.mutmut]" in text:
         text = text.split("[tool.mutmut]")[0]
