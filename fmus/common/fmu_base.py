@@ -168,6 +168,7 @@ class DPSlave(Fmi2Slave):
         self.guid = info.get("guid", self.guid)
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=600.0, step_size=0.1)
         self._units = {}
+        self._bounds = {}   # name -> (min, max) declared in modelDescription.xml (None: unbounded)
         self._time = 0.0
         self._initialized = False
         self._outputs_valid = False
@@ -198,8 +199,11 @@ class DPSlave(Fmi2Slave):
             self._set_plans.clear()
 
     def real(self, name, causality, start=None, unit=None, description=None, variability=None,
-             initial=None):
-        """Register a Real with its unit; signals take unit and description from the vocabulary."""
+             initial=None, min=None, max=None):
+        """Register a Real with its unit; signals take unit and description from the vocabulary.
+
+        ``min`` / ``max`` (inclusive, None = unbounded) go into modelDescription.xml and are checked
+        by the FMU itself when it leaves initialisation (a foreign host need not check them)."""
         if name in SIGNALS:
             unit = unit or SIGNALS[name][0]
             description = description or SIGNALS[name][1]
@@ -223,7 +227,26 @@ class DPSlave(Fmi2Slave):
                        initial=initial)
         self.register_variable(var)
         self._units[name] = unit
+        self._declare_bounds(name, min, max)
         return var
+
+    def _declare_bounds(self, name, lo, hi):
+        if lo is not None and hi is not None and not lo <= hi:
+            raise ValueError(f"variable {name!r}: min {lo!r} > max {hi!r}")
+        if lo is not None or hi is not None:
+            self._bounds[name] = (lo, hi)
+
+    def check_bounds(self):
+        """Raise ValueError naming the first variable whose value is outside its declared
+        [min, max] (or not finite, for a bounded Real), with the value and the range."""
+        for name, (lo, hi) in self._bounds.items():
+            value = getattr(self, name)
+            bad = (isinstance(value, float) and not math.isfinite(value)) \
+                or (lo is not None and value < lo) or (hi is not None and value > hi)
+            if bad:
+                lo_text = "-inf" if lo is None else repr(lo)
+                hi_text = "inf" if hi is None else repr(hi)
+                raise ValueError(f"{name} = {value!r} is outside its range [{lo_text}, {hi_text}]")
 
     def inputs(self, *names):
         for name in names:
@@ -233,18 +256,20 @@ class DPSlave(Fmi2Slave):
         for name in names:
             self.real(name, Fmi2Causality.output)
 
-    def parameter(self, name, start, unit, description):
-        return self.real(name, Fmi2Causality.parameter, start=start, unit=unit, description=description)
+    def parameter(self, name, start, unit, description, min=None, max=None):
+        return self.real(name, Fmi2Causality.parameter, start=start, unit=unit, description=description,
+                         min=min, max=max)
 
     def string_parameter(self, name, start, description):
         setattr(self, name, start)
         self.register_variable(String(name, causality=Fmi2Causality.parameter, description=description,
                                       variability=Fmi2Variability.fixed))
 
-    def integer_parameter(self, name, start, description):
+    def integer_parameter(self, name, start, description, min=None, max=None):
         setattr(self, name, int(start))
         self.register_variable(Integer(name, causality=Fmi2Causality.parameter, description=description,
                                        variability=Fmi2Variability.fixed))
+        self._declare_bounds(name, min, max)
 
     # ---- what subclasses implement ----------------------------------------------------------
     #: names of inputs each output depends on directly (direct feedthrough); default: none
@@ -286,6 +311,7 @@ class DPSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         self._release_held_logs()
         try:
+            self.check_bounds()
             self.initialize()
         except Exception as exc:  # a bad start value: tell the host which, then fail the call
             self._fail(f"initialisation failed: {exc}")
@@ -538,6 +564,11 @@ class DPSlave(Fmi2Slave):
             real = sv.find("Real")
             if real is not None and name in self._units:
                 real.set("unit", self._units[name])
+            typed = real if real is not None else sv.find("Integer")
+            if typed is not None and name in self._bounds:
+                for attr, bound in zip(("min", "max"), self._bounds[name]):
+                    if bound is not None:
+                        typed.set(attr, repr(float(bound)) if real is not None else str(int(bound)))
 
         structure = root.find("ModelStructure")
         for child in list(structure):
