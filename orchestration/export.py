@@ -489,18 +489,10 @@ class SampledJacobiMaster(Master):
         return current, given
 
 
-def preload_tbb():
-    """Load PyPI's libtbb.so.12 (package ``tbb``) globally, so that ecospy's native library, which
-    needs it and has no search path of its own, finds it without Debian's libtbb12. Returns its path,
-    or None when a system copy is used or none is installed."""
-    import ctypes
+def pypi_tbb_library():
+    """Path of PyPI's libtbb.so.12 (package ``tbb``), or None when that package is not installed."""
     import importlib.metadata
 
-    try:
-        ctypes.CDLL("libtbb.so.12")
-        return None
-    except OSError:
-        pass
     try:
         files = importlib.metadata.files("tbb") or []
     except importlib.metadata.PackageNotFoundError:
@@ -509,9 +501,25 @@ def preload_tbb():
         if f.name == "libtbb.so.12":
             path = Path(f.locate()).resolve()
             if path.is_file():
-                ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
                 return path
     return None
+
+
+def preload_tbb():
+    """Load PyPI's libtbb.so.12 (package ``tbb``) globally, so that ecospy's native library, which
+    needs it and has no search path of its own, finds it without Debian's libtbb12. Returns its path,
+    or None when a copy the process already finds is used or none is installed."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libtbb.so.12")
+        return None
+    except OSError:
+        pass
+    path = pypi_tbb_library()
+    if path is not None:
+        ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+    return path
 
 
 def run_in_engine(ssp, engine, stop_time, step_size, names):

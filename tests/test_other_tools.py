@@ -538,8 +538,10 @@ def _ecos_binaries():
 @pytest.fixture(scope="module")
 def ecos_cli(tmp_path_factory):
     """ecospy's ``ecos`` executable, runnable: copied with the executable bit (the wheel ships it
-    without), and, when the system has no libtbb.so.12, with an rpath to PyPI's copy (PyPI's
-    patchelf), so that it starts under ``env -i`` too."""
+    without), and, when PyPI's tbb is installed, with an rpath to its libtbb.so.12 (PyPI's patchelf),
+    so that it starts under ``env -i`` too. Whether this process finds a libtbb says nothing about the
+    system loader: a pyenv Python finds the copy pip put in its own lib/ through its rpath, while
+    ``env -i`` ecos does not (seen on a fresh machine: exit 127)."""
     src = _ecos_binaries()
     if not (src / "ecos").is_file():
         pytest.skip("ecospy ships no ecos executable here")
@@ -548,13 +550,14 @@ def ecos_cli(tmp_path_factory):
         if (src / name).is_file():
             shutil.copy2(src / name, d / name)
             (d / name).chmod((d / name).stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
-    if TBB is not None:
+    tbb = export.pypi_tbb_library()
+    if tbb is not None:
         patchelf = Path(sys.executable).with_name("patchelf")
         patchelf = str(patchelf) if patchelf.exists() else shutil.which("patchelf")
         if patchelf is None:
-            pytest.skip("no libtbb.so.12 on the system and no patchelf to point ecos at PyPI's tbb "
+            pytest.skip("no patchelf to point ecos at PyPI's libtbb.so.12 "
                         "(pip install patchelf: it is in the test extra)")
-        subprocess.run([patchelf, "--set-rpath", str(TBB.parent), str(d / "ecos")], check=True)
+        subprocess.run([patchelf, "--set-rpath", str(tbb.parent), str(d / "ecos")], check=True)
     return d / "ecos"
 
 
