@@ -1,29 +1,56 @@
 """Run a co-simulation system: ``python orchestration/cosim.py --system bcfaa_svd``.
 
-Builds the FMUs when missing or stale, runs the FMPy master with a progress display, prints a
-summary (the DP metrics table for a system with a ``[dp]`` table, the final outputs otherwise) and
-writes results.csv, metadata.json, metrics.json and figures to ``--out`` (default
-``results/<system>/``). Exit status: 0 ok, 1 bad input or FMU error, 3 divergence.
+Builds the FMUs when missing or stale (and says so), runs the FMPy master with a progress line,
+prints a summary (the DP metrics table for a system with a ``[dp]`` table, the final outputs
+otherwise) and writes results.csv, metadata.json, metrics.json and figures to ``--out`` (default
+``results/<system>/``; a run with ``--set``, ``--delay-factor``, ``--latency``, ``--vessel``,
+``--step-size`` or ``--algorithm`` writes to ``results/<system>__<what changed>/`` instead, see
+:func:`default_out`).
+
+Exit status: 0 ok (also when an FMU asked to end the simulation early: the run ends there), 1 bad
+input (usage errors included) or FMU error, 3 divergence, 130 interrupted (SIGINT, Ctrl-C: the rows
+recorded so far are kept).
 """
 
 import argparse
+import hashlib
+import re
 import sys
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
 
 if __package__ in (None, ""):   # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from orchestration import system as system_mod  # noqa: E402
-from orchestration.errors import CosimError, DivergenceError  # noqa: E402
+from orchestration.errors import CosimError, DivergenceError, Interrupted  # noqa: E402
 from orchestration.metrics import table  # noqa: E402
 
 
-class SetValue(float):
-    """A number given on the command line, keeping its text (a String variable takes the text)."""
+EXIT_OK, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 3, 130
 
-    def __new__(cls, text):
+
+class SetValue(float):
+    """A number given on the command line, keeping its text (a String variable takes the text)
+    and the option as the user typed it (``option``: the error messages echo it)."""
+
+    def __new__(cls, text, option=None):
         self = super().__new__(cls, text)
         self.text = text
+        self.option = option
+        return self
+
+    def __repr__(self):
+        return self.text
+
+
+class SetText(str):
+    """A non-numeric ``--set`` value, with the option as the user typed it."""
+
+    def __new__(cls, text, option=None):
+        self = super().__new__(cls, text)
+        self.option = option
         return self
 
 
@@ -33,12 +60,42 @@ def parse_set(items):
     for item in items or []:
         ref, sep, value = item.partition("=")
         if not sep or "." not in ref:
-            raise system_mod.SystemFileError(f"--set {item!r}: expected component.variable=value")
+            raise system_mod.SystemFileError(f"--set {item}: expected component.variable=value")
         try:
-            out[ref] = SetValue(value)
+            out[ref] = SetValue(value, option=item)
         except ValueError:
-            out[ref] = value
+            out[ref] = SetText(value, option=item)
     return out
+
+
+def _safe(text):
+    """A file-name-safe form of an option's text (letters, digits, . = + - kept; others as _)."""
+    return re.sub(r"[^A-Za-z0-9.=+\-]+", "_", text).strip("_")
+
+
+def default_out(system, args):
+    """``results/<system>`` for a run as the system file says; ``results/<system>__<changes>`` for
+    one with ``--set``, ``--delay-factor``, ``--latency``, ``--vessel``, ``--step-size`` or
+    ``--algorithm``, the changes in command-line order, e.g.
+    ``results/bcfaa_svd__vessel.x0=-20__environment.wind_speed=15``. Names longer than 100
+    characters are cut and end in a hash of the full text (still one folder per set of changes).
+    """
+    parts = [f"{item}" for item in args.set or []]
+    parts += [f"delay_factor.{item}" for item in args.delay_factor or []]
+    parts += [f"latency.{item}" for item in args.latency or []]
+    if args.vessel:
+        parts.append(f"vessel={args.vessel}")
+    if args.step_size is not None:
+        parts.append(f"step_size={args.step_size:g}")
+    if args.algorithm:
+        parts.append(f"algorithm={args.algorithm}")
+    name = Path(system).stem if system.endswith(".toml") else system
+    if not parts:
+        return ROOT / "results" / name
+    tail = "__".join(_safe(p) for p in parts)
+    if len(tail) > 100:
+        tail = tail[:88] + "__" + hashlib.sha256("\0".join(parts).encode()).hexdigest()[:10]
+    return ROOT / "results" / f"{name}__{tail}"
 
 
 def plant_start(delay_factors=(), latencies=(), vessel=None):
@@ -61,25 +118,12 @@ def plant_start(delay_factors=(), latencies=(), vessel=None):
     return out
 
 
-class Progress:
-    """A one-line progress display on stderr (a bar on a terminal, every 10 % otherwise)."""
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with the one exit status of bad input (1) for usage errors too (argparse: 2)."""
 
-    def __init__(self, label, stream=sys.stderr):
-        self.label, self.stream = label, stream
-        self.tty = stream.isatty()
-        self._last = -1
-
-    def __call__(self, k, n):
-        pct = (100 * k) // n
-        if self.tty and pct != self._last:
-            bar = "#" * (pct // 4)
-            self.stream.write(f"\r{self.label} [{bar:<25}] {pct:3d} % ")
-        elif not self.tty and pct // 10 != self._last // 10:
-            self.stream.write(f"{self.label}: {pct} %\n")
-        self._last = pct
-        if k == n and self.tty:
-            self.stream.write("\n")
-        self.stream.flush()
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
 def list_systems():
@@ -92,9 +136,10 @@ def list_systems():
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description="Run a co-simulation system of the catalogue (systems/) or a system file.")
+    p = ArgumentParser(description="Run a co-simulation system of the catalogue (systems/) or a system file.")
     p.add_argument("--system", help="catalogue name or path to a system .toml")
-    p.add_argument("--out", help="output folder (default results/<system>)")
+    p.add_argument("--out", help="output folder (default results/<system>, or results/<system>__<changes> "
+                   "with --set, --delay-factor, --latency, --vessel, --step-size, --algorithm)")
     p.add_argument("--stop-time", type=float, help="override the stop time [s]")
     p.add_argument("--step-size", type=float, help="override the communication step [s]")
     p.add_argument("--algorithm", choices=system_mod.ALGORITHMS, help="master ordering")
@@ -116,13 +161,37 @@ def main(argv=None):
         return 0
     if not args.system:
         p.error("--system is required (or --list)")
+    from orchestration.progress import RunProgress
     from orchestration.run import run_system
+    out = Path(args.out) if args.out else default_out(args.system, args)
+    progress = None
     try:
         start = {**parse_set(args.set), **plant_start(args.delay_factor, args.latency, args.vessel)}
-        result = run_system(args.system, out=args.out, stop_time=args.stop_time, step_size=args.step_size,
+        h = args.step_size or system_mod.load(args.system).experiment["step_size"]
+        progress = RunProgress(Path(args.system).stem, h)
+        result = run_system(args.system, out=out, stop_time=args.stop_time, step_size=args.step_size,
                             algorithm=args.algorithm, start=start, plot=not args.no_plot,
-                            progress=Progress(args.system))
+                            progress=progress, verbose=True)
+    except Interrupted as exc:
+        if progress is not None:
+            progress.close()
+        if args.debug:
+            raise
+        partial = getattr(exc, "result", None)
+        rows = partial.metadata.get("rows", 0) if partial is not None else 0
+        where = partial.out_dir / "results.csv" if partial is not None else out / "results.csv"
+        print(f"{exc}; {rows} rows kept in {where}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:      # before the run: loading the system, building the FMUs
+        if progress is not None:
+            progress.close()
+        if args.debug:
+            raise
+        print("interrupted before the run started; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except CosimError as exc:
+        if progress is not None:
+            progress.close()
         if args.debug:
             raise
         partial = getattr(exc, "result", None)
@@ -133,14 +202,18 @@ def main(argv=None):
                     else f" (no results: the run failed before its first communication point; "
                          f"metadata.json in {partial.out_dir})")
         print(f"error: {exc}{kept}", file=sys.stderr)
-        return 3 if isinstance(exc, DivergenceError) else 1
+        return EXIT_DIVERGED if isinstance(exc, DivergenceError) else EXIT_BAD_INPUT
     md = result.metadata
     plant = result.system.notes.get("plant")
     if plant:
         print(f"plant: delays used {plant['delays']}" + (f", vessel {plant['vessel']}" if plant["vessel"] else "")
               + "".join(f"\n  rounded to the step: {r}" for r in plant["rounded"]))
-    print(f"{result.system.name}: {md['rows']} points, wall {md['wall_time_s']:.1f} s, "
-          f"real-time factor {md['real_time_factor']:.0f}")
+    if md.get("stopped"):
+        st = md["stopped"]
+        print(f"stopped at t = {st['t']:g} s: {st['reason']}; the run ends there (as FMPy's simulate_fmu)")
+    rtf = md["real_time_factor"]
+    print(f"{result.system.name}: {md['rows']} points, wall {md['wall_time_s']:.1f} s"
+          + (f", real-time factor {rtf:.0f}" if rtf else ""))
     if result.metrics:
         print(table(result.metrics))
     else:
@@ -151,7 +224,7 @@ def main(argv=None):
                 value = last[name].item() if hasattr(last[name], "item") else last[name]
                 print(f"  {name} = {value:.6g}" if type(value) is float else f"  {name} = {value!r}")
     print(f"results in {result.out_dir}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

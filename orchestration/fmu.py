@@ -35,16 +35,29 @@ from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, f
                        fmi2ValueReference)
 from fmpy import calloc, free
 
-from .errors import FMUError, SystemFileError
+from .errors import FMUError, FMUTerminated, SystemFileError
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 #: the worst status a call may return and still have done its job (FMPy raises above it too)
 _WARNING = 1
+_DISCARD = 2
+_FMI2_TERMINATED = 3     # fmi2StatusKind fmi2Terminated (fmi2Boolean)
 
 # FMPy's native logger proxy (it formats the printf-style varargs) serves one Python logger per
 # process, so every instance shares one callback struct and messages are routed by instance name.
 _LOGS = {}
 _CALLBACKS = None
+
+
+class _Log(deque):
+    """An FMU's last log messages, counting those of status fmi2Error or worse (``errors``)."""
+
+    errors = 0
+
+    def append(self, entry):
+        if entry.startswith(("[ERROR]", "[FATAL]")):
+            self.errors += 1
+        super().append(entry)
 
 
 def _route_log(component, instance, status, category, message):
@@ -309,7 +322,7 @@ class Slave:
                                   + (" (FMI 3.0: no <CoSimulation> element)" if self.fmi3 else ""))
         self._check_binary(version)
         self.variables = {v.name: v for v in self.md.modelVariables}
-        self.log = deque(maxlen=20)
+        self.log = _Log(maxlen=20)
         self._unzipdir = None
         self._fmu = None
         self._component = None
@@ -392,20 +405,28 @@ class Slave:
         Refuses unknown variables, variables that take no start value (causality and initial, FMI
         2.0 section 2.2.7), constants, values out of [min, max] and values of the wrong type,
         naming ``where`` (file and field), the variable and the value.
+
+        A value given on the command line (it has an ``option`` attribute: ``cosim.py --set``)
+        is named by the option and the user's text instead (``--set vessel.x0=abc: ...``), and a
+        non-finite number is refused there (the FMUs would refuse it with fmi2Fatal).
         """
         out = {}
         for var, value in start.items():
-            v = self.variable(var, where)
+            option = getattr(value, "option", None)
+            here = f"--set {option}" if option else f"{where}.{var}"
+            v = self.variable(var, f"--set {option}" if option else where)
             if v.variability == "constant":
-                raise SystemFileError(f"{where}.{var}: {self.name}.{var} is a constant (variability "
+                raise SystemFileError(f"{here}: {self.name}.{var} is a constant (variability "
                                       f"'constant') and takes no start value (got {value!r})")
             if v.causality not in ("parameter", "input") and v.initial not in ("exact", "approx"):
-                raise SystemFileError(f"{where}.{var}: {self.name}.{var} has causality '{v.causality}' "
+                raise SystemFileError(f"{here}: {self.name}.{var} has causality '{v.causality}' "
                                       f"and takes no start value (got {value!r})")
             try:
                 out[var] = convert_start(v, value)
             except ValueError as exc:
-                raise SystemFileError(f"{where}.{var}: {self.name}.{var} {exc}") from None
+                raise SystemFileError(f"{here}: {self.name}.{var} {exc}") from None
+            if option and isinstance(out[var], float) and not math.isfinite(out[var]):
+                raise SystemFileError(f"{here}: {self.name}.{var} is {v.type}, got {value!r} (not finite)")
         return out
 
     # ---- FMI calls ---------------------------------------------------------------------------
@@ -556,14 +577,32 @@ class Slave:
         if self.fmi3:
             _, terminate, early, last = self._call("doStep", t, h)
             if terminate:
-                raise FMUError(f"FMU {self.name} ({self.path}): fmi3DoStep at t = {t:g} s asked to terminate "
-                               f"the simulation (terminateSimulation = true)")
+                raise FMUTerminated(f"{self.name} asked to end the simulation at t = {t:g} s "
+                                    f"(fmi3DoStep: terminateSimulation = true)", self.name, t)
             if early:
                 raise FMUError(f"FMU {self.name} ({self.path}): fmi3DoStep at t = {t:g} s returned early at "
                                f"{last:g} s (the master does not allow early return)")
             return
         # noSetFMUStatePriorToCurrentPoint = fmi2True, as FMPy's doStep
-        self._check("fmi2DoStep", self._raw[2](self._component, t, h, 1))
+        errors = self.log.errors
+        status = self._raw[2](self._component, t, h, 1)
+        # pythonfmu 0.7.0 reports fmi2Terminated = true after every discarded step, also one that
+        # failed: a step that logged an fmi2Error message failed (the message says why), only a
+        # quiet discard with fmi2Terminated is a request to end the simulation
+        if status == _DISCARD and self.log.errors == errors and self._terminated():
+            raise FMUTerminated(f"{self.name} asked to end the simulation at t = {t:g} s (fmi2DoStep "
+                                f"returned fmi2Discard, fmi2Terminated is true)", self.name, t)
+        self._check("fmi2DoStep", status)
+
+    def _terminated(self):
+        """fmi2GetBooleanStatus(fmi2Terminated) after a discarded doStep (FMI 2.0, 4.2.3): the FMU
+        wants the simulation to end. False when the FMU cannot say (the call fails)."""
+        value = c_int(0)
+        try:
+            status = self._fmu.dll.fmi2GetBooleanStatus(self._component, _FMI2_TERMINATED, byref(value))
+        except Exception:
+            return False
+        return status <= _WARNING and value.value != 0
 
     def close(self):
         """Terminate and free on every path; never raises (called from finally blocks).

@@ -38,11 +38,13 @@ copying itself (docs/performance.md).
 from array import array
 from dataclasses import dataclass
 import math
+import signal
+import threading
 import time
 
 import numpy as np
 
-from .errors import DivergenceError, SystemFileError
+from .errors import DivergenceError, FMUTerminated, Interrupted, SystemFileError
 from .fmu import COLUMN, EXCHANGE, ZERO, RealPort, Slave, model_start
 
 
@@ -459,16 +461,39 @@ class Master:
 
         Terminates and frees every FMU on every path. Rows up to a failure have been handed to
         the sink when the exception propagates. ``self.timing`` holds the wall time of the setup
-        (instantiate, start values, initialisation) and of the stepping loop [s] (benchmarks).
+        (instantiate, start values, initialisation), of the first step (numba compiles the kernels
+        there on a first run) and of the stepping loop [s] (benchmarks).
+
+        An FMU that asks to end the simulation (:class:`FMUTerminated`) ends the run cleanly at the
+        communication point before the step it refused (its row is recorded), as FMPy's
+        simulate_fmu does: ``self.stopped`` is then that exception, else None.
+
+        SIGINT (Ctrl-C), when the run is in the main thread: the signal only sets a flag, checked
+        between communication points, so that no KeyboardInterrupt is ever raised inside an FMU's
+        Python code (pythonfmu would report it as fmi2Fatal); the run then ends with
+        :class:`Interrupted` after the FMUs are terminated and freed. The previous handler is
+        restored on return.
         """
         t_stop = self.system.experiment["stop_time"]
         clock = time.perf_counter
-        self.timing = {"setup_s": None, "loop_s": None, "steps": 0}
+        self.timing = {"setup_s": None, "first_step_s": None, "loop_s": None, "steps": 0}
+        self.stopped = None
+        interrupted = []
+        installed, previous = False, None
+        if threading.current_thread() is threading.main_thread():
+            try:
+                previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+                installed = True
+            except (ValueError, OSError, TypeError):
+                pass
+        last_t = None
         t_setup = clock()
         try:
             for name, slave in self.slaves.items():
                 slave.instantiate(logging_on=logging_on)
                 slave.set_start(self.start[name], f"{self.system.path}: components.{name}.start")
+                if interrupted:
+                    raise Interrupted("interrupted before the first communication point", None)
             for slave in self.slaves.values():
                 slave.initialize(self.t0, t_stop)
             t_loop = clock()
@@ -478,14 +503,27 @@ class Master:
                 t = self.t0 + k * self.h
                 current, given = self._communicate(k)
                 sink(self._row(t, current, given))
+                last_t = t
                 self._check(t, current)
                 if k == self.n_steps:
                     break
-                self._step(k, t, current)
+                if interrupted:
+                    raise Interrupted(f"interrupted at t = {t:g} s", t)
+                try:
+                    self._step(k, t, current)
+                except FMUTerminated as exc:
+                    self.stopped = exc
+                    break
+                if k == 0:
+                    self.timing["first_step_s"] = clock() - t_loop
                 self.timing["steps"] = k + 1
                 if progress is not None:
                     progress(k + 1, self.n_steps)
             self.timing["loop_s"] = clock() - t_loop
+        except KeyboardInterrupt:      # a SIGINT the flag did not catch (another handler, a thread)
+            raise Interrupted("interrupted" + ("" if last_t is None else f" at t = {last_t:g} s"), last_t) from None
         finally:
             for slave in self.slaves.values():
                 slave.close()
+            if installed:
+                signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)

@@ -20,8 +20,8 @@ from pathlib import Path
 
 from . import metrics as metrics_mod
 from . import system as system_mod
-from .build import DEFAULT_OUT, ensure_fmus
-from .errors import CosimError, SystemFileError
+from .build import DEFAULT_OUT, ensure_fmus, stale
+from .errors import CosimError, Interrupted, SystemFileError
 from .fmu import EXCHANGE, convert_start, sha256
 from .master import Master
 from .results import CSVSink
@@ -104,8 +104,40 @@ def eta_d_of(master):
     return tuple(out)
 
 
+def kernels_to_compile():
+    """The folder numba will cache the kernels in when they are not compiled yet for this source
+    (a first run with numba installed and not switched off), else None.
+
+    Looks, without importing numba, for numba's index files (``*.nbi``) of the content-addressed
+    kernel copy that dpcosim/kernels.py makes (its docstring: "Start-up and numba's on-disk cache").
+    """
+    import hashlib
+    import importlib.util
+    import os
+
+    if os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if importlib.util.find_spec("numba") is None:
+        return None
+    source = ROOT / "dpcosim" / "_kernels_jit.py"
+    if not source.is_file():
+        return None
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    roots = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
+    roots.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dpcosim-kernels" / digest)
+    for root in roots:
+        if root.is_dir() and any(p.name.startswith(f"dpcosim_kernels_{digest}") for p in root.rglob("*.nbi")):
+            return None
+    return roots[-1]
+
+
+def _say(text):
+    print(text, file=sys.stderr, flush=True)
+
+
 def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm=None, start=None,
-               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True, fmus=None, keep=True):
+               plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True, fmus=None, keep=True,
+               verbose=False):
     """Co-simulate a system and write its results; returns a :class:`RunResult`.
 
     Parameters
@@ -130,12 +162,32 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
         memory stays flat however long the run (24 h simulated is 864,000 rows); the result then
         has ``results = None``, no metrics and no figures (read the CSV back with
         ``results.read_csv`` for those).
+    verbose : bool
+        Say on stderr what a first run does before its first step: building the FMUs (which, how
+        long) and compiling the numba kernels (``cosim.py`` sets it).
+
+    An FMU that asks to end the simulation ends the run there: not an error, the result has the
+    rows up to that point and ``metadata["stopped"]`` says who and when. SIGINT (Ctrl-C) during
+    the run or its figures raises :class:`~orchestration.errors.Interrupted` (after writing what
+    the run produced, figures skipped), whatever ``raise_errors`` says.
     """
     system = system_mod.load(name_or_path)
     system = system_mod.with_overrides(system, stop_time, step_size, algorithm, start)
     if fmus is None:
-        fmus = ensure_fmus(fmu_dir, quiet=True) if any(
-            not c.fmu.endswith(".fmu") for c in system.components.values()) else {}
+        if any(not c.fmu.endswith(".fmu") for c in system.components.values()):
+            todo = stale(fmu_dir) if verbose else []
+            if todo:
+                _say(f"building {len(todo)} FMU{'s' if len(todo) > 1 else ''} ({', '.join(todo)}) into "
+                     f"{fmu_dir}: the first run, or their sources changed ...")
+            t_build = time.perf_counter()
+            fmus = ensure_fmus(fmu_dir, quiet=True)
+            if todo:
+                _say(f"built in {time.perf_counter() - t_build:.1f} s (later runs reuse them)")
+        else:
+            fmus = {}
+    compiling = kernels_to_compile() if verbose else None
+    if compiling is not None:
+        _say(f"compiling the numba kernels on the first step (once; cached in {compiling}) ...")
     out_dir = Path(out) if out else ROOT / "results" / system.name
     out_dir.mkdir(parents=True, exist_ok=True)
 
@@ -161,24 +213,38 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
         error = exc
     finally:
         sink.close()
+        if hasattr(progress, "close"):
+            progress.close()
+    if compiling is not None and master.timing.get("first_step_s") is not None:
+        _say(f"kernels compiled in {master.timing['first_step_s']:.1f} s (the first step)")
     wall = time.perf_counter() - t_wall
     results = sink.array() if keep else None
     simulated = (sink.count - 1) * master.h
+    stopped = getattr(master, "stopped", None)
+    if stopped is not None:
+        metadata["stopped"] = {"component": stopped.component, "t": stopped.t, "reason": str(stopped)}
     metadata.update({"status": "ok" if error is None else type(error).__name__, "error": str(error or ""),
                      "rows": sink.count, "wall_time_s": wall, "timing": getattr(master, "timing", None),
                      "real_time_factor": simulated / wall if sink.count > 1 and wall > 0 else None})
     metrics = metrics_mod.compute(results, eta_d, dp=dp) if dp is not None and keep and sink.count > 1 else {}
     (out_dir / "metadata.json").write_text(json.dumps(metadata, indent=1, default=str))
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    if plot and keep and sink.count > 1:
-        from .plots import plot_outputs, plot_runs
-        if dp is not None:
-            plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})", dp=dp)
-        else:
-            outputs = [f"{n}.{v}" for n in master.slaves for v in master.outputs[n]]
-            plot_outputs(results, out_dir, outputs, title=f"({system.name})")
     result = RunResult(system, out_dir, results, metrics, metadata, error)
-    if error is not None and raise_errors:
+    if plot and keep and sink.count > 1 and not isinstance(error, Interrupted):
+        from .plots import plot_outputs, plot_runs
+        try:
+            if dp is not None:
+                plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})", dp=dp)
+            else:
+                outputs = [f"{n}.{v}" for n in master.slaves for v in master.outputs[n]]
+                plot_outputs(results, out_dir, outputs, title=f"({system.name})")
+        except KeyboardInterrupt:
+            t_end = float(results["time"][-1])
+            error = Interrupted(f"interrupted while drawing the figures (the run had reached t = {t_end:g} s)", t_end)
+            result.error = error
+            error.result = result
+            raise error from None
+    if error is not None and (raise_errors or isinstance(error, Interrupted)):
         error.result = result
         raise error
     return result

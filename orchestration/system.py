@@ -100,8 +100,13 @@ def delay_steps(delay, step_size, where):
         raise SystemFileError(f"{where}: delay must be >= 0 s, got {delay!r}")
     n = round(delay / step_size)
     if abs(n * step_size - delay) > 1e-9 * max(1.0, delay):
+        fits = [f"{c:g}" for c in (0.01, 0.02, 0.025, 0.05, 0.1, 0.2, 0.25, 0.5, 1.0)
+                if abs(round(delay / c) * c - delay) <= 1e-9 * max(1.0, delay)]
         raise SystemFileError(f"{where}: delay {delay} s is not a multiple of the step size "
-                              f"{step_size} s (delays are exact, not interpolated)")
+                              f"{step_size} s (delays are exact, not interpolated): choose a step "
+                              f"that divides every delay (for this one: {', '.join(fits[-4:]) or 'none of 0.01 ... 1'} s), "
+                              f"and give a controller with a predictor the same step "
+                              f"(--set controller.pred_step=H)")
     return int(n)
 
 
@@ -321,7 +326,7 @@ def with_overrides(system, stop_time=None, step_size=None, algorithm=None, start
     for ref, value in (start or {}).items():
         comp, _, var = ref.partition(".")
         if comp not in components or not var:
-            raise SystemFileError(f"--set {ref}={value}: {comp!r} is not a component of system "
+            raise SystemFileError(f"--set {getattr(value, 'option', f'{ref}={value}')}: {comp!r} is not a component of system "
                                   f"{system.name} ({', '.join(components)})")
         c = components[comp]
         components[comp] = Component(c.name, c.fmu, {**c.start, var: value})

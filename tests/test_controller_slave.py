@@ -105,7 +105,9 @@ def test_the_predictor_refuses_another_step():
     measure(d, [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     assert not d.step(0.0, 0.2)
     assert d.s.log_queue[-1].msg == ("s: doStep failed at t = 0.0: the predictor is discretised at pred_step = 0.1 s, "
-                                     "got a communication step of 0.2 s")
+                                     "got a communication step of 0.2 s: set pred_step to the step "
+                                     "(cosim.py --set s.pred_step=0.2; the delays T_x, T_y, T_n must be "
+                                     "multiples of it)")
     assert pid_slave().step(0.0, 0.2)                   # without the predictor any step goes
 
 

@@ -162,8 +162,11 @@ class DPController(DPSlave):
 
     def advance(self, t, h):
         if self._pred is not None and abs(h - self.pred_step) > 1e-9 * self.pred_step:
+            name = getattr(self, "instance_name", None) or "controller"
             raise ValueError(f"the predictor is discretised at pred_step = {self.pred_step} s, "
-                             f"got a communication step of {h} s")
+                             f"got a communication step of {h} s: set pred_step to the step "
+                             f"(cosim.py --set {name}.pred_step={h:g}; the delays T_x, T_y, T_n "
+                             f"must be multiples of it)")
         command = self._command()
         self._cache = None                      # theta / integral / predictor state move now
         self.advance_law(command, h)

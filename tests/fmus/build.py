@@ -21,7 +21,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
 SCRIPTS = {"types_counter": "cosim_types_counter.py", "types_feedthrough": "cosim_types_feedthrough.py",
-           "real_acc": "cosim_real_acc.py"}
+           "real_acc": "cosim_real_acc.py", "stair_stop": "cosim_stair_stop.py"}
 #: FMI 3.0 test FMUs, built with pythonfmu3 when it is installed (test extra)
 SCRIPTS3 = {"fmi3_gain": "cosim_fmi3_gain.py"}
 ENUM_TYPE = ('<TypeDefinitions>\n\t\t<SimpleType name="Mode">\n\t\t\t<Enumeration>\n'

@@ -1,0 +1,174 @@
+"""A user's first hour (issue 26): Ctrl-C, an FMU that asks to stop, exit statuses, output folders.
+
+Every run is ``python orchestration/cosim.py`` in a subprocess from the repository root, as a user
+runs it. Truth: the rows on disk (results.csv) against the message the run printed; for the FMU
+that asks to stop, FMPy's ``simulate_fmu`` on the same FMU (it ends a run when fmi2DoStep returns
+fmi2Discard and fmi2GetBooleanStatus(fmi2Terminated) is true) and the FMU's closed form.
+"""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+
+from orchestration.build import DEFAULT_OUT, ensure_fmus
+from orchestration.results import read_csv
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests" / "fmus"))
+import build as test_fmu_build  # noqa: E402  (tests/fmus/build.py)
+
+
+@pytest.fixture(scope="module")
+def built_fmus():
+    if os.environ.get("DPCOSIM_FMU_DIR"):
+        pytest.skip("cosim.py always uses build/fmus")
+    return ensure_fmus(DEFAULT_OUT, quiet=True)
+
+
+def cosim(*args, timeout=120, env=None):
+    return subprocess.run([sys.executable, "orchestration/cosim.py", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+# ---- Ctrl-C ------------------------------------------------------------------------------------------
+def test_sigint_ends_the_run_with_130_and_keeps_the_rows(built_fmus, tmp_path):
+    """SIGINT while the master steps bcfaa_svd: exit 130, one line "interrupted at t = T s; N rows
+    kept in .../results.csv", no traceback and no FMU fatal message; results.csv has exactly N rows,
+    the last at T, and metadata.json says Interrupted."""
+    out = tmp_path / "run"
+    csv = out / "results.csv"
+    proc = subprocess.Popen([sys.executable, "orchestration/cosim.py", "--system", "bcfaa_svd",
+                             "--stop-time", "20000", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        # the sink flushes every 500 rows: more than one flush on disk means the loop is stepping
+        while time.monotonic() < deadline and proc.poll() is None:
+            if csv.exists() and csv.stat().st_size > 0 and sum(1 for _ in csv.open()) > 1000:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr and "fatal" not in stderr.lower(), stderr[-2000:]
+    m = re.search(r"^interrupted at t = ([0-9.]+) s; (\d+) rows kept in (.+results\.csv)$", stderr, re.M)
+    assert m, stderr[-2000:]
+    t_end, rows = float(m.group(1)), int(m.group(2))
+    assert Path(m.group(3)) == csv
+    md = json.loads((out / "metadata.json").read_text())
+    res = read_csv(csv, md["column_types"])
+    assert len(res) == rows > 1000
+    assert res["time"][-1] == pytest.approx(t_end)
+    assert np.allclose(np.diff(res["time"]), 0.1)
+    assert md["status"] == "Interrupted" and md["rows"] == rows
+    assert not (out / "motion.png").exists()          # no figures after an interruption
+
+
+# ---- an FMU that asks to stop ------------------------------------------------------------------------------
+STAIR_SYSTEM = """
+description = "one FMU that asks to end the simulation at t = 9 s (the Reference FMUs' Stair)"
+[experiment]
+stop_time = 20.0
+step_size = 1.0
+[components.stair]
+fmu = "{fmu}"
+"""
+
+
+@pytest.fixture(scope="module")
+def stair():
+    return str(test_fmu_build.ensure()["stair_stop"])
+
+
+def test_an_fmu_that_asks_to_stop_ends_the_run_cleanly(stair, tmp_path):
+    """The run ends at t = 9 s (exit 0, the reason printed), with the rows 0 ... 9 s: those of FMPy's
+    simulate_fmu, and the closed form counter = 1 + t."""
+    path = tmp_path / "stair.toml"
+    path.write_text(STAIR_SYSTEM.format(fmu=stair))
+    out = tmp_path / "out"
+    proc = cosim("--system", path, "--out", out)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "stopped at t = 9 s: stair asked to end the simulation at t = 9 s" in proc.stdout, proc.stdout
+    assert "error" not in proc.stderr.lower(), proc.stderr
+    md = json.loads((out / "metadata.json").read_text())
+    assert md["status"] == "ok" and md["stopped"]["component"] == "stair" and md["stopped"]["t"] == 9.0
+    res = read_csv(out / "results.csv", md["column_types"])
+    assert res["time"].tolist() == [float(k) for k in range(10)]
+    assert res["stair.counter"].tolist() == list(range(1, 11))
+    ref = fmpy.simulate_fmu(stair, stop_time=20.0, step_size=1.0, output_interval=1.0)
+    # FMPy ends at the same point (it records that last point twice: once more after its loop)
+    assert ref["time"][-1] == ref["time"][-2] == 9.0
+    assert ref["time"][:-1].tolist() == res["time"].tolist()
+    assert ref["counter"][:-1].tolist() == res["stair.counter"].tolist()
+
+
+def test_a_failed_step_is_still_an_error(built_fmus, tmp_path):
+    """pythonfmu says fmi2Terminated after any discarded step: one that logged an error (here the
+    predictor refusing another step) stays an FMU error, exit 1, naming the parameter to set."""
+    proc = cosim("--system", "bcfaa_svd", "--stop-time", "1", "--step-size", "0.5", "--no-plot",
+                 "--out", tmp_path / "o")
+    assert proc.returncode == 1, proc.stderr
+    assert "--set controller.pred_step=0.5" in proc.stderr, proc.stderr
+    assert "stopped" not in proc.stdout
+
+
+# ---- errors and exit statuses --------------------------------------------------------------------------------
+@pytest.mark.parametrize("args, fragment", [
+    (["--system", "bcfaa_svd", "--bogus"], "unrecognized arguments: --bogus"),
+    ([], "--system is required"),
+    (["--system", "bcfaa_svd", "--algorithm", "euler"], "invalid choice: 'euler'"),
+])
+def test_usage_errors_share_the_exit_status_of_bad_input(args, fragment):
+    proc = cosim(*args)
+    assert proc.returncode == 1, proc.stderr
+    assert fragment in proc.stderr
+
+
+@pytest.mark.parametrize("item, fragment", [
+    ("vessel.x0=abc", "--set vessel.x0=abc: vessel.x0 is Real, got 'abc' (not a number)"),
+    ("vessel.x0=1e999", "--set vessel.x0=1e999: vessel.x0 is Real, got 1e999 (not finite)"),
+    ("vessel.nosuch=1.50", "--set vessel.nosuch=1.50: vessel ("),
+    ("ship.x0=1", "--set ship.x0=1: 'ship' is not a component of system bcfaa_svd"),
+])
+def test_set_errors_name_set_and_echo_the_text(built_fmus, tmp_path, item, fragment):
+    proc = cosim("--system", "bcfaa_svd", "--stop-time", "1", "--no-plot", "--out", tmp_path / "o", "--set", item)
+    assert proc.returncode == 1, proc.stderr
+    line = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
+    assert len(line) == 1 and line[0].startswith(f"error: {fragment}"), proc.stderr
+
+
+def test_a_step_the_delays_do_not_allow_names_what_to_set(built_fmus):
+    proc = cosim("--system", "bcfaa_svd", "--stop-time", "1", "--no-plot", "--step-size", "0.3")
+    assert proc.returncode == 1
+    assert "not a multiple of the step size 0.3 s" in proc.stderr
+    assert "0.2, 0.25, 0.5, 1 s" in proc.stderr and "controller.pred_step" in proc.stderr
+
+
+# ---- output folders ---------------------------------------------------------------------------------------------
+def test_a_changed_run_gets_its_own_folder():
+    from orchestration.cosim import ROOT as CR, default_out
+    from types import SimpleNamespace as NS
+    base = dict(set=None, delay_factor=None, latency=None, vessel=None, step_size=None, algorithm=None)
+    assert default_out("bcfaa_svd", NS(**base)) == CR / "results" / "bcfaa_svd"
+    changed = NS(**{**base, "set": ["vessel.x0=-20", "environment.wind_speed=15"], "vessel": "strong_heavy"})
+    assert default_out("bcfaa_svd", changed) == (
+        CR / "results" / "bcfaa_svd__vessel.x0=-20__environment.wind_speed=15__vessel=strong_heavy")
+    odd = NS(**{**base, "set": ["env.label=a b/c"], "delay_factor": ["thrust=1.1"]})
+    assert default_out("x.toml", odd).name == "x__env.label=a_b_c__delay_factor.thrust=1.1"
+    long = NS(**{**base, "set": [f"c.v{i}={i}" for i in range(40)]})
+    other = NS(**{**base, "set": [f"c.v{i}={i + 1}" for i in range(40)]})
+    assert len(default_out("s", long).name) <= 104
+    assert default_out("s", long) != default_out("s", other)
