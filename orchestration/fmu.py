@@ -330,6 +330,7 @@ class Slave:
         self._typed = None
         self._instantiated = False
         self._fatal = False
+        self._logging = False
 
     def _check_binary(self, version):
         """SystemFileError unless the FMU holds a binary for this platform (FMPy would fail later,
@@ -466,6 +467,7 @@ class Slave:
         self._instantiated = True
 
     def instantiate(self, logging_on=False):
+        self._logging = bool(logging_on)
         self._unzipdir = extract(self.path)
         if self.fmi3:
             return self._instantiate3(logging_on)
@@ -589,7 +591,8 @@ class Slave:
         # pythonfmu 0.7.0 reports fmi2Terminated = true after every discarded step, also one that
         # failed: a step that logged an fmi2Error message failed (the message says why), only a
         # quiet discard with fmi2Terminated is a request to end the simulation
-        if status == _DISCARD and self.log.errors == errors and self._terminated():
+        # (with logging off no message can tell them apart: every discard is then a failure)
+        if status == _DISCARD and self._logging and self.log.errors == errors and self._terminated():
             raise FMUTerminated(f"{self.name} asked to end the simulation at t = {t:g} s (fmi2DoStep "
                                 f"returned fmi2Discard, fmi2Terminated is true)", self.name, t)
         self._check("fmi2DoStep", status)

@@ -99,22 +99,42 @@ def compute(results, eta_d=(0.0, 0.0, 0.0), bands=BANDS, dp=None):
     return metrics
 
 
+#: units of the table's rows: psi in deg as in the figures (metrics.json keeps SI: rad)
+TABLE_UNITS = {"x": ("m", 1.0), "y": ("m", 1.0), "psi": ("deg", 180 / math.pi)}
+#: thrust channels in the table: unit and scale of tau (energy int tau^2 dt, wear int |dtau/dt| dt)
+CHANNEL_UNITS = {"tau_x": ("MN", 1e-6), "tau_y": ("MN", 1e-6), "tau_n": ("MN m", 1e-6)}
+
+
+def _num(value, fmt, width, missing="-"):
+    """``value`` formatted, or ``missing`` (right-aligned) for nan / None."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return f"{missing:>{width}}"
+    return f"{value:>{width}{fmt}}"
+
+
 def table(metrics):
-    """A plain-text summary table of the metrics."""
-    lines = [f"{'DOF':<5}{'IAE':>12}{'ISE':>12}{'ITAE':>14}{'max|e|':>10}{'final|e|':>11}"
-             f"{'settle[s]':>11}{'overshoot%':>12}"]
+    """A plain-text summary table of the metrics, one unit per quantity (x, y in m; psi in deg,
+    as in the figures; a settling time that never came is "not settled")."""
+    lines = [f"{'DOF':<5}{'unit':>5}{'IAE':>11}{'ISE':>11}{'ITAE':>12}{'max|e|':>9}{'final|e|':>10}"
+             f"{'settle [s]':>13}{'overshoot %':>12}"]
     for dof in ("x", "y", "psi"):
         m = metrics[dof]
-        lines.append(f"{dof:<5}{m['IAE']:>12.4g}{m['ISE']:>12.4g}{m['ITAE']:>14.5g}"
-                     f"{m['max_excursion']:>10.4g}{m['final']:>11.3g}{m['settling_time']:>11.4g}"
-                     f"{m['overshoot_percent']:>12.3g}")
-    lines.append(f"{'ch':<7}{'energy':>14}{'wear':>14}")
+        unit, k = TABLE_UNITS[dof]
+        lines.append(f"{dof:<5}{unit:>5}{m['IAE'] * k:>11.4g}{m['ISE'] * k * k:>11.4g}{m['ITAE'] * k:>12.5g}"
+                     f"{m['max_excursion'] * k:>9.4g}{m['final'] * k:>10.3g}"
+                     f"{_num(m['settling_time'], '.4g', 13, 'not settled')}"
+                     f"{_num(m['overshoot_percent'], '.3g', 12)}")
+    lines.append(f"{'ch':<7}{'energy':>22}{'wear':>16}")
     for ch in THRUST:
         if ch in metrics:
-            lines.append(f"{ch:<7}{metrics[ch]['energy']:>14.4g}{metrics[ch]['wear']:>14.4g}")
+            unit, k = CHANNEL_UNITS[ch]
+            energy = f"{metrics[ch]['energy'] * k * k:.4g} {unit}^2 s"
+            wear = f"{metrics[ch]['wear'] * k:.4g} {unit}"
+            lines.append(f"{ch:<7}{energy:>22}{wear:>16}")
     lines += thruster_table(metrics)
-    lines.append("units: x, y in m (IAE m s, ISE m^2 s, ITAE m s^2); psi in rad; energy int tau^2 dt; "
-                 "wear int |dtau/dt| dt")
+    lines.append("IAE [unit s], ISE [unit^2 s], ITAE [unit s^2], max|e| and final|e| [unit]; "
+                 "energy = int tau^2 dt, wear = int |dtau/dt| dt (total variation of tau); "
+                 "metrics.json: SI (psi in rad, N, N m)")
     return "\n".join(lines)
 
 
@@ -169,6 +189,6 @@ def thruster_table(metrics):
     m = metrics.get("thrusters")
     if not m:
         return []
-    return [f"thrusters: energy {m['energy_J']:.4g} J, mean power {m['mean_power_W'] / 1e6:.3g} MW, peak "
+    return [f"thrusters: energy {m['energy_J'] / 3.6e9:.4g} MWh ({m['energy_J']:.4g} J), mean power {m['mean_power_W'] / 1e6:.3g} MW, peak "
             f"{m['peak_power_W'] / 1e6:.3g} MW, saturated {m['time_saturated_s']:.1f} s "
             f"({100 * m['saturated_fraction']:.1f} %), azimuth travel {m['azimuth_travel_rad']:.3g} rad"]

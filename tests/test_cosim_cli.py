@@ -1,6 +1,7 @@
 """``python orchestration/cosim.py`` as a user runs it: exit codes, one-line errors, output files.
 
-Exit status: 0 ok, 1 bad input or FMU error, 3 divergence. Errors are one ``error:`` line on
+Exit status: 0 ok, 1 bad input (usage errors included) or FMU error, 3 divergence, 130 interrupted
+(tests/test_first_hour.py). Errors are one ``error:`` line on
 stderr, without a traceback unless ``--debug``. Every run is a subprocess from the repository root.
 """
 
@@ -111,7 +112,7 @@ def test_set_unknown_variable(tmp_path):
     line = assert_one_line_error(
         cosim("--system", "pid_svd_nodelay", "--stop-time", "1", "--no-plot", "--out", tmp_path,
               "--set", "vessel.no_such_var=1"), 1, "no_such_var", "vessel")
-    assert "pid_svd_nodelay.toml" in line
+    assert line.startswith("error: --set vessel.no_such_var=1: ")   # the option, as typed (issue 26)
 
 
 def test_set_unknown_component(tmp_path):
@@ -330,7 +331,7 @@ def test_set_numbers_keep_their_text_for_string_variables():
 def test_start_value_of_the_wrong_type_names_file_field_and_value(tmp_path):
     proc = cosim("--system", "pid_svd_nodelay", "--stop-time", "1", "--no-plot", "--out", tmp_path,
                  "--set", "controller.predictor=0.5")
-    line = assert_one_line_error(proc, 1, "pid_svd_nodelay.toml", "components.controller.start.predictor",
-                                 "is Integer", "0.5", "not an integer")
+    # a --set value is named by the option as typed (issue 26), not by the system file's field
+    line = assert_one_line_error(proc, 1, "--set controller.predictor=0.5:", "is Integer", "0.5", "not an integer")
     assert "kept" not in line
     assert not (tmp_path / "results.csv").exists()      # refused before anything ran

@@ -104,7 +104,7 @@ def test_renamed_vessel_gets_the_same_metrics_desired_pose_and_figures(ship_and_
     assert b.metadata["dp"]["eta_d"] == a.metadata["dp"]["eta_d"]
     # the paper's set-point (section 4: eta_d = 0) is what both resolve from the controller
     assert a.metadata["dp"]["eta_d"] == [0.0, 0.0, 0.0]
-    assert {p.name for p in b.out_dir.glob("*.png")} == {"motion.png", "errors.png", "forces.png"}
+    assert {p.name for p in b.out_dir.glob("*.png")} == {"track.png", "motion.png", "errors.png", "forces.png"}
 
 
 def test_a_system_with_a_renamed_vessel_but_no_dp_table_is_a_generic_system(fmus, tmp_path):

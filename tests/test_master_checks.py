@@ -124,7 +124,8 @@ def test_progress_timing_and_the_last_row(tf, tmp_path):
     assert len(rows) == 6 and rows[-1][0] == 0.5
     assert m.timing["steps"] == 5
     assert m.timing["setup_s"] > 0.0 and m.timing["loop_s"] > 0.0
-    assert set(m.timing) == {"setup_s", "loop_s", "steps"}
+    assert set(m.timing) == {"setup_s", "first_step_s", "loop_s", "steps"}
+    assert 0.0 < m.timing["first_step_s"] <= m.timing["loop_s"]
 
 
 # ---- wiring errors, whole messages -------------------------------------------------------------------

@@ -445,7 +445,11 @@ def map_figure(cells, path, title=""):
     lats = sorted({c["latency"] for c in cells})
     ncol = min(2, len(vessels))
     nrow = math.ceil(len(vessels) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2.0 + 0.8 * len(factors) * ncol, 1.6 + (0.55 * len(lats) + 1.1) * nrow),
+    # wide enough for the two-line title and the legend however small the grid (issue 26)
+    width = max(7.5, 2.0 + 0.8 * len(factors) * ncol)
+    legend_cols = 4 if width >= 10 else 2
+    fig, axes = plt.subplots(nrow, ncol, figsize=(width, 2.2 + (0.55 * len(lats) + 1.1) * nrow
+                                                  + (0.3 if legend_cols == 2 else 0.0)),
                              squeeze=False, layout="constrained")
     ratios = [c["ratio_max"] for c in cells if c["class"] == "settles" and math.isfinite(c["ratio_max"])]
     vmax = max([2.0] + ratios)
@@ -495,9 +499,9 @@ def map_figure(cells, path, title=""):
                         Patch(color="#d62728", label="diverged (time reached)"),
                         Patch(color="black", label="failed"),
                         Patch(facecolor="white", edgecolor="grey", label="not run")],
-               loc="outside lower center", ncol=4, frameon=False)
+               loc="outside lower center", ncol=legend_cols, frameon=False, fontsize=8)
     fig.suptitle(f"Robustness map{': ' + title if title else ''}\nsettles = final |e| < 0.5 m, < 1 deg; "
-                 f"colour = IAE / (IAE_nodelay + |e0| T)")
+                 f"colour = IAE / (IAE_nodelay + |e0| T)", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
