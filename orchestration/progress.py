@@ -53,12 +53,13 @@ class Progress:
         self.integer = integer
         self.n = 0
         self.failed = 0
+        self.remark = ""
         self.t0 = time.perf_counter()
         self._next = 0          # index into CHECKPOINTS (lines mode)
         self._bar = None
         if self.mode == "bar":
             from tqdm import tqdm
-            fmt = "{n:.0f}/{total:.0f}" if integer else "{n:.0f}/{total:.0f}"
+            fmt = "{n:.0f}/{total:.0f}"
             self._bar = tqdm(total=total, desc=label, unit=unit.split()[0] if integer else "s", file=self.stream,
                              dynamic_ncols=True, leave=True, mininterval=0.2,
                              bar_format="{desc}: {percentage:3.0f}%|{bar}| " + fmt + f" {unit}"
@@ -70,13 +71,19 @@ class Progress:
         if failed is not None and failed != self.failed:
             self.failed = failed
             if self._bar is not None:
-                self._bar.set_postfix_str(f"{failed} failed", refresh=False)
+                self._bar.set_postfix_str(", ".join(x for x in (self.remark, f"{failed} failed") if x), refresh=False)
         if self._bar is not None:
             self._bar.update(n - self.n)
         self.n = n
         self._line()
         if n >= self.total:
             self.close()
+
+    def note(self, text):
+        """A remark shown after the counts (``12 runs``), kept until the next note."""
+        self.remark = text
+        if self._bar is not None:
+            self._bar.set_postfix_str(", ".join(x for x in (text, f"{self.failed} failed" if self.failed else "") if x))
 
     def _line(self):
         if self.mode != "lines" or self._next >= len(CHECKPOINTS):
@@ -92,6 +99,8 @@ class Progress:
         if 0 < self.n < self.total and elapsed > 0:
             rate = self.n / elapsed
             text += f", {rate:.3g} {self.unit.split()[0]}/s, about {_clock((self.total - self.n) / rate)} left"
+        if self.remark:
+            text += f", {self.remark}"
         if self.failed:
             text += f", {self.failed} failed"
         self.stream.write(text + ")\n")

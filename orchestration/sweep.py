@@ -400,33 +400,27 @@ class CSVWriter:
 
 # ---- progress ------------------------------------------------------------------------------------
 class Bar:
-    """Runs done / total on stderr: a bar redrawn in place on a terminal, a line per 10 % otherwise."""
+    """Runs done / total on stderr as one updating line with the rate and an ETA
+    (orchestration.progress: a tqdm bar on a terminal, a few plain lines otherwise).
 
-    def __init__(self, total, label="sweep", stream=None):
+    ``note(text)`` adds a remark to the line (the capability analysis: the runs so far)."""
+
+    def __init__(self, total, label="sweep", stream=None, unit="runs"):
+        from .progress import Progress
         self.total, self.label = total, label
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
         self.done = self.failed = 0
-        self.t0 = time.perf_counter()
-        self._decile = -1
-        self.draw()
+        self._p = Progress(total, label, unit=unit, stream=stream)
 
     def update(self, ok):
         self.done += 1
         self.failed += 0 if ok else 1
-        self.draw()
+        self._p.update_to(self.done, failed=self.failed)
 
-    def draw(self):
-        n = max(self.total, 1)
-        frac = self.done / n
-        text = (f"{self.label} [{'#' * int(30 * frac):<30}] {self.done}/{self.total} runs, "
-                f"{self.failed} failed, {time.perf_counter() - self.t0:.1f} s")
-        if self.tty:
-            self.stream.write("\r" + text + ("\n" if self.done == self.total else ""))
-        elif int(10 * frac) != self._decile or self.done == self.total:
-            self._decile = int(10 * frac)
-            self.stream.write(text + "\n")
-        self.stream.flush()
+    def note(self, text):
+        self._p.note(text)
+
+    def close(self):
+        self._p.close()
 
 
 # ---- the sweep -----------------------------------------------------------------------------------

@@ -172,3 +172,37 @@ def test_a_changed_run_gets_its_own_folder():
     other = NS(**{**base, "set": [f"c.v{i}={i + 1}" for i in range(40)]})
     assert len(default_out("s", long).name) <= 104
     assert default_out("s", long) != default_out("s", other)
+
+
+# ---- progress -------------------------------------------------------------------------------------------------------
+def test_progress_off_a_terminal_is_five_plain_lines_with_rate_and_eta(monkeypatch):
+    import io
+    from orchestration.progress import Progress
+    monkeypatch.delenv("DPCOSIM_PROGRESS", raising=False)
+    stream = io.StringIO()
+    p = Progress(200, "sweep", unit="runs", stream=stream)
+    for k in range(1, 201):
+        p.update_to(k, failed=k // 100)
+    lines = stream.getvalue().splitlines()
+    assert "\r" not in stream.getvalue()
+    assert [line.split(":")[1].split("%")[0].strip() for line in lines] == ["0", "25", "50", "75", "100"]
+    assert "50/200 runs" in lines[1] and "runs/s, about " in lines[1] and "left" in lines[1]
+    assert lines[-1].startswith("sweep: 100 % (200/200 runs") and lines[-1].endswith("2 failed)")
+
+
+def test_progress_on_a_terminal_is_one_tqdm_line(monkeypatch):
+    import io
+    from orchestration.progress import RunProgress
+
+    class TTY(io.StringIO):
+        def isatty(self):
+            return True
+    monkeypatch.delenv("DPCOSIM_PROGRESS", raising=False)
+    stream = TTY()
+    p = RunProgress("bcfaa_svd", 0.1, stream=stream)
+    for k in range(1, 6001):
+        p(k, 6000)
+    text = stream.getvalue()
+    assert text.count("\n") == 1                  # redrawn in place ("\r"), one line left at the end
+    last = text.rstrip("\n").split("\r")[-1]
+    assert last.startswith("bcfaa_svd: 100%|") and "600/600 s simulated" in last and "s/s]" in last

@@ -528,7 +528,10 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
 
             for key, nxt in todo:
                 submit(key, nxt)
-            bar = sweep.Bar(len(searches), label="capability: headings done") if progress else None
+            # counted in searches (heading x system) with the runs of runs.csv so far: the summary's count
+            bar = sweep.Bar(len(searches), label="capability", unit="searches") if progress else None
+            if bar:
+                bar.note(f"{len(runs)} runs")
             done_keys = {k for k in searches if k not in {kk for kk, _ in todo}}
             if bar:
                 for _ in done_keys:
@@ -553,6 +556,8 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                             "stage": searches[key0].stage})
                 runs[rid] = row
                 writer.append(row)
+                if bar:
+                    bar.note(f"{len(runs)} runs")
                 for key, wind in pending.pop(rid, []):
                     if is_decided(row, criterion):
                         searches[key].record(wind, bool(row.get("holds")))
