@@ -1,7 +1,9 @@
-"""Draw several runs on one figure set: ``python orchestration/compare.py A B ... [--out DIR]``.
+"""Draw several runs on one figure set: ``python orchestration/compare.py A B ... [--out DIR] [--run]``.
 
 Each argument is a results folder (containing results.csv and metadata.json) or a catalogue
-system name whose results are in ``results/<name>/``. Writes motion.png, errors.png and
+system name whose results are in ``results/<name>/``. ``--run`` first runs, as ``cosim.py
+--system NAME --no-plot`` does, each catalogue system whose results are missing (without it a
+missing run is an error that says how to make it). Writes track.png, motion.png, errors.png and
 forces.png to ``--out`` (default ``results/compare_<A>_<B>...``) and prints the IAE per DOF.
 The DP columns and the desired pose come from each run's metadata.json (its system's ``[dp]``
 table); runs of systems without one are refused (they have no DP figures).
@@ -9,6 +11,7 @@ table); runs of systems without one are refused (they have no DP figures).
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -30,7 +33,7 @@ def load_run(ref, with_dp=False):
     csv = folder / "results.csv"
     if not csv.exists():
         raise FileNotFoundError(f"{ref}: no results.csv in {folder} (run "
-                                f"`python orchestration/cosim.py --system {ref}` first)")
+                                f"`python orchestration/cosim.py --system {ref}` first, or add --run)")
     label = ref
     eta_d = (0.0, 0.0, 0.0)
     dp, types = None, None
@@ -52,12 +55,38 @@ def load_run(ref, with_dp=False):
     return (run, dp) if with_dp else run
 
 
+def run_missing(refs):
+    """Run, one after another, each ref that is a catalogue system without results.csv in
+    results/<name>/ (a folder that exists is left as it is). Returns 0, or cosim.py's exit status
+    of the first run that fails."""
+    from orchestration import cosim
+    from orchestration.system import catalogue_names
+
+    names = set(catalogue_names())
+    for ref in refs:
+        if (Path(ref) / "results.csv").exists() or (ROOT / "results" / ref / "results.csv").exists():
+            continue
+        if ref not in names:
+            continue                  # load_run reports it
+        print(f"compare.py: {ref} has no results yet: running it", file=sys.stderr)
+        code = cosim.main(["--system", ref, "--no-plot"])
+        if code:
+            return code
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="results folders or catalogue system names")
     p.add_argument("--out", help="output folder for the figures")
     p.add_argument("--title", default="", help="figure title suffix")
+    p.add_argument("--run", action="store_true",
+                   help="run each catalogue system whose results/<name>/ is missing first (as cosim.py --no-plot)")
     args = p.parse_args(argv)
+    if args.run:
+        code = run_missing(args.runs)
+        if code:
+            return code
     try:
         loaded = [load_run(r, with_dp=True) for r in args.runs]
     except (FileNotFoundError, ValueError) as exc:
@@ -76,10 +105,10 @@ def main(argv=None):
             return 1
     out = Path(args.out) if args.out else ROOT / "results" / ("compare_" + "_".join(Path(r).name for r in args.runs))
     files = plot_runs(runs, out, title=args.title, dp=dp)
-    print(f"{'run':<28}{'IAE x [m s]':>14}{'IAE y [m s]':>14}{'IAE psi [rad s]':>17}")
+    print(f"{'run':<28}{'IAE x [m s]':>14}{'IAE y [m s]':>14}{'IAE psi [deg s]':>17}")
     for (label, res, eta_d), run_dp in zip(runs, dps):
         m = compute(res, eta_d, dp=run_dp)
-        print(f"{label:<28}{m['x']['IAE']:>14.4g}{m['y']['IAE']:>14.4g}{m['psi']['IAE']:>17.4g}")
+        print(f"{label:<28}{m['x']['IAE']:>14.4g}{m['y']['IAE']:>14.4g}{math.degrees(m['psi']['IAE']):>17.4g}")
     for f in files:
         print(f)
     return 0
