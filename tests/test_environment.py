@@ -1,6 +1,6 @@
 """dpcosim.environment: Isherwood wind (eq. 33-35), wave drift (eq. 36-37), current (eq. 40), SF (eq. 46).
 
-Oracles: the coefficient rows of ../shared/data/isherwood1972_wind_coefficients.csv and Table 1
+Oracles: the coefficient rows of tests/data/isherwood1972_wind_coefficients.csv and Table 1
 combined by hand (arithmetic written out below), the polynomials of eq. 37 evaluated by hand,
 and physical sanity (which way a load pushes, parity in the relative angle, V^2 scaling).
 
@@ -116,13 +116,9 @@ def test_data_file_carries_the_published_figures():
     import csv
     from pathlib import Path
 
-    here = Path(__file__).resolve()
-    # /work/main/tests -> /work/shared; a worktree /work/wt/<name>/tests -> /work/shared as well
-    candidates = [here.parents[k] / "shared" / "data" / "isherwood1972_wind_coefficients.csv"
-                  for k in (2, 3) if k < len(here.parents)]
-    shared = next((c for c in candidates if c.exists()), None)
-    if shared is None:
-        pytest.skip("shared CSV not available")
+    # the reference copy of the published table shipped with the tests (tests/data/, the project's
+    # seed data), kept apart from the data file the code reads
+    shared = Path(__file__).resolve().parent / "data" / "isherwood1972_wind_coefficients.csv"
 
     def read(path):
         with open(path, newline="") as f:
@@ -359,16 +355,12 @@ def test_beaufort_table_carries_the_published_figures():
     for n, row in DNV_TABLE.items():
         s = env.beaufort_sea_state(n)
         assert (s.wind_speed, s.hs, s.tp, s.current_speed) == row
-    here = Path(__file__).resolve()
-    for shared in (here.parents[2] / "shared", here.parents[3] / "shared" if len(here.parents) > 3 else None):
-        path = shared / "data" / "dnv_st0111_beaufort.csv" if shared else None
-        if path and path.exists():
-            with open(path, newline="") as f:
-                rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
-            assert {int(r["beaufort"]): tuple(float(r[k]) for k in ("wind_speed_m_s", "hs_m", "tp_s", "current_m_s"))
-                    for r in rows} == DNV_TABLE
-            return
-    pytest.skip("shared dnv_st0111_beaufort.csv not available")
+    # the reference copy of DNV-ST-0111 Table 2-1 shipped with the tests (tests/data/)
+    path = Path(__file__).resolve().parent / "data" / "dnv_st0111_beaufort.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    assert {int(r["beaufort"]): tuple(float(r[k]) for k in ("wind_speed_m_s", "hs_m", "tp_s", "current_m_s"))
+            for r in rows} == DNV_TABLE
 
 
 @pytest.mark.parametrize("bad", [0, 12, 5.5, -1])
