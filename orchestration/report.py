@@ -286,7 +286,7 @@ def robustness_section(maps, out_docs, maps_dir, guids_now):
     parts.append(
         "Each map runs a compensated system over true thrust delay c T (all channels together, c the factor of "
         "the assumed T = 15 / 10 / 12 s) x measurement latency L x vessel, changing only the plant: the "
-        "connections and the vessel (`plant.*` overrides, README), never the controller's T_x, T_y, T_n or "
+        "connections and the vessel (`plant.*` overrides, docs/usage.md), never the controller's T_x, T_y, T_n or "
         "its model. **settles** = the run reaches its stop time with final |e| < 0.5 m, 0.5 m, 1 deg; "
         "**diverged** = the master's divergence exit. The IAE ratio of a cell is IAE / (IAE_nodelay + |e0| T) "
         "per DOF, with IAE_nodelay the same system on the same vessel without delay and without predictor "

@@ -89,3 +89,4 @@ def test_the_check_fails_on_a_broken_table():
     assert broken_tables("| a | b |\n| 1 | 2 |\n") == ["line 1: no delimiter row (| --- | --- |) under the header"]
     good = "| a | b \\| c |\n|:---|---:|\n| `x` | 2 |\n\n```\n| not | a table\n```\n"
     assert broken_tables(good) == []
+    assert broken_tables("a paragraph with\n|t - t0| <= h in it\n") == []    # not a table: text
