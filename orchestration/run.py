@@ -108,8 +108,8 @@ def kernels_to_compile():
     """The folder numba will cache the kernels in when they are not compiled yet for this source
     (a first run with numba installed and not switched off), else None.
 
-    Looks, without importing numba, for numba's index files (``*.nbi``) of the content-addressed
-    kernel copy that dpcosim/kernels.py makes (its docstring: "Start-up and numba's on-disk cache").
+    Looks, without importing numba, for numba's index file (``*.nbi``) of the vessel step kernel
+    in the content-addressed kernel copy that dpcosim/kernels.py makes (its docstring: "Start-up and numba's on-disk cache").
     """
     import hashlib
     import importlib.util
@@ -126,7 +126,9 @@ def kernels_to_compile():
     roots = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
     roots.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dpcosim-kernels" / digest)
     for root in roots:
-        if root.is_dir() and any(p.name.startswith(f"dpcosim_kernels_{digest}") for p in root.rglob("*.nbi")):
+        # the vessel's step (every DP system runs it): the load-time checks and the build compile
+        # a few helpers, so their index files alone do not mean the run's kernels are compiled
+        if root.is_dir() and any(root.rglob(f"dpcosim_kernels_{digest}.vessel_step-*.nbi")):
             return None
     return roots[-1]
 
