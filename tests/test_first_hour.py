@@ -206,3 +206,37 @@ def test_progress_on_a_terminal_is_one_tqdm_line(monkeypatch):
     assert text.count("\n") == 1                  # redrawn in place ("\r"), one line left at the end
     last = text.rstrip("\n").split("\r")[-1]
     assert last.startswith("bcfaa_svd: 100%|") and "600/600 s simulated" in last and "s/s]" in last
+
+
+# ---- figures ------------------------------------------------------------------------------------------------------
+def test_force_axis_is_not_set_by_a_t0_spike():
+    """bcfaa_svd's t = 0 command (1.49e8 N, a thousand times its steady thrust) is left off the
+    axis: the limits span the rest (+-12 % margin); without a spike the whole range is kept."""
+    from orchestration.plots import robust_limits
+    y = np.r_[1.49e5, 2.0 * np.sin(np.linspace(0, 20, 5999))]    # kN
+    lo, hi = robust_limits([y])
+    assert lo == pytest.approx(-2.0 - 0.12 * 4.0, rel=1e-3) and hi == pytest.approx(2.0 + 0.12 * 4.0, rel=1e-3)
+    lo, hi = robust_limits([np.r_[0.0, 10.0, -30.0]])
+    assert (lo, hi) == pytest.approx((-30.0 - 4.8, 10.0 + 4.8))
+
+
+def test_errors_figure_is_in_the_ships_frame():
+    """e_b = R(psi)^T (p - p_d): heading east (psi = 90 deg), a ship 3 m north and 4 m east of the
+    set-point is 4 m ahead and 3 m to port (sway -3 m)."""
+    from orchestration.plots import body_errors
+    res = np.zeros(2, dtype=[("time", float), ("vessel.x", float), ("vessel.y", float), ("vessel.psi", float)])
+    res["vessel.x"], res["vessel.y"], res["vessel.psi"] = 3.0, 4.0, np.pi / 2
+    surge, sway, psi = body_errors(res, (0.0, 0.0, 0.0))
+    assert surge == pytest.approx([4.0, 4.0]) and sway == pytest.approx([-3.0, -3.0])
+    assert psi == pytest.approx([np.pi / 2] * 2)
+
+
+def test_metrics_table_units_and_not_settled():
+    from orchestration.metrics import compute, table
+    t = np.arange(0, 10.01, 0.1)
+    res = np.zeros(len(t), dtype=[(n, float) for n in ("time", "vessel.x", "vessel.y", "vessel.psi")])
+    res["time"], res["vessel.x"], res["vessel.psi"] = t, 1.0, np.radians(2.0)     # never settles in x, psi
+    text = table(compute(res))
+    psi = next(line for line in text.splitlines() if line.startswith("psi"))
+    assert psi.split()[1] == "deg" and float(psi.split()[5]) == pytest.approx(2.0)    # max|e| in deg
+    assert "not settled" in psi and "nan" not in text
