@@ -157,7 +157,12 @@ def main(argv=None):
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     args = p.parse_args(argv)
     if args.list:
-        list_systems()
+        try:
+            list_systems()
+            sys.stdout.flush()
+        except BrokenPipeError:          # `cosim.py --list | head`: the reader has what it wants
+            import os
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     if not args.system:
         p.error("--system is required (or --list)")
