@@ -246,10 +246,13 @@ def convert_start(variable, value):
     if kind == "Real" or kind in _INT_RANGE:
         lo = _number(variable.min)
         hi = _number(variable.max)
+        span = f"range [{'-inf' if lo is None else variable.min}, {'inf' if hi is None else variable.max}]"
+        if (lo is not None or hi is not None) and out != out:     # NaN: outside any range
+            raise ValueError(f"= {value!r} is not a number, outside its {span}")
         if lo is not None and out < lo:
-            raise ValueError(f"= {value!r} is below its min {variable.min}")
+            raise ValueError(f"= {value!r} is below its min {variable.min} (its {span})")
         if hi is not None and out > hi:
-            raise ValueError(f"= {value!r} is above its max {variable.max}")
+            raise ValueError(f"= {value!r} is above its max {variable.max} (its {span})")
     return out
 
 

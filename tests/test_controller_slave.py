@@ -111,7 +111,7 @@ def test_the_predictor_refuses_another_step():
 
 @pytest.mark.parametrize("start, message", [
     ({"thrust_layout": "tug"}, "thrust_layout = 'tug': not one of ['drillship']"),
-    ({"thrust_limits": 2}, "thrust_limits = 2: must be 0 or 1"),
+    ({"thrust_limits": 2}, "thrust_limits = 2 is outside its range [0, 1]"),
     ({"thrust_limits": 0, "thrust_layout": "tug"}, "thrust_layout = 'tug': not one of ['drillship']"),
 ])
 def test_bad_limit_parameters_are_refused(start, message):
@@ -164,6 +164,53 @@ def test_controller_state_restores_law_and_predictor():
     assert np.array_equal(measure(b, [4.0, -2.0, 0.05], [0.1, 0.0, 0.0]), nxt)
 
 
+# ---- bounded memory: the predictor's horizon (docs/interface.md, "Bounds") ----------------------
+def refusal(cls, **start):
+    d = Driver(cls)
+    d.set(**start)
+    d.s.setup_experiment(0.0, None, None)
+    with pytest.raises(Exception) as info:
+        d.s.exit_initialization_mode()
+    return str(info.value)
+
+
+@pytest.mark.parametrize("cls", [PID.DPControllerPID, BCFAA.DPControllerBCFAA])
+@pytest.mark.parametrize("predictor_on", [0, 1])
+def test_a_horizon_beyond_1200_steps_is_refused_before_anything_is_allocated(cls, predictor_on):
+    """T_j / pred_step > 1200 fails the initialisation naming the parameter, its value, the step and
+    the limit, with the predictor on or off; 1200 steps exactly (1.2 s of 0.001 s) pass the check."""
+    assert CB.MAX_HORIZON_STEPS == 1200
+    msg = refusal(cls, predictor=predictor_on, T_x=1.0, T_y=1.2, T_n=1.201, pred_step=0.001)
+    assert msg == ("initialisation failed: T_n = 1.201 s is 1201 steps of pred_step = 0.001 s: the "
+                   "predictor's horizon is limited to 1200 steps (its memory grows as their square)")
+    d = Driver(cls).init(0.0, predictor=0, T_x=1.2, T_y=1.2, T_n=1.2, pred_step=0.001)
+    assert d.s._pred is None
+
+
+@pytest.mark.parametrize("start, message", [
+    ({"T_x": 1e9}, "T_x = 1000000000.0 is outside its range [0.0, 120.0]"),
+    ({"T_y": -0.1}, "T_y = -0.1 is outside its range [0.0, 120.0]"),
+    ({"pred_step": 0.0}, "pred_step = 0.0 is outside its range [0.001, 10.0]"),
+    ({"T_w": 2e6}, "T_w = 2000000.0 is outside its range [0.0, 1000000.0]"),
+    ({"predictor": 2}, "predictor = 2 is outside its range [0, 1]"),
+    ({"pred_future": -1}, "pred_future = -1 is outside its range [0, 1]"),
+    ({"thrust_capacity_scale": 0.0}, "thrust_capacity_scale = 0.0 is outside its range [0.01, 100.0]"),
+    ({"KD_psi": -1.0}, "KD_psi = -1.0 is outside its range [0.0, inf]"),
+])
+def test_pid_parameters_outside_their_bounds_are_refused(start, message):
+    assert refusal(PID.DPControllerPID, **start) == f"initialisation failed: {message}"
+
+
+@pytest.mark.parametrize("start, message", [
+    ({"n_sets": 10}, "n_sets = 10 is outside its range [2, 9]"),      # 10^6 rules refused
+    ({"n_sets": 1}, "n_sets = 1 is outside its range [2, 9]"),
+    ({"gamma_n": -1.0}, "gamma_n = -1.0 is outside its range [0.0, inf]"),
+    ({"K1_psi": -0.3}, "K1_psi = -0.3 is outside its range [0.0, inf]"),
+])
+def test_bcfaa_parameters_outside_their_bounds_are_refused(start, message):
+    assert refusal(BCFAA.DPControllerBCFAA, **start) == f"initialisation failed: {message}"
+
+
 # ---- the declared interface against docs/interface.md -------------------------------------------
 SHARED = "### Parameters of both controllers"
 OWN = {"pid": "### Parameters of the PID controller (`fmus/controller_pid/dp_controller_pid.py`, eq. 41-43)",
@@ -181,6 +228,11 @@ def declared(s):
     return out
 
 
+def bound(text, kind):
+    """A min / max cell of docs/interface.md: empty = unbounded (None), else its type's number."""
+    return None if text == "" else CAST[kind](float(text) if kind == "Integer" else text)
+
+
 @pytest.mark.parametrize("law, cls", [("pid", lambda: PID.DPControllerPID),
                                       ("bcfaa", lambda: BCFAA.DPControllerBCFAA)])
 def test_declared_variables_are_the_documented_interface(law, cls):
@@ -196,6 +248,11 @@ def test_declared_variables_are_the_documented_interface(law, cls):
     assert sorted(params) == sorted(documented)
     for name, d in documented.items():
         assert params[name] == d, name
+    # the documented bounds are the declared ones (min / max in modelDescription.xml, checked by
+    # the FMU); an empty cell is unbounded
+    bounds = {r["name"]: (bound(r["min"], r["type"]), bound(r["max"], r["type"])) for r in rows}
+    s = Driver(cls()).s
+    assert {n: b for n, b in bounds.items() if b != (None, None)} == s._bounds
     vocab = {r["name"]: (r["unit"], r["description"]) for r in table_after("## Signal vocabulary (`dpcosim/variables.py`)")}
     inputs = [n for n, d in decl.items() if d[0] == "input"]
     outputs = [n for n, d in decl.items() if d[0] == "output"]

@@ -334,3 +334,37 @@ def test_start_value_of_the_wrong_type_names_file_field_and_value(tmp_path):
                                  "is Integer", "0.5", "not an integer")
     assert "kept" not in line
     assert not (tmp_path / "results.csv").exists()      # refused before anything ran
+
+
+# ---- start values outside the declared bounds (issue 27) ------------------------------------------
+def test_a_start_value_beyond_its_max_is_refused_in_seconds(tmp_path):
+    """The reported bug: T_x = 1e9 grew a run to 23.8 GB. Now the master refuses it against the
+    model description's max before any FMU is instantiated: exit 1 in seconds, one line naming the
+    field, the value and the range."""
+    import time
+
+    t = time.monotonic()
+    proc = cosim("--system", "bcfaa_svd", "--set", "controller.T_x=1e9", "--stop-time", "1",
+                 "--out", tmp_path / "out", "--no-plot", timeout=60)
+    elapsed = time.monotonic() - t
+    assert_one_line_error(proc, 1, "components.controller.start.T_x", "1000000000.0",
+                          "above its max 120.0 (its range [0.0, 120.0])")
+    assert elapsed < 20, elapsed
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
+def test_a_nan_start_value_of_a_bounded_parameter_is_refused(tmp_path):
+    proc = cosim("--system", "pid_svd", "--set", "vessel.mass_scale=nan", "--out", tmp_path / "out", "--no-plot")
+    assert_one_line_error(proc, 1, "components.vessel.start.mass_scale", "is not a number, outside its range "
+                                   "[0.01, 100.0]")
+
+
+# FOR THE LEAD: the environment FMU's bounds come with the sea-state work (issue 27 item 1 excludes
+# them here). This test states the expectation and is marked xfail(strict) until they land: when
+# environment.wind_speed declares min = 0 it passes, strict xfail turns that into a failure, and the
+# mark must then be removed.
+@pytest.mark.xfail(strict=True, reason="environment bounds arrive with the sea-state helper's work (issue 27)")
+def test_a_negative_wind_speed_is_refused(tmp_path):
+    proc = cosim("--system", "bcfaa_svd", "--set", "environment.wind_speed=-5", "--stop-time", "1",
+                 "--out", tmp_path / "out", "--no-plot", timeout=60)
+    assert_one_line_error(proc, 1, "components.environment.start.wind_speed", "-5", "below its min 0")

@@ -226,8 +226,7 @@ def test_slave_refuses_steps_out_of_range(steps):
     d.s.setup_experiment(0.0, None, None)
     with pytest.raises(Exception) as info:
         d.s.exit_initialization_mode()
-    assert str(info.value) == (f"initialisation failed: steps_2 = {steps}: a delay line needs 1 <= steps <= "
-                               f"1000000 (a zero delay is a direct connection)")
+    assert str(info.value) == f"initialisation failed: steps_2 = {steps} is outside its range [1, 1000000]"
 
 
 def test_slave_accepts_the_largest_delay():
@@ -242,7 +241,7 @@ def test_slave_refuses_a_non_positive_step_size(h):
     d.s.setup_experiment(0.0, None, None)
     with pytest.raises(Exception) as info:
         d.s.exit_initialization_mode()
-    assert str(info.value) == f"initialisation failed: step_size = {h!r} s: must be > 0"
+    assert str(info.value) == f"initialisation failed: step_size = {h!r} is outside its range [1e-06, 1000.0]"
 
 
 def test_slave_state_restores_buffer_counter_and_origin():

@@ -783,3 +783,167 @@ def test_declared_feedthrough_is_what_the_outputs_do(name, script, cls):
         d.set(**{n: 0.0})
     assert moving <= set(d.s.feedthrough)
     assert (not moving) == (not d.s.feedthrough)
+
+
+# ---- parameter bounds (issue 27): modelDescription.xml min / max, refused by the FMU itself ------
+class Bounded(Probe):
+    """The probe with bounded parameters: a Real bounded both ways, one bounded below, an Integer."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.parameter("tau", 2.0, "s", "A time constant", min=0.0, max=10.0)
+        self.parameter("floor", 1.0, "m", "Bounded below only", min=-1.5)
+        self.integer_parameter("count", 3, "A buffer length", min=1, max=5)
+        self.initialized = 0
+
+    def initialize(self):
+        self.initialized += 1
+        super().initialize()
+
+
+def test_bounds_are_written_to_the_model_description_and_valid_fmi(tmp_path):
+    """min / max of a Real as xs:double, of an Integer as xs:int (FMI 2.0 schema, FMPy's validation),
+    absent where unbounded; FMPy reads them back."""
+    s = Driver(Bounded).s
+    root, md = model_description(s, tmp_path)
+    raw = {sv.get("name"): sv for sv in root.find("ModelVariables")}
+    attrs = lambda n, t: {k: raw[n].find(t).get(k) for k in ("min", "max")}
+    assert attrs("tau", "Real") == {"min": "0.0", "max": "10.0"}
+    assert attrs("floor", "Real") == {"min": "-1.5", "max": None}
+    assert attrs("count", "Integer") == {"min": "1", "max": "5"}
+    assert attrs("lead", "Real") == attrs("sign", "Integer") == {"min": None, "max": None}
+    var = {v.name: v for v in md.modelVariables}
+    assert (var["tau"].min, var["tau"].max, var["count"].min, var["count"].max) == ("0.0", "10.0", "1", "5")
+
+
+def test_min_above_max_is_a_declaration_error():
+    class Bad(Probe):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.parameter("bad", 1.5, "s", "Empty range", min=2.0, max=1.0)
+
+    with pytest.raises(ValueError, match=r"^variable 'bad': min 2.0 > max 1.0$"):
+        Driver(Bad)
+
+
+@pytest.mark.parametrize("start", [dict(tau=0.0, floor=-1.5, count=1), dict(tau=10.0, floor=1e300, count=5)])
+def test_values_on_the_bounds_are_accepted(start):
+    d = Driver(Bounded).init(0.0, **start)
+    assert d.s.initialized == 1 and (d.s.tau, d.s.count) == (start["tau"], start["count"])
+
+
+@pytest.mark.parametrize("start, message", [
+    ({"tau": -1e-9}, "tau = -1e-09 is outside its range [0.0, 10.0]"),
+    ({"tau": 10.000000001}, "tau = 10.000000001 is outside its range [0.0, 10.0]"),
+    ({"floor": -1.5000001}, "floor = -1.5000001 is outside its range [-1.5, inf]"),
+    ({"count": 0}, "count = 0 is outside its range [1, 5]"),
+    ({"count": 6}, "count = 6 is outside its range [1, 5]"),
+])
+def test_values_outside_the_bounds_fail_the_initialisation_before_initialize(start, message):
+    d = Driver(Bounded)
+    d.set(**start)
+    d.s.setup_experiment(0.0, None, None)
+    messages(d.s)
+    msg, log = fails(d, "exit_initialization_mode")
+    assert msg == f"initialisation failed: {message}"
+    assert log == [error(f"s: {msg}")]
+    assert d.s.initialized == 0                     # the model never saw the value
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_bounded_real_is_refused(bad):
+    """setReal refuses non-finite values; one that arrives otherwise (here set directly, as a
+    restored state could) is refused by the bounds check, even when above a min-only bound."""
+    d = Driver(Bounded)
+    d.s.floor = bad
+    d.s.setup_experiment(0.0, None, None)
+    msg, _ = fails(d, "exit_initialization_mode")
+    assert msg == f"initialisation failed: floor = {bad!r} is outside its range [-1.5, inf]"
+
+
+def test_a_restored_state_outside_the_bounds_is_refused():
+    d = Driver(Bounded).init(0.0)
+    messages(d.s)
+    state = d.s._get_fmu_state()
+    state["count"] = 9
+    msg, log = fails(d, "_set_fmu_state", state)
+    assert msg == "cannot restore the FMU state: count = 9 is outside its range [1, 5]"
+    assert d.s.initialized == 1                     # initialize() not called again with it
+
+
+def test_outputs_before_initialisation_check_the_bounds_first():
+    d = Driver(Bounded)
+    d.set(count=0)
+    msg, _ = fails(d, "get_real", [d.vr["x"]])
+    assert msg == "cannot compute x: count = 0 is outside its range [1, 5]"
+    assert d.s.initialized == 0
+
+
+BOUNDS_HEADINGS = {"vessel": "### Vessel (`fmus/vessel/dp_vessel.py`)",
+                   "thrusters": "### Thrusters (`fmus/thrusters/dp_thrusters.py`)",
+                   "delay_line": "### Delay line (`fmus/delay_line/dp_delay_line.py`; the generic build's six channels)"}
+
+
+@pytest.mark.parametrize("name, script, cls", [s for s in SLAVES if s[0] in BOUNDS_HEADINGS])
+def test_real_slaves_declare_the_documented_bounds(name, script, cls, tmp_path):
+    """docs/interface.md's bounds table of the vessel, thrusters and delay line is what the XML
+    declares (every parameter not listed is unbounded); the controllers' are in their parameter
+    tables (tests/test_controller_slave.py)."""
+    s = Driver(getattr(slave_module(name, script), cls)).s
+    root, _ = model_description(s, tmp_path)
+    declared = {}
+    for sv in root.find("ModelVariables"):
+        typed = sv.find("Real") if sv.find("Real") is not None else sv.find("Integer")
+        if typed is not None and (typed.get("min") or typed.get("max")):
+            declared[sv.get("name")] = (typed.tag, typed.get("min"), typed.get("max"))
+    cast = {"Real": lambda t: None if t in ("", None) else float(t),
+            "Integer": lambda t: None if t in ("", None) else int(t)}
+    documented = {r["name"]: (r["type"], cast[r["type"]](r["min"]), cast[r["type"]](r["max"]))
+                  for r in table_after(BOUNDS_HEADINGS[name])}
+    assert {n: (t, cast[t](lo), cast[t](hi)) for n, (t, lo, hi) in declared.items()} == documented
+    for n in documented:
+        assert raw_causality(root, n) == "parameter", n
+
+
+def raw_causality(root, name):
+    return [sv for sv in root.find("ModelVariables") if sv.get("name") == name][0].get("causality")
+
+
+# the same start values through a foreign host's path: FMPy's own simulate_fmu (which checks no
+# bounds), so that the FMU itself refuses; its log carries the parameter, the value and the range
+REFUSED_BY_THE_FMU = [
+    ("controller_bcfaa", {"T_x": 1e9}, "T_x = 1000000000.0 is outside its range [0.0, 120.0]"),
+    ("controller_bcfaa", {"n_sets": 12}, "n_sets = 12 is outside its range [2, 9]"),
+    ("controller_pid", {"predictor": 1, "T_x": 60.0, "pred_step": 0.01},
+     "T_x = 60.0 s is 6000 steps of pred_step = 0.01 s: the predictor's horizon is limited to 1200 "
+     "steps (its memory grows as their square)"),
+    ("vessel", {"mass_scale": 0.0}, "mass_scale = 0.0 is outside its range [0.01, 100.0]"),
+    ("thrusters", {"t_lag": -1.0}, "t_lag = -1.0 is outside its range [0.0, 1000.0]"),
+    ("delay_line", {"steps_1": 0}, "steps_1 = 0 is outside its range [1, 1000000]"),
+    ("delay_line", {"steps_2": 10**7}, "steps_2 = 10000000 is outside its range [1, 1000000]"),
+]
+
+
+@pytest.mark.parametrize("name, start, message", REFUSED_BY_THE_FMU)
+def test_fmpy_simulate_fmu_is_refused_by_the_fmu_itself(fmus, name, start, message):
+    from fmpy import simulate_fmu
+    from fmpy.fmi1 import FMICallException
+
+    log = []
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode failed"):
+        simulate_fmu(str(fmus[name]), stop_time=0.2, step_size=0.1, start_values=start, debug_logging=True,
+                     logger=lambda env, inst, status, cat, msg: log.append((status, msg.decode())))
+    errors = [m for status, m in log if status == 3]                # fmi2Error
+    assert errors == [f"{FMU_CLASSES[name]}: initialisation failed: {message}"]
+
+
+FMU_CLASSES = {"controller_bcfaa": "DPControllerBCFAA", "controller_pid": "DPControllerPID",
+               "vessel": "DPVessel", "thrusters": "DPThrusters", "delay_line": "DPDelayLine"}
+
+
+def test_fmpy_simulate_fmu_runs_on_the_bounds(fmus):
+    from fmpy import simulate_fmu
+
+    result = simulate_fmu(str(fmus["vessel"]), stop_time=0.2, step_size=0.1,
+                          start_values={"mass_scale": 0.01, "damping_scale": 100.0, "max_substep": 1e-4})
+    assert len(result) == 3

@@ -21,6 +21,15 @@ from .dpcosim.variables import ENV_LOAD, STATE, THRUST
 from .fmu_base import DPSlave
 
 POSE = ("x", "y", "psi")
+#: largest predictor horizon, in steps of pred_step, of any channel (T_j / pred_step): the
+#: predictor's matrices grow as the square of it (about 0.7 GB at 1200 steps, 3.5 s to build;
+#: dpcosim.predictor.Predictor's block-Toeplitz kernel), so a delay of many steps is refused
+MAX_HORIZON_STEPS = 1200
+#: largest input delay T_j [s] and largest / smallest pred_step [s] (the declared max / min)
+MAX_DELAY = 120.0
+PRED_STEP_RANGE = (1e-3, 10.0)
+#: largest observer / filter time constant T_w, T_f [s] (beyond it, the observer is off in effect)
+MAX_TIME_CONSTANT = 1e6
 #: attribute names under which a controller keeps the PredictorState
 PREDICTOR_ATTRS = tuple("_pred_" + f for f in predictor.PredictorState.FIELDS)
 
@@ -52,39 +61,41 @@ class DPController(DPSlave):
     def predictor_parameters(self):
         """Register the delay-compensation parameters (call after the law's own parameters)."""
         self.integer_parameter("predictor", 0, "Delay compensation by state prediction over the input "
-                               "delays: 1 on, 0 off (the paper's design)")
+                               "delays: 1 on, 0 off (the paper's design)", min=0, max=1)
         for dof, T in zip(("x", "y", "n"), (15.0, 10.0, 12.0)):
             self.parameter(f"T_{dof}", T, "s", f"Predictor: input delay of the tau_{dof} channel (a "
-                           "multiple of pred_step)")
+                           "multiple of pred_step)", min=0.0, max=MAX_DELAY)
         self.parameter("pred_step", 0.1, "s", "Predictor: communication step it is discretised at "
-                       "(doStep refuses another)")
-        self.integer_parameter("observer", 1, "Predictor: unmeasured-load observer 1 on, 0 off")
+                       "(doStep refuses another)", min=PRED_STEP_RANGE[0], max=PRED_STEP_RANGE[1])
+        self.integer_parameter("observer", 1, "Predictor: unmeasured-load observer 1 on, 0 off",
+                               min=0, max=1)
         self.parameter("T_w", predictor.ROBUST["observer_time_constant"], "s",
-                       "Predictor: time constant of the unmeasured-load observer (10 as first shipped)")
+                       "Predictor: time constant of the unmeasured-load observer (10 as first shipped)",
+                       min=0.0, max=MAX_TIME_CONSTANT)
         self.parameter("T_f", predictor.ROBUST["filter_time_constant"], "s",
                        "Predictor: time constant of the robustness filter on the prediction error "
-                       "(0 off, as first shipped)")
+                       "(0 off, as first shipped)", min=0.0, max=MAX_TIME_CONSTANT)
         self.integer_parameter("pred_use_load", 0, "Predictor: 1 adds the measured tau_env input, held, "
-                               "to the predicted load")
+                               "to the predicted load", min=0, max=1)
         self.integer_parameter("pred_future", 0, "Predictor: unknown future commands of shorter-delay "
-                               "channels 0 held, 1 from the law on the predicted state")
+                               "channels 0 held, 1 from the law on the predicted state", min=0, max=1)
 
     def limit_parameters(self):
         """Register the known-thruster-limits parameters (issue 12; call after the law's own)."""
         self.integer_parameter("thrust_limits", 0, "1: the command is saturated to the capability of "
                                "the thruster layout (dpcosim.thrusters, as the thrusters FMU allocates) "
-                               "before it is output and recorded by the predictor; 0: unlimited (the paper)")
+                               "before it is output and recorded by the predictor; 0: unlimited (the paper)",
+                               min=0, max=1)
         self.string_parameter("thrust_layout", "drillship", "Thruster layout of the known limits "
                               "(dpcosim.thrusters.LAYOUTS; must be the thrusters FMU's)")
         self.parameter("thrust_capacity_scale", 1.0, "1", "Known limits: factor on every maximum thrust "
-                       "(must be the thrusters FMU's capacity_scale)")
+                       "(must be the thrusters FMU's capacity_scale)", min=0.01, max=100.0)
 
     def init_limits(self):
         """Build the known limits from the parameters (None when off)."""
         if self.thrust_layout not in thrusters.LAYOUTS:     # refused even when off: a bad value is a bad value
             raise ValueError(f"thrust_layout = {self.thrust_layout!r}: not one of {sorted(thrusters.LAYOUTS)}")
-        if self.thrust_limits not in (0, 1):
-            raise ValueError(f"thrust_limits = {self.thrust_limits!r}: must be 0 or 1")
+        # thrust_limits in {0, 1}: its declared bounds (fmu_base.check_bounds, before initialize)
         if not self.thrust_limits:
             self._limits = None
             return
@@ -104,6 +115,12 @@ class DPController(DPSlave):
         """Build the Predictor from the parameters (None when off) with the nominal model M, D; its
         state is reset unless the attributes already hold one that fits (after setFMUstate)."""
         self._cache = None
+        for dof in ("x", "y", "n"):     # checked even when off: a bad value is a bad value
+            T = getattr(self, f"T_{dof}")
+            if T / self.pred_step > MAX_HORIZON_STEPS * (1 + 1e-9):
+                raise ValueError(f"T_{dof} = {T!r} s is {T / self.pred_step:.6g} steps of pred_step = "
+                                 f"{self.pred_step!r} s: the predictor's horizon is limited to "
+                                 f"{MAX_HORIZON_STEPS} steps (its memory grows as their square)")
         if not self.predictor:
             self._pred = None
             return

@@ -236,6 +236,12 @@ class DPSlave(Fmi2Slave):
         if lo is not None or hi is not None:
             self._bounds[name] = (lo, hi)
 
+    def _checked_initialize(self):
+        """initialize() after check_bounds(): no parameter outside its declared range reaches the
+        model (a value that sizes a buffer is bounded before anything is allocated)."""
+        self.check_bounds()
+        self.initialize()
+
     def check_bounds(self):
         """Raise ValueError naming the first variable whose value is outside its declared
         [min, max] (or not finite, for a bounded Real), with the value and the range."""
@@ -311,8 +317,7 @@ class DPSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         self._release_held_logs()
         try:
-            self.check_bounds()
-            self.initialize()
+            self._checked_initialize()
         except Exception as exc:  # a bad start value: tell the host which, then fail the call
             self._fail(f"initialisation failed: {exc}")
         self._initialized = True
@@ -323,7 +328,7 @@ class DPSlave(Fmi2Slave):
             try:
                 if not self._initialized:
                     # Before initialisation, outputs are those of the start values (InitialUnknowns).
-                    self.initialize()
+                    self._checked_initialize()
                 self._output_values = self.compute_outputs()
             except Exception as exc:
                 self._fail(f"cannot compute {name}: {exc}")
@@ -514,7 +519,7 @@ class DPSlave(Fmi2Slave):
             if self._initialized:
                 # Rebuild what initialize() derives from the restored parameters (self._params):
                 # the state may come from another instance with other start values.
-                self.initialize()
+                self._checked_initialize()
         except Exception as exc:
             self._fail(f"cannot restore the FMU state: {exc}")
         self._outputs_valid = False

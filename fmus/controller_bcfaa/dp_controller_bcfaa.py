@@ -20,6 +20,9 @@ from dp_controller_bcfaa_lib.dpcosim.fuzzy import FuzzyBasis
 
 BODY = ("u", "v", "r")
 DEFAULTS = bcfaa.BCFAAParams()
+#: most fuzzy sets per input: theta has n_sets^6 rows (9^6 = 531441 rules, theta 12.8 MB, its basis
+#: evaluated every step); more would make the FMU allocate and compute without a useful bound
+MAX_SETS = 9
 
 
 class DPControllerBCFAA(DPController):
@@ -30,14 +33,14 @@ class DPControllerBCFAA(DPController):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         for axis, value in zip(POSE, DEFAULTS.K1):
-            self.parameter(f"K1_{axis}", value, "1/s", f"K1 gain on z1 {axis} (eq. 8)")
+            self.parameter(f"K1_{axis}", value, "1/s", f"K1 gain on z1 {axis} (eq. 8)", min=0.0)
         for axis, unit, value in zip(BODY, ("N.s/m", "N.s/m", "N.m.s/rad"), DEFAULTS.K2):
-            self.parameter(f"K2_{axis}", value, unit, f"K2 gain on z2 {axis} (eq. 14)")
+            self.parameter(f"K2_{axis}", value, unit, f"K2 gain on z2 {axis} (eq. 14)", min=0.0)
         for dof, value in zip(("x", "y", "n"), DEFAULTS.gamma):
             self.parameter(f"gamma_{dof}", value, "1",
-                           f"Adaptation gain Gamma of eq. 30 for tau_{dof} (0 freezes theta)")
+                           f"Adaptation gain Gamma of eq. 30 for tau_{dof} (0 freezes theta)", min=0.0)
         self.integer_parameter("n_sets", DEFAULTS.basis.n_sets,
-                               "Gaussian fuzzy sets per input (rules = n_sets^6)")
+                               "Gaussian fuzzy sets per input (rules = n_sets^6)", min=2, max=MAX_SETS)
         self.predictor_parameters()
         self.limit_parameters()
         self._theta = None

@@ -34,7 +34,8 @@ class DPControllerPID(DPController):
         super().__init__(**kwargs)
         for gain, units in GAIN_UNITS.items():
             for axis, unit, value in zip(POSE, units, pid.GAINS_NODELAY[gain]):
-                self.parameter(f"{gain}_{axis}", value, unit, f"{gain} gain on the {axis} error (eq. 42)")
+                self.parameter(f"{gain}_{axis}", value, unit, f"{gain} gain on the {axis} error (eq. 42)",
+                               min=0.0)     # eq. 41-42: positive (semi-)definite gains
         self.predictor_parameters()
         self.limit_parameters()
         self._integral = np.zeros(3)

@@ -43,6 +43,7 @@ from dp_delay_line_lib.fmu_base import DPSlave
 
 CHANNELS = 6          # channels of the generic build (no delay_line.json)
 MAX_STEPS = 1_000_000  # a sanity bound on the buffer (10^6 rows x 6 channels = 48 MB)
+STEP_RANGE = (1e-6, 1e3)  # step_size [s]
 GRID_TOL = 1e-6        # a step's end within GRID_TOL * step_size of a grid point is on it
 CONFIG = "delay_line.json"
 
@@ -73,27 +74,26 @@ class DPDelayLine(DPSlave):
             self.real(f"out_{i}", Fmi2Causality.output, unit=unit,
                       description=f"Channel {i} output [{unit}]: in_{i} delayed by steps_{i} * step_size, 0 before")
         self.parameter("step_size", 0.1, "s", "Communication step size h the delay is counted in; a doStep "
-                                              "must end on the grid t0 + k h (to rounding)")
+                                              "must end on the grid t0 + k h (to rounding)",
+                       min=STEP_RANGE[0], max=STEP_RANGE[1])
         for i in range(1, self._channels + 1):
             self.integer_parameter(f"steps_{i}", 1, f"Delay of channel {i} in steps of step_size "
-                                                    f"(>= 1; delay T_{i} = steps_{i} * step_size)")
+                                                    f"(>= 1; delay T_{i} = steps_{i} * step_size)",
+                                   min=1, max=MAX_STEPS)
         for i in range(1, self._channels + 1):
             self.integer_parameter(f"skip_{i}", 0, f"Channel {i} takes its input as 0 at the first skip_{i} "
                                                    f"grid points (0: none; the export sets 1 where the "
-                                                   f"engine's t0 value would arrive one step early)")
+                                                   f"engine's t0 value would arrive one step early)",
+                                   min=0, max=MAX_STEPS)
         self._buffer = np.zeros((1, self._channels))
         self._k = 0
         self._t0 = 0.0
 
     def _steps(self):
         self._skip = np.array([int(getattr(self, f"skip_{i}")) for i in range(1, self._channels + 1)])
+        # steps_i in [1, MAX_STEPS] and step_size > 0: their declared bounds (fmu_base.check_bounds,
+        # before initialize; a zero delay is a direct connection, not a delay line)
         steps = [getattr(self, f"steps_{i}") for i in range(1, self._channels + 1)]
-        for i, n in enumerate(steps, start=1):
-            if not (isinstance(n, int) and 1 <= n <= MAX_STEPS):
-                raise ValueError(f"steps_{i} = {n!r}: a delay line needs 1 <= steps <= {MAX_STEPS} "
-                                 f"(a zero delay is a direct connection)")
-        if not self.step_size > 0:
-            raise ValueError(f"step_size = {self.step_size!r} s: must be > 0")
         return np.array(steps, dtype=int)
 
     def initialize(self):

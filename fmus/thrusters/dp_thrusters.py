@@ -27,6 +27,8 @@ from dp_thrusters_lib.fmu_base import DPSlave
 
 N_THRUSTERS = thrusters.DRILLSHIP.n
 CAPACITY = ("tau_max_x", "tau_max_y", "tau_max_n")
+MAX_TIME_CONSTANT = 1000.0  # t_lag [s]
+MAX_RATE = 1000.0           # thrust_rate [1/s], azimuth_rate [rad/s]
 
 
 def _per(name):
@@ -66,12 +68,16 @@ class DPThrusters(DPSlave):
                       description=f"Largest pure {what} the layout delivers (other components zero); "
                                   f"0 with limits = 0")
         self.integer_parameter("limits", 1, "1: thrusters with their limits and dynamics; 0: pass-through, "
-                               "delivered = commanded (no thrusters)")
+                               "delivered = commanded (no thrusters)", min=0, max=1)
         self.string_parameter("layout", "drillship", "Thruster layout of dpcosim.thrusters.LAYOUTS")
-        self.parameter("capacity_scale", 1.0, "1", "Factor on every thruster's maximum thrust (0: unlimited)")
-        self.parameter("t_lag", 1.0, "s", "Thrust time constant of the first-order lag (0: none)")
-        self.parameter("thrust_rate", 0.1, "1/s", "Thrust rate limit, fraction of T_max per second (0: none)")
-        self.parameter("azimuth_rate", 0.2, "rad/s", "Azimuth rate limit (0: none, turns at once)")
+        self.parameter("capacity_scale", 1.0, "1", "Factor on every thruster's maximum thrust (0: unlimited)",
+                       min=0.0, max=100.0)
+        self.parameter("t_lag", 1.0, "s", "Thrust time constant of the first-order lag (0: none)",
+                       min=0.0, max=MAX_TIME_CONSTANT)
+        self.parameter("thrust_rate", 0.1, "1/s", "Thrust rate limit, fraction of T_max per second (0: none)",
+                       min=0.0, max=MAX_RATE)
+        self.parameter("azimuth_rate", 0.2, "rad/s", "Azimuth rate limit (0: none, turns at once)",
+                       min=0.0, max=MAX_RATE)
         self.parameter("azimuth0", 0.0, "rad", "Initial azimuth of every thruster (thrust at t0 is 0)")
         self._thrust = np.zeros(N_THRUSTERS)
         self._azimuth = np.zeros(N_THRUSTERS)
@@ -83,12 +89,9 @@ class DPThrusters(DPSlave):
         layout = thrusters.LAYOUTS[self.layout]
         if layout.n != N_THRUSTERS:
             raise ValueError(f"layout {self.layout!r} has {layout.n} thrusters, this FMU {N_THRUSTERS}")
-        for name in ("capacity_scale", "t_lag", "thrust_rate", "azimuth_rate"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: must be >= 0")
+        # capacity_scale, t_lag, thrust_rate, azimuth_rate >= 0 and limits in {0, 1}: their
+        # declared bounds (fmu_base.check_bounds, before initialize)
         self._passthrough = not self.limits
-        if self.limits not in (0, 1):
-            raise ValueError(f"limits = {self.limits!r}: must be 0 or 1")
         scale = math.inf if (self._passthrough or self.capacity_scale == 0) else self.capacity_scale
         self._alloc = thrusters.Allocator(layout, scale)
         inf = lambda v: math.inf if v == 0 else v

@@ -14,6 +14,13 @@ from dp_vessel_lib.dpcosim.variables import ENV_LOAD, STATE, THRUST
 from dp_vessel_lib.fmu_base import DPSlave
 
 
+#: range of the mismatch factors on M and D (both must be > 0, eq. 44-45; a
+#: vessel outside a factor 100 of the paper's is not this model any more)
+SCALE_RANGE = (0.01, 100.0)
+#: range of the RK4 substep [s]: the smallest bounds the work of a step (h / 1e-4 substeps)
+SUBSTEP_RANGE = (1e-4, 10.0)
+
+
 class DPVessel(DPSlave):
     description = ("DP ship, 3-DOF low-frequency model of Xia, Xue & Jiao (2017) eq. 1-3 with M, D of "
                    "eq. 44-45; optional mismatch Delta against the nominal model (default none)")
@@ -27,13 +34,18 @@ class DPVessel(DPSlave):
         for name, start, unit in (("x0", eta0[0], "m"), ("y0", eta0[1], "m"), ("psi0", eta0[2], "rad"),
                                   ("u0", 0.0, "m/s"), ("v0", 0.0, "m/s"), ("r0", 0.0, "rad/s")):
             self.parameter(name, start, unit, f"Initial value of {name[:-1]}")
-        self.parameter("mass_scale", 1.0, "1", "Mismatch: true mass matrix = mass_scale * M (eq. 44)")
-        self.parameter("damping_scale", 1.0, "1", "Mismatch: true damping = damping_scale * D (eq. 45)")
+        lo, hi = SCALE_RANGE
+        self.parameter("mass_scale", 1.0, "1", "Mismatch: true mass matrix = mass_scale * M (eq. 44)",
+                       min=lo, max=hi)
+        self.parameter("damping_scale", 1.0, "1", "Mismatch: true damping = damping_scale * D (eq. 45)",
+                       min=lo, max=hi)
         for dof, unit in (("x", "N.s2/m2"), ("y", "N.s2/m2"), ("n", "N.m.s2/rad2")):
-            self.parameter(f"d_quad_{dof}", 0.0, unit, f"Mismatch: quadratic damping, {dof} channel")
+            self.parameter(f"d_quad_{dof}", 0.0, unit, f"Mismatch: quadratic damping, {dof} channel",
+                           min=0.0)     # dissipative: a negative coefficient feeds energy in
         for dof, unit in (("x", "N"), ("y", "N"), ("n", "N.m")):
             self.parameter(f"bias_{dof}", 0.0, unit, f"Mismatch: constant unmodelled load, {dof} channel")
-        self.parameter("max_substep", 0.01, "s", "Largest internal RK4 step")
+        self.parameter("max_substep", 0.01, "s", "Largest internal RK4 step", min=SUBSTEP_RANGE[0],
+                       max=SUBSTEP_RANGE[1])
         self._x = np.zeros(6)
 
     def initialize(self):
