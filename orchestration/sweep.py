@@ -356,12 +356,53 @@ def columns(params):
 
 
 def read_csv(path):
-    """Rows of an existing sweep.csv as dicts of strings (empty list if absent)."""
+    """Rows of an existing sweep.csv (or the capability analysis' runs.csv) as dicts of strings
+    (empty list if absent).
+
+    A line that is not a row of the file is a SystemFileError naming the file and the line (and
+    what is wrong with it): another number of fields than the header (a line cut short or two run
+    together), a NUL byte or bytes that are not UTF-8, an unterminated quote, an empty run_id; a
+    header without run_id or status. A --resume must not drop or misread a finished run silently:
+    repair or delete the line (its run is then run again)."""
     path = Path(path)
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    data = path.read_bytes()
+
+    def bad(line, what):
+        return SystemFileError(f"{path}, line {line}: {what}; repair or delete that line (its run is then "
+                               f"run again), or start again with --overwrite")
+
+    for n, raw in enumerate(data.split(b"\n"), start=1):
+        try:
+            raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise bad(n, f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        if b"\0" in raw:
+            raise bad(n, "contains a NUL byte")
+    reader = csv.reader(io.StringIO(data.decode("utf-8"), newline=""), strict=True)
+    rows, header, line = [], None, 0
+    try:
+        for fields in reader:
+            start, line = line + 1, reader.line_num
+            if header is None:
+                header = fields
+                missing = [c for c in ("run_id", "status") if c not in header]
+                if missing:
+                    raise bad(start, f"the header has no {' or '.join(missing)} column: {','.join(header)[:200]!r}")
+                continue
+            if not fields:                      # a blank line (csv.DictReader skipped them too)
+                continue
+            if len(fields) != len(header):
+                raise bad(start, f"{len(fields)} fields where the header has {len(header)}: "
+                                 f"{','.join(fields)[:200]!r}")
+            row = dict(zip(header, fields))
+            if not row["run_id"]:
+                raise bad(start, "an empty run_id")
+            rows.append(row)
+    except csv.Error as exc:
+        raise bad(line + 1, f"not CSV ({exc})") from None
+    return rows
 
 
 def _cell(value):

@@ -170,3 +170,11 @@ def client(fmus):
     yield c
     c.close()
     cluster.close()
+
+
+def pytest_report_header(config):
+    """Which BLAS kernel and which dpcosim kernels this run tests (issue 27: say which path ran)."""
+    from dpcosim import kernels
+    from kernel_paths import describe
+
+    return f"dpcosim kernels: {describe(kernels)}"

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from dpcosim import bcfaa, closed_loop, environment, fuzzy, kernels, predictor, vessel
+from kernel_paths import describe, expected_paths
 
 ROOT = Path(__file__).resolve().parent.parent
 compiled = pytest.mark.skipif(kernels._jit is None, reason=f"no compiled kernels: {kernels.REASON}")
@@ -302,15 +303,23 @@ def test_compensated_bcfaa_command(both, delays):
 
 
 @compiled
-def test_numpy_routines_found_and_their_fallback_loops():
-    """numpy's exp loop and BLAS are found on this install (a numpy wheel); without them (addresses
-    0) the kernels' own loops agree to rounding."""
+def test_numpy_routines_found_and_their_fallback_loops(record_property):
+    """numpy's exp loop and BLAS are found on this install (a numpy wheel) whatever kernel its
+    OpenBLAS runs; the two horizon paths are kept where the load-time checks must keep them on this
+    kernel (tests/kernel_paths.py); without the routines (addresses 0) the kernels' own loops agree
+    to rounding."""
     import glob
 
     wheel_blas = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
-    assert kernels.ROUTINES[0] != 0
+    path = describe(kernels)
+    record_property("kernel_paths", path)
+    print(path)
+    assert kernels.ROUTINES[0] != 0, path
     if wheel_blas:
-        assert all(kernels.ROUTINES[2:] != 0)
+        assert all(kernels.ROUTINES[2:5] != 0), path
+        for flag, want in zip(kernels.ROUTINES[5:], expected_paths()):
+            if want is not None:
+                assert bool(flag) is want, path
     none = np.zeros(5, dtype=np.int64)
     rng = np.random.default_rng(7)
     J = kernels._jit

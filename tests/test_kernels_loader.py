@@ -34,10 +34,12 @@ import numpy as np
 import pytest
 
 from dpcosim import bcfaa, environment, kernels, predictor, vessel
+from kernel_paths import describe, expected_paths, openblas_core
 
 compiled = pytest.mark.skipif(kernels._jit is None, reason=f"no compiled kernels: {kernels.REASON}")
 WHEEL_BLAS = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "libscipy_openblas64_*"))
 JIT = kernels._jit                   # the loaded kernels (tests below may swap kernels._jit)
+JIT_ROUTINES = kernels.ROUTINES.copy()   # what the load kept on this BLAS kernel
 blas = pytest.mark.skipif(not WHEEL_BLAS, reason="numpy is not a wheel with its bundled OpenBLAS")
 
 # 2000-01-01 00:00 UTC, the fixed stamp of the kernel copy (docs/performance.md: "a fixed modification time")
@@ -266,11 +268,17 @@ def test_a_fresh_process_finds_and_keeps_numpys_routines(monkeypatch):
     if WHEEL_BLAS:
         # the bundled OpenBLAS's cblas_dgemv, cblas_ddot, cblas_dgemm; the two horizon paths to check
         assert fp[2:5] == out["symbols"] and all(out["symbols"]) and fp[5:] == [1, 1]
-        # kept by the checks at load (they reproduce numpy on this install, tests/test_kernels.py)
-        assert out["routines"] == fp
+        # the BLAS kept by the checks at load (it is numpy's on any kernel); the horizon paths kept
+        # where this kernel must keep them (tests/kernel_paths.py), the status naming what was kept
+        path = f"OpenBLAS core {openblas_core()}: {out['status']}"
+        assert out["routines"][:5] == fp[:5], path
+        for got, want in zip(out["routines"][5:], expected_paths()):
+            assert want is None or got == int(want), path
+        kept = "".join(name for name, flag in zip((", dgemv replayed on the horizon",
+                                                   ", dgemv on the horizon's trimmed columns"), out["routines"][5:])
+                       if flag)
         assert out["status"].startswith("compiled kernels (exact mode: numpy's bits; numpy routines: numpy exp loop, "
-                                        "dgemv, ddot, dgemm, dgemv replayed on the horizon, dgemv on the horizon's "
-                                        "trimmed columns; numba ")
+                                        f"dgemv, ddot, dgemm{kept}; numba "), path
     else:
         assert fp[2:] == [0] * 5
     # without the wheel's BLAS, or with a file that is no library: no BLAS, the exp loop kept
@@ -353,12 +361,17 @@ def _jit_with(**overrides):
 @compiled
 @blas
 def test_check_routines_keeps_every_routine_that_reproduces_numpy(monkeypatch):
+    path = describe(kernels)
     monkeypatch.setattr(kernels, "_jit", _jit_with())
     fp = kernels.ROUTINES.copy()
     fp[5] = fp[6] = 1
     got = kernels._check_routines(fp)
     assert got is fp                      # in place, returned
-    assert (got[:5] == kernels.ROUTINES[:5]).all() and got[5] == 1 and got[6] == 1
+    assert (got[:5] == kernels.ROUTINES[:5]).all(), path
+    # the horizon paths: what this BLAS kernel must keep (tests/kernel_paths.py), else what the
+    # load kept (the same check on other random data)
+    for k, want in zip((5, 6), expected_paths()):
+        assert got[k] == (kernels.ROUTINES[k] if want is None else int(want)), path
 
 
 @compiled
@@ -366,7 +379,12 @@ def test_check_routines_keeps_every_routine_that_reproduces_numpy(monkeypatch):
 @pytest.mark.parametrize("lanes, trimmed", [(True, True), (False, True), (True, False), (False, False)])
 def test_exact_mode_fallback_order(monkeypatch, lanes, trimmed):
     """lanes replay -> trimmed product -> numpy's full product (docs/performance.md): each check
-    failing drops its path only, and whatever path remains gives numpy's bits on the predictor."""
+    failing drops its path only, and whatever path remains gives numpy's bits on the predictor
+    where that path reproduces this BLAS kernel (its check at load kept it: ROUTINES[5] / [6]; the
+    full product always); a path forced here that the load dropped (the lanes replay on
+    Sandybridge's kernel, which has no FMA) agrees to the rounding bound of a dot product of
+    ``cols`` terms, gamma_cols * (|A| |x|) (Higham, Accuracy and Stability, eq. 3.5)."""
+    path0 = describe(kernels)
     monkeypatch.setattr(kernels, "_lanes_replay_ok", lambda fp, rng: lanes)
     monkeypatch.setattr(kernels, "_trimmed_product_ok", lambda fp, rng: trimmed)
     monkeypatch.setattr(kernels, "_jit", _jit_with())
@@ -386,13 +404,22 @@ def test_exact_mode_fallback_order(monkeypatch, lanes, trimmed):
     pred = predictor.Predictor((15.0, 10.0, 12.0), 0.1)
     big, lda = pred._big, pred._big.shape[1]
     P8, R = kernels._predictor_arrays(pred)[12:14]
+    guaranteed = bool(JIT_ROUTINES[5]) if lanes else (bool(JIT_ROUTINES[6]) if trimmed else True)
+    path = f"{path0}; forced lanes={lanes}, trimmed={trimmed}: numpy's bits {guaranteed}"
+    print(path)
     rng = np.random.default_rng(3)
     for m in range(1, pred.N + 1, 7):
         cols = 7 + 3 * m
         vec = rng.normal(size=cols) * 10.0 ** rng.uniform(-4, 4, cols)
         got = np.empty(4 * (m + 1))
         kernels._jit.horizon_lanes(fp, big, P8, R, lda, m, vec, got)
-        assert bits(got) == bits(big[:4 * (m + 1), :cols] @ vec), m
+        ref = big[:4 * (m + 1), :cols] @ vec
+        if guaranteed:
+            assert bits(got) == bits(ref), (m, path)
+        else:
+            u = 2.0 ** -53
+            bound = cols * u / (1 - cols * u) * (np.abs(big[:4 * (m + 1), :cols]) @ np.abs(vec))
+            assert np.all(np.abs(got - ref) <= bound), (m, path)
     # and through the predictor's end state, against the numpy reference
     state_rng = np.random.default_rng(4)
     U = state_rng.normal(size=(pred.N, 3)) * 1e6
@@ -400,7 +427,11 @@ def test_exact_mode_fallback_order(monkeypatch, lanes, trimmed):
     got = kernels.end_state(pred, eta, nu, U, w)
     monkeypatch.setattr(kernels, "ENABLED", False)
     ref = pred._end_state(eta, nu, U, w)
-    assert bits(got[0]) == bits(ref[0]) and bits(got[1]) == bits(ref[1])
+    if guaranteed:
+        assert bits(got[0]) == bits(ref[0]) and bits(got[1]) == bits(ref[1]), path
+    else:   # the horizons' rounding carried through the end state (well conditioned: 1e-12)
+        for g, r in zip(got[:2], ref[:2]):
+            assert np.max(np.abs(g - r)) <= 1e-12 * np.max(np.abs(r)), path
 
 
 def _wrong_by_one_ulp(fn, which):
