@@ -581,3 +581,81 @@ def test_ecos_cli_runs_the_exported_ssp_in_a_clean_environment(exported, referen
         got = np.array([float(c[j]) for c in cells])
         # the CSV has 6 decimals: the state agrees to their rounding (and to 1e-11 in ecospy)
         assert np.abs(got - rows[:, cols.index(name)]).max() <= 5.1e-7, name
+
+
+# ---- an FMU error in the middle of a run (issue 27): an error status and a log message, no crash ----
+# Two real bad inputs mid-run, on the vessel alone (5 steps of 0.1 s first): a NaN thrust, refused
+# by the FMU's setReal; and a finite but overflowing load (1.7e308 N of thrust and of environment
+# load: their sum is inf), refused by the vessel's doStep ("the vessel state became non-finite").
+# The message reaches the host's logger although both engines instantiate with loggingOn = false
+# (the loader's log relay, fmus/common/loader/fmi2_loader.c).
+OVERFLOW = 1.7e308
+
+
+def _libcosim_vessel(fmus):
+    from libcosimpy.CosimManipulator import CosimManipulator
+
+    ex = CosimExecution.from_step_size(int(round(H * 1e9)))
+    i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmus["vessel"]), instance_name="vessel"))
+    refs = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+    override = CosimManipulator.create_override()
+    ex.add_manipulator(override)
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    assert ex.step(5)
+    return ex, i, refs, override, obs
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"tau_x": float("nan")}, "vessel: refused non-finite value nan for tau_x"),
+    ({"tau_x": OVERFLOW, "tau_env_x": OVERFLOW},
+     "vessel: doStep failed at t = 0.5: the vessel state became non-finite"),
+])
+def test_an_fmu_error_mid_run_in_libcosim(fmus, capfd, bad, message):
+    from libcosimpy.CosimEnums import CosimExecutionState
+
+    ex, i, refs, override, obs = _libcosim_vessel(fmus)
+    before = obs.last_real_values(i, [refs[n] for n in ("x", "u")])
+    capfd.readouterr()
+    assert override.slave_real_values(i, [refs[n] for n in bad], list(bad.values()))
+    assert not ex.step(1)                                            # the error status
+    status = ex.status()
+    assert CosimExecutionState(status.state) == CosimExecutionState.ERROR
+    assert status.current_time == 5 * int(round(H * 1e9))           # the step was not taken
+    log = "".join(capfd.readouterr())
+    assert "[error]" in log and f"[FMI status=error, category=logStatusError] {message}" in log, log
+    assert obs.last_real_values(i, [refs[n] for n in ("x", "u")]) == before
+    print(f"\nlibcosim: step -> False, state {CosimExecutionState(status.state).name}, log: {message}")
+
+
+def test_an_fmu_error_mid_run_in_ecos(fmus, capfd):
+    """ecos discards doStep's status (ecos' fmi_model_instance::step drops fmi2_slave::step's
+    bool) and logs FMU messages at its debug level: what it gets is the message, and a vessel that
+    refuses to move on (its state stays that of t = 0.5 s, every later doStep refused naming the
+    time); the process goes on. A NaN ecos does not even pass to the FMU (set_real keeps the
+    previous value)."""
+    structure = ecospy.EcosSimulationStructure()
+    structure.add_model("vessel", str(fmus["vessel"]))
+    ecospy.EcosLib.set_log_level("debug")
+    try:
+        with ecospy.EcosSimulation(structure=structure, step_size=H) as sim:
+            sim.init()
+            sim.set_real("vessel::tau_x", 1.0e6)                     # a moving vessel
+            sim.step(5)
+            u5 = sim.get_real("vessel::u")
+            sim.set_real("vessel::tau_x", float("nan"))
+            sim.step(1)
+            assert sim.get_real("vessel::tau_x") == 1.0e6            # ecos kept the NaN back
+            capfd.readouterr()
+            sim.set_real("vessel::tau_x", OVERFLOW)
+            sim.set_real("vessel::tau_env_x", OVERFLOW)
+            u6 = sim.get_real("vessel::u")
+            sim.step(2)
+            log = "".join(capfd.readouterr())
+            assert sim.get_real("vessel::u") == u6 and u6 > u5 > 0   # frozen where the error came
+            sim.terminate()
+    finally:
+        ecospy.EcosLib.set_log_level("warn")
+    assert "fmi2Error" in log and "doStep failed at t = 0.6: the vessel state became non-finite" in log, log
+    assert "refused doStep at t = 0.7" in log and "the FMU is at t = 0.6" in log, log
+    print("\necos: " + next(line for line in log.splitlines() if "doStep failed" in line).strip())

@@ -230,6 +230,57 @@ static void load(void) {
     underlying = lib;
 }
 
+/* ---- the log relay ---------------------------------------------------------------------------
+ * pythonfmu 0.7.0 passes a message to the host's logger only while debug logging is on
+ * (loggingOn / fmi2SetDebugLogging): with loggingOn = fmi2False, as libcosim's and ecos's FMI
+ * layers instantiate, an FMU's error ("doStep failed at t = ...: ...", "refused non-finite value
+ * nan for tau_x") never reached the host. FMI 2.0 (section 2.1.5) has the logger called when an
+ * error occurs whatever loggingOn says, and loggingOn switch *debug* logging. So pythonfmu is
+ * instantiated with logging on, through this relay, which passes to the host's logger every
+ * message of status warning or worse, and the others only as the host asked (loggingOn, then
+ * fmi2SetDebugLogging with its categories). The message goes on as pythonfmu passes it (a format
+ * without arguments; fmu_base escapes '%'). */
+struct relay {
+    fmi2CallbackFunctions host, mine;  /* the host's callbacks; those pythonfmu gets (logger = relay) */
+    fmi2Component component;
+    fmi2Boolean on;                    /* the host's debug logging */
+    char **categories;                 /* the host's categories (none: all) */
+    size_t n_categories;
+    struct relay *next;
+};
+static struct relay *relays;
+static pthread_mutex_t relays_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static struct relay *find_relay(fmi2Component c) {
+    pthread_mutex_lock(&relays_lock);
+    struct relay *r = relays;
+    while (r && r->component != c) r = r->next;
+    pthread_mutex_unlock(&relays_lock);
+    return r;
+}
+
+static void free_categories(struct relay *r) {
+    for (size_t i = 0; i < r->n_categories; i++) free(r->categories[i]);
+    free(r->categories);
+    r->categories = NULL;
+    r->n_categories = 0;
+}
+
+static void relay_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
+                         fmi2String category, fmi2String message, ...) {
+    struct relay *r = env;
+    if (!r || !r->host.logger) return;
+    int pass = status >= fmi2Warning && status <= fmi2Fatal;
+    if (!pass && r->on) {
+        pthread_mutex_lock(&relays_lock);
+        pass = r->n_categories == 0;
+        for (size_t i = 0; !pass && i < r->n_categories; i++)
+            pass = category && strcmp(category, r->categories[i]) == 0;
+        pthread_mutex_unlock(&relays_lock);
+    }
+    if (pass) r->host.logger(r->host.componentEnvironment, instance, status, category, message);
+}
+
 /* ---- the FMI 2.0 functions -------------------------------------------------------------------- */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -245,8 +296,29 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               "%s", error);
         return NULL;
     }
-    return p_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible,
-                             loggingOn);
+    struct relay *r = functions ? calloc(1, sizeof *r) : NULL;
+    if (!r)     /* no callbacks to relay (or no memory): pythonfmu as it is */
+        return p_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible,
+                                 loggingOn);
+    r->host = *functions;
+    r->mine = *functions;
+    r->mine.logger = relay_logger;
+    r->mine.stepFinished = NULL;    /* pythonfmu runs no asynchronous step */
+    r->mine.componentEnvironment = r;
+    r->on = loggingOn;
+    /* pythonfmu keeps a pointer to r->mine: r lives until fmi2FreeInstance */
+    fmi2Component c = p_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &r->mine,
+                                        visible, fmi2True);
+    if (!c) {
+        free(r);
+        return NULL;
+    }
+    r->component = c;
+    pthread_mutex_lock(&relays_lock);
+    r->next = relays;
+    relays = r;
+    pthread_mutex_unlock(&relays_lock);
+    return c;
 }
 
 /* Every other call goes to pythonfmu's function of the same name (fmi2Error where it has none).
@@ -256,8 +328,37 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 #define FORWARD(name, params, args) \
     fmi2Status name params { return p_##name ? p_##name args : fmi2Error; }
 
-void fmi2FreeInstance(C) { if (p_fmi2FreeInstance) p_fmi2FreeInstance(c); }
-FORWARD(fmi2SetDebugLogging, (C, fmi2Boolean on, size_t n, const fmi2String cats[]), (c, on, n, cats))
+void fmi2FreeInstance(C) {
+    if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
+    pthread_mutex_lock(&relays_lock);
+    for (struct relay **p = &relays; *p; p = &(*p)->next) {
+        if ((*p)->component == c) {
+            struct relay *r = *p;
+            *p = r->next;
+            free_categories(r);
+            free(r);
+            break;
+        }
+    }
+    pthread_mutex_unlock(&relays_lock);
+}
+
+/* The host's debug-logging request is kept by the relay (pythonfmu stays on, for all categories). */
+fmi2Status fmi2SetDebugLogging(C, fmi2Boolean on, size_t n, const fmi2String cats[]) {
+    if (!p_fmi2SetDebugLogging) return fmi2Error;
+    struct relay *r = find_relay(c);
+    if (!r) return p_fmi2SetDebugLogging(c, on, n, cats);
+    pthread_mutex_lock(&relays_lock);
+    free_categories(r);
+    r->on = on;
+    if (n && cats) {
+        r->categories = calloc(n, sizeof *r->categories);
+        for (size_t i = 0; r->categories && i < n; i++)
+            if (cats[i]) r->categories[r->n_categories++] = strdup(cats[i]);
+    }
+    pthread_mutex_unlock(&relays_lock);
+    return p_fmi2SetDebugLogging(c, fmi2True, 0, NULL);
+}
 FORWARD(fmi2SetupExperiment, (C, fmi2Boolean tol_def, fmi2Real tol, fmi2Real t0, fmi2Boolean stop_def, fmi2Real stop),
         (c, tol_def, tol, t0, stop_def, stop))
 FORWARD(fmi2EnterInitializationMode, (C), (c))
