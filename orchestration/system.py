@@ -94,14 +94,24 @@ class System:
                            f"({connection.source} -> {connection.destination})")
 
 
+#: most steps of one connection's delay: the master's delay line holds that many values per element
+#: (10^6 steps of a 3-element connection: 24 MB), as the delay-line FMU's MAX_STEPS (issue 27: no
+#: input makes a run allocate without bound; --delay-factor and --latency scale delays)
+MAX_DELAY_STEPS = 1_000_000
+
+
 def delay_steps(delay, step_size, where):
-    """``delay / step_size`` as an integer, or SystemFileError if it is not a multiple."""
+    """``delay / step_size`` as an integer, or SystemFileError if it is not a multiple or more than
+    MAX_DELAY_STEPS."""
     if not (delay >= 0 and math.isfinite(delay)):
         raise SystemFileError(f"{where}: delay must be >= 0 s, got {delay!r}")
     n = round(delay / step_size)
     if abs(n * step_size - delay) > 1e-9 * max(1.0, delay):
         raise SystemFileError(f"{where}: delay {delay} s is not a multiple of the step size "
                               f"{step_size} s (delays are exact, not interpolated)")
+    if n > MAX_DELAY_STEPS:
+        raise SystemFileError(f"{where}: delay {delay} s is {n} steps of {step_size} s, more than the "
+                              f"{MAX_DELAY_STEPS} a delay line holds")
     return int(n)
 
 

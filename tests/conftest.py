@@ -172,9 +172,11 @@ def client(fmus):
     cluster.close()
 
 
-def pytest_report_header(config):
-    """Which BLAS kernel and which dpcosim kernels this run tests (issue 27: say which path ran)."""
-    from dpcosim import kernels
-    from kernel_paths import describe
+def pytest_terminal_summary(terminalreporter):
+    """Which BLAS kernel and which dpcosim kernels the session ran (issue 27: the kernel tests say
+    which path ran), printed above pytest's closing line, also with -q; only when the tests
+    imported dpcosim.kernels."""
+    if "dpcosim.kernels" in sys.modules:
+        from kernel_paths import describe
 
-    return f"dpcosim kernels: {describe(kernels)}"
+        terminalreporter.write_line(f"dpcosim kernels: {describe(sys.modules['dpcosim.kernels'])}")

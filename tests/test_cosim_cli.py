@@ -368,3 +368,14 @@ def test_a_negative_wind_speed_is_refused(tmp_path):
     proc = cosim("--system", "bcfaa_svd", "--set", "environment.wind_speed=-5", "--stop-time", "1",
                  "--out", tmp_path / "out", "--no-plot", timeout=60)
     assert_one_line_error(proc, 1, "components.environment.start.wind_speed", "-5", "below its min 0")
+
+
+def test_a_delay_beyond_a_million_steps_is_refused(tmp_path):
+    """--delay-factor scales the plant's delays: 1e6 x 15 s is 1.5e8 steps of 0.1 s, which the
+    master's delay line would hold in memory (3.6 GB); refused at load, naming the connection."""
+    proc = cosim("--system", "bcfaa_svd", "--delay-factor", "thrust=1e6", "--out", tmp_path / "out", "--no-plot")
+    assert_one_line_error(proc, 1, "connections.thrust (controller.tau_x -> vessel.tau_x)",
+                          "delay 15000000.0 s is 150000000 steps of 0.1 s, more than the 1000000 a delay line holds")
+    ok = cosim("--system", "bcfaa_svd", "--delay-factor", "thrust=2", "--stop-time", "0.5", "--out",
+               tmp_path / "ok", "--no-plot")
+    assert ok.returncode in (0, 3), ok.stderr[-2000:]
