@@ -607,13 +607,14 @@ def test_a_delayed_integer_input_keeps_integers(tf, tmp_path):
 
 def test_by_default_the_run_passes_the_fmus_log_into_its_error(tmp_path):
     """The delay_line FMU with step_size 0.2 s refuses the master's 0.1 s step (its grid): the error of
-    run() carries the FMU's own reason, logged with logging on (the default); with logging off the
-    FMU passes no message, and the error has no log part."""
+    run() carries the FMU's own reason, logged with logging on (the default) and with logging off
+    too: an error is not debug logging (FMI 2.0, 2.1.5), and the FMUs' loader relays every message
+    of status warning or worse whatever loggingOn (fmus/common/loader/fmi2_loader.c, issue 27)."""
     from orchestration.errors import FMUError
     path = tmp_path / "dl.toml"
     path.write_text(f'description = "x"\n[experiment]\nstop_time = 0.3\nstep_size = {H}\n'
                     f'[components.dl]\nfmu = "{ensure_delay_line()}"\nstart = {{ step_size = 0.2 }}\n')
-    for kwargs, logged in (({}, True), ({"logging_on": False}, False)):
+    for kwargs, logged in (({}, True), ({"logging_on": False}, True)):
         m = Master(system_mod.load(path), {})
         with pytest.raises(FMUError) as info:
             m.run(lambda row: None, **kwargs)

@@ -548,14 +548,33 @@ def ecos_cli(tmp_path_factory):
         if (src / name).is_file():
             shutil.copy2(src / name, d / name)
             (d / name).chmod((d / name).stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
-    if TBB is not None:
+    tbb = TBB if TBB is not None else _pypi_tbb_without_a_system_copy()
+    if tbb is not None:
         patchelf = Path(sys.executable).with_name("patchelf")
         patchelf = str(patchelf) if patchelf.exists() else shutil.which("patchelf")
         if patchelf is None:
             pytest.skip("no libtbb.so.12 on the system and no patchelf to point ecos at PyPI's tbb "
                         "(pip install patchelf: it is in the test extra)")
-        subprocess.run([patchelf, "--set-rpath", str(TBB.parent), str(d / "ecos")], check=True)
+        subprocess.run([patchelf, "--set-rpath", str(tbb.parent), str(d / "ecos")], check=True)
     return d / "ecos"
+
+
+def _pypi_tbb_without_a_system_copy():
+    """PyPI's libtbb.so.12 when the dynamic linker's cache has none (export.preload_tbb returns None
+    also when this interpreter's own lib folder has PyPI's copy, which its RUNPATH finds but a
+    clean ecos process does not), else None."""
+    import importlib.metadata
+
+    ldconfig = shutil.which("ldconfig") or ("/sbin/ldconfig" if Path("/sbin/ldconfig").exists() else None)
+    cache = subprocess.run([ldconfig, "-p"], capture_output=True, text=True).stdout if ldconfig else ""
+    if "libtbb.so.12 " in cache:
+        return None
+    try:
+        files = importlib.metadata.files("tbb") or []
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    found = [Path(f.locate()).resolve() for f in files if f.name == "libtbb.so.12"]
+    return next((f for f in found if f.is_file()), None)
 
 
 @needs_loader
