@@ -794,6 +794,9 @@ class Bounded(Probe):
         self.parameter("tau", 2.0, "s", "A time constant", min=0.0, max=10.0)
         self.parameter("floor", 1.0, "m", "Bounded below only", min=-1.5)
         self.integer_parameter("count", 3, "A buffer length", min=1, max=5)
+        self.nested = types.SimpleNamespace(gain=0.5)
+        self.real("nested.gain", Fmi2Causality.parameter, unit="1", description="A nested bounded gain",
+                  variability=Fmi2Variability.tunable, min=0.0, max=1.0)
         self.initialized = 0
 
     def initialize(self):
@@ -838,6 +841,7 @@ def test_values_on_the_bounds_are_accepted(start):
     ({"floor": -1.5000001}, "floor = -1.5000001 is outside its range [-1.5, inf]"),
     ({"count": 0}, "count = 0 is outside its range [1, 5]"),
     ({"count": 6}, "count = 6 is outside its range [1, 5]"),
+    ({"nested.gain": 1.5}, "nested.gain = 1.5 is outside its range [0.0, 1.0]"),
 ])
 def test_values_outside_the_bounds_fail_the_initialisation_before_initialize(start, message):
     d = Driver(Bounded)

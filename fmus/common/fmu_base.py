@@ -246,7 +246,9 @@ class DPSlave(Fmi2Slave):
         """Raise ValueError naming the first variable whose value is outside its declared
         [min, max] (or not finite, for a bounded Real), with the value and the range."""
         for name, (lo, hi) in self._bounds.items():
-            value = getattr(self, name)
+            value = self
+            for part in name.split("."):        # a structured name ("sub.k") is nested attributes
+                value = getattr(value, part)
             bad = (isinstance(value, float) and not math.isfinite(value)) \
                 or (lo is not None and value < lo) or (hi is not None and value > hi)
             if bad:
