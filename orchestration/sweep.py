@@ -11,8 +11,10 @@
 Every combination of the ``--vary`` values (cartesian product), or every one of ``--samples`` random
 draws, is one independent co-simulation (:func:`orchestration.run.run_system`) and one Dask task, run
 on a ``distributed.LocalCluster`` of worker processes (one per core, ``--workers`` to set, one thread
-each) or on the existing cluster at ``--scheduler``. The client builds the FMUs once and broadcasts
-their bytes to the workers (no shared filesystem needed, no worker ever builds). Outputs in DIR:
+each) or on the existing cluster at ``--scheduler``. The client builds the FMUs once and sends
+their bytes to the workers (a worker plugin: workers that join later get them too; no shared
+filesystem needed, no worker ever builds). A worker that dies mid-run loses nothing: Dask runs its
+tasks again on the others. Outputs in DIR:
 
 * ``runs/<run_id>/`` -- each run's results.csv, metadata.json, metrics.json (``run_id`` =
   ``<index>-<hash>``, the hash over system, experiment, --set and parameter values: deterministic);
@@ -247,7 +249,8 @@ def run_extras(result):
 
 @dataclass(frozen=True)
 class FMUPack:
-    """The sweep's FMUs as bytes, broadcast to every worker once (no shared filesystem needed)."""
+    """The sweep's FMUs as bytes, sent to every worker once (:class:`FMUPackPlugin`; no shared
+    filesystem needed)."""
     files: dict                 # catalogue name -> FMU bytes
     sha256: dict                # catalogue name -> SHA-256 of those bytes
 
@@ -266,9 +269,7 @@ class FMUPack:
         Each file is written to a private temporary name and renamed into place, so worker
         processes of one machine never see a half-written FMU.
         """
-        import tempfile
-
-        folder = Path(root or tempfile.gettempdir()) / "dpcosim-sweep-fmus" / self.digest
+        folder = _folder(self.digest, root)
         folder.mkdir(parents=True, exist_ok=True)
         for name, blob in self.files.items():
             dest = folder / f"{name}.fmu"
@@ -278,6 +279,69 @@ class FMUPack:
             tmp.write_bytes(blob)
             os.replace(tmp, dest)
         return folder
+
+
+def _folder(digest, root=None):
+    import tempfile
+
+    return Path(root or tempfile.gettempdir()) / "dpcosim-sweep-fmus" / digest
+
+
+@dataclass(frozen=True)
+class FMUPackRef:
+    """What a task gets instead of the FMUs' bytes: the pack's names and digest. The bytes reach
+    every worker through :class:`FMUPackPlugin` (workers that join later included), so a task
+    depends on no scattered data, which a worker killed mid-run would take with it (Dask cannot
+    recover scattered data; the tasks needing it would be lost)."""
+    files: tuple                # catalogue names
+    digest: str
+
+    def materialize(self, root=None):
+        folder = _folder(self.digest, root)
+        missing = [n for n in self.files if not (folder / f"{n}.fmu").is_file()]
+        if missing:
+            raise RuntimeError(f"the sweep's FMUs {missing} are not on this worker ({folder}): its "
+                               f"FMUPackPlugin did not run")
+        return folder
+
+
+try:                                    # distributed is the optional Dask part
+    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
+except ImportError:                     # pragma: no cover - without distributed there is no sweep
+    _WorkerPlugin = object
+
+
+class FMUPackPlugin(_WorkerPlugin):
+    """Writes an :class:`FMUPack` onto every worker of the cluster, when registered and on every
+    worker that joins later (the scheduler keeps worker plugins: a worker its nanny restarts after
+    a crash gets the FMUs too)."""
+
+    def __init__(self, pack):
+        self.pack = pack
+        self.name = f"dpcosim-fmus-{pack.digest}"
+
+    def setup(self, worker):
+        self.pack.materialize()
+
+
+def distribute(client, pack):
+    """Register the pack's plugin on ``client``'s cluster; the :class:`FMUPackRef` tasks get."""
+    if pack is None:
+        return None
+    client.register_plugin(FMUPackPlugin(pack), name=f"dpcosim-fmus-{pack.digest}")
+    return FMUPackRef(tuple(pack.files), pack.digest)
+
+
+def failure_row(fut):
+    """(status, error) of a task that did not finish: its exception's type and text, or, for a task
+    Dask gave up on without one (lost, cancelled), its future's status."""
+    try:
+        exc = fut.exception()
+    except BaseException as cancelled:      # CancelledError
+        exc = cancelled
+    if exc is None:
+        return fut.status, f"the task was {fut.status}"
+    return type(exc).__name__, " ".join(str(exc).split())
 
 
 def execute(system, out, start, experiment=None, fmus=None, plot=False, row=None):
@@ -600,7 +664,7 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
             bar = Bar(len(todo), label=label or f"{sysdef.name} sweep") if progress else None
             token = uuid.uuid4().hex[:8]     # unique keys: several sweeps may share a cluster
             exp_over = {"stop_time": stop_time, "step_size": step_size, "algorithm": algorithm}
-            pack_f = client.scatter(pack, broadcast=True, hash=False) if pack is not None else None
+            pack_f = distribute(client, pack)     # a plugin, not scattered data: survives a dead worker
             t0 = time.perf_counter()
             futures = {client.submit(run_one, rid, str(system), p, str(out), exp_over, pack_f, plot_runs,
                                      start, key=f"run_one-{rid}-{token}", pure=False,
@@ -611,12 +675,8 @@ def run_sweep(system, varies, out, samples=None, seed=0, stop_time=None, step_si
                 if fut.status == "finished":
                     row = fut.result()
                 else:                 # the task itself failed (e.g. its worker died: KilledWorker)
-                    try:
-                        exc = fut.exception()
-                    except BaseException as cancelled:      # CancelledError
-                        exc = cancelled
-                    row = {"run_id": rid, **p, "status": type(exc).__name__,
-                           "error": " ".join(str(exc).split()),
+                    status, error = failure_row(fut)
+                    row = {"run_id": rid, **p, "status": status, "error": error,
                            "finished_at": datetime.now(timezone.utc).isoformat(timespec="milliseconds")}
                 fut.release()
                 writer.append(row)

@@ -160,3 +160,57 @@ def test_capability_resume_on_a_corrupt_runs_csv_names_the_file_and_line(client,
         cap.run_analysis(["pid_svd_thrusters"], out, resume=True, **kw)
     assert str(info.value).startswith(f"{out / cap.RUNS_CSV}, line 2: 4 fields where the header has "
                                       f"{len(cap.RUN_COLUMNS)}")
+
+
+def kill_a_busy_worker(client, csv_path, thread, timeout=300):
+    """Once ``csv_path`` has a row and a worker is running a task, SIGKILL that worker's process;
+    returns (address, pid, its task keys, the rows of csv_path just before the kill) or None."""
+    pids = client.run(os.getpid)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and thread.is_alive():
+        rows = rows_of(csv_path) if csv_path.exists() else []
+        busy = {w: keys for w, keys in client.processing().items() if keys}
+        if rows and busy:
+            address, keys = next(iter(busy.items()))
+            before = {r["run_id"]: dict(r) for r in rows_of(csv_path)}
+            os.kill(pids[address], signal.SIGKILL)
+            return address, pids[address], list(keys), before
+        time.sleep(0.05)
+    return None
+
+
+def test_a_killed_worker_in_a_capability_analysis(client, tmp_path):
+    """The capability analysis (2 headings: two searches in flight) with a worker SIGKILLed while
+    it runs one of them: the analysis completes every search, runs.csv has every run once, the rows
+    written before the kill are untouched, and the result is that of an undisturbed analysis."""
+    kw = dict(headings=[0.0, 90.0], criterion=cap.Criterion(transient_s=10.0), stop_time=20.0, bisect=1,
+              client=client, progress=False)
+    out = tmp_path / "killed"
+    box = {}
+
+    def run():
+        try:
+            box["result"] = cap.run_analysis(["pid_svd_thrusters"], out, **kw)
+        except BaseException as exc:
+            box["error"] = exc
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    killed = kill_a_busy_worker(client, out / cap.RUNS_CSV, thread)
+    thread.join(timeout=600)
+    assert "error" not in box, box.get("error")
+    assert killed is not None, "the analysis ended before a worker could be killed mid-run"
+    address, pid, keys, before = killed
+    rows = rows_of(out / cap.RUNS_CSV)
+    ids = [r["run_id"] for r in rows]
+    print(f"\ncapability: killed worker {address} (pid {pid}) running {len(keys)} task(s); {len(before)} runs "
+          f"in runs.csv before the kill, {len(rows)} after; statuses {sorted({r['status'] for r in rows})}")
+    assert len(ids) == len(set(ids)) and all(r["status"] in cap.DECIDED for r in rows)
+    after = {r["run_id"]: r for r in rows}
+    assert all(after[rid] == row for rid, row in before.items())
+    result = box["result"]
+    assert [r["pid_svd_thrusters.status"] for r in result.rows] == ["done", "done"]
+    calm = cap.run_analysis(["pid_svd_thrusters"], tmp_path / "calm", **kw)      # undisturbed
+    for a, b in zip(result.rows, calm.rows):
+        assert a["pid_svd_thrusters.wind_limit"] == b["pid_svd_thrusters.wind_limit"]
+        assert a["pid_svd_thrusters.beaufort"] == b["pid_svd_thrusters.beaufort"]

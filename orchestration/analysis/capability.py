@@ -503,7 +503,7 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
             if client is None:
                 client, cluster = sweep._client(workers, scheduler)
                 own = (client, cluster)
-            pack_f = client.scatter(pack, broadcast=True, hash=False)
+            pack_f = sweep.distribute(client, pack)   # a plugin, not scattered data: survives a dead worker
             token = uuid.uuid4().hex[:8]
             record["history"].append({"started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                                       "resume": bool(resume and old_runs), "n_workers":
@@ -539,12 +539,8 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                 if fut.status == "finished":
                     row = fut.result()
                 else:
-                    try:
-                        exc = fut.exception()
-                    except BaseException as cancelled:
-                        exc = cancelled
-                    row = {"run_id": rid, "status": type(exc).__name__, "error": " ".join(str(exc).split()),
-                           "holds": False}
+                    status, error = sweep.failure_row(fut)
+                    row = {"run_id": rid, "status": status, "error": error, "holds": False}
                 fut.release()
                 row.update({"system": key0[0], "heading_deg": params["environment.direction_deg"],
                             "wind_speed": params["environment.wind_speed"],
