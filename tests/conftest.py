@@ -170,3 +170,13 @@ def client(fmus):
     yield c
     c.close()
     cluster.close()
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Which BLAS kernel and which dpcosim kernels the session ran (issue 27: the kernel tests say
+    which path ran), printed above pytest's closing line, also with -q; only when the tests
+    imported dpcosim.kernels."""
+    if "dpcosim.kernels" in sys.modules:
+        from kernel_paths import describe
+
+        terminalreporter.write_line(f"dpcosim kernels: {describe(sys.modules['dpcosim.kernels'])}")
