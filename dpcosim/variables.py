@@ -49,12 +49,44 @@ SIGNALS = {
     "tau_env_x": ("N", "Environmental surge force R(psi)^T b, body-fixed"),
     "tau_env_y": ("N", "Environmental sway force R(psi)^T b, body-fixed"),
     "tau_env_n": ("N.m", "Environmental yaw moment R(psi)^T b, body-fixed"),
+    # sensors and observer (issue 23)
+    "x_meas": ("m", "Measured north position (DGNSS: LF + WF motion + errors, 1 Hz held, with latency)"),
+    "y_meas": ("m", "Measured east position (DGNSS: LF + WF motion + errors, 1 Hz held, with latency)"),
+    "psi_meas": ("rad", "Measured heading (gyrocompass: LF + WF yaw + errors)"),
+    "pos_valid": ("1", "Position measurement valid: 1 = fix, 0 = dropout / no fix yet"),
+    "wind_speed_rel": ("m/s", "Measured relative wind speed (anemometer)"),
+    "wind_angle_rel": ("rad", "Measured relative wind angle from the bow, positive from starboard (anemometer)"),
+    "x_hat": ("m", "Observer: low-frequency north position estimate"),
+    "y_hat": ("m", "Observer: low-frequency east position estimate"),
+    "psi_hat": ("rad", "Observer: low-frequency heading estimate"),
+    "u_hat": ("m/s", "Observer: surge velocity estimate, body-fixed"),
+    "v_hat": ("m/s", "Observer: sway velocity estimate, body-fixed"),
+    "r_hat": ("rad/s", "Observer: yaw rate estimate, body-fixed"),
+    "bias_x": ("N", "Observer: bias load estimate R^T b_hat, surge, body-fixed"),
+    "bias_y": ("N", "Observer: bias load estimate R^T b_hat, sway, body-fixed"),
+    "bias_n": ("N.m", "Observer: bias load estimate R^T b_hat, yaw, body-fixed"),
+    "x_wf_hat": ("m", "Observer: wave-frequency north motion estimate"),
+    "y_wf_hat": ("m", "Observer: wave-frequency east motion estimate"),
+    "psi_wf_hat": ("rad", "Observer: wave-frequency yaw motion estimate"),
+    "obs_status": ("1", "Observer status: 0 = position aided, 1 = dead reckoning (no valid position)"),
+    "tau_ff_x": ("N", "Wind feedforward: filtered measured wind through the nominal wind model, surge, body-fixed"),
+    "tau_ff_y": ("N", "Wind feedforward: filtered measured wind through the nominal wind model, sway, body-fixed"),
+    "tau_ff_n": ("N.m", "Wind feedforward: filtered measured wind through the nominal wind model, yaw, body-fixed"),
+    "tau_env_hat_x": ("N", "Estimated environmental surge load: wind feedforward + bias estimate, body-fixed"),
+    "tau_env_hat_y": ("N", "Estimated environmental sway load: wind feedforward + bias estimate, body-fixed"),
+    "tau_env_hat_n": ("N.m", "Estimated environmental yaw moment: wind feedforward + bias estimate, body-fixed"),
 }
 
 STATE = ("x", "y", "psi", "u", "v", "r")
 THRUST = ("tau_x", "tau_y", "tau_n")
 THRUST_COMMAND = ("tau_c_x", "tau_c_y", "tau_c_n")
 ENV_LOAD = ("tau_env_x", "tau_env_y", "tau_env_n")
+MEASUREMENT = ("x_meas", "y_meas", "psi_meas", "pos_valid", "wind_speed_rel", "wind_angle_rel")
+ESTIMATE = ("x_hat", "y_hat", "psi_hat", "u_hat", "v_hat", "r_hat")
+BIAS = ("bias_x", "bias_y", "bias_n")
+WF_ESTIMATE = ("x_wf_hat", "y_wf_hat", "psi_wf_hat")
+WIND_FF = ("tau_ff_x", "tau_ff_y", "tau_ff_n")
+ENV_LOAD_HAT = ("tau_env_hat_x", "tau_env_hat_y", "tau_env_hat_n")
 
 
 def unit_of(name):

@@ -57,6 +57,7 @@ FMUS = {
     "controller_pid": "controller_pid/dp_controller_pid.py",
     "delay_line": "delay_line/dp_delay_line.py",
     "thrusters": "thrusters/dp_thrusters.py",
+    "sensors": "sensors/dp_sensors.py",
 }
 OPTIONS = dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                canHandleVariableCommunicationStepSize=True)

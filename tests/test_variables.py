@@ -24,6 +24,16 @@ PAPER_UNITS = {
     "tau_c_x": "N", "tau_c_y": "N", "tau_c_n": "N.m",
     "tau_env_x": "N", "tau_env_y": "N", "tau_env_n": "N.m",
 }
+# sensors and observer (issue 23; SPEC section 10): positions in m, angles in rad, speeds in m/s,
+# yaw rate in rad/s, forces N and moments N m as the quantities they measure or estimate; flags 1
+OBS_UNITS = {
+    "x_meas": "m", "y_meas": "m", "psi_meas": "rad", "pos_valid": "1",
+    "wind_speed_rel": "m/s", "wind_angle_rel": "rad",
+    "x_hat": "m", "y_hat": "m", "psi_hat": "rad", "u_hat": "m/s", "v_hat": "m/s", "r_hat": "rad/s",
+    "bias_x": "N", "bias_y": "N", "bias_n": "N.m", "x_wf_hat": "m", "y_wf_hat": "m", "psi_wf_hat": "rad",
+    "obs_status": "1", "tau_ff_x": "N", "tau_ff_y": "N", "tau_ff_n": "N.m",
+    "tau_env_hat_x": "N", "tau_env_hat_y": "N", "tau_env_hat_n": "N.m",
+}
 
 # SI: the base units (FMI 2.0 BaseUnit attributes kg, m, s, rad) and the derived ones by definition
 SI = {
@@ -51,8 +61,8 @@ def si_exponents(unit):
 
 
 def test_units_of_the_signals_are_the_papers_and_specs():
-    assert set(variables.SIGNALS) == set(PAPER_UNITS)
-    for name, unit in PAPER_UNITS.items():
+    assert set(variables.SIGNALS) == set(PAPER_UNITS) | set(OBS_UNITS)
+    for name, unit in {**PAPER_UNITS, **OBS_UNITS}.items():
         assert variables.unit_of(name) == unit, name
         assert variables.SIGNALS[name][0] == unit, name
 
