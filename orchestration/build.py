@@ -58,6 +58,7 @@ FMUS = {
     "delay_line": "delay_line/dp_delay_line.py",
     "thrusters": "thrusters/dp_thrusters.py",
     "sensors": "sensors/dp_sensors.py",
+    "observer": "observer/dp_observer.py",
 }
 OPTIONS = dict(canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                canHandleVariableCommunicationStepSize=True)
