@@ -164,11 +164,15 @@ def isherwood_coefficients(gamma, p):
     return cx, cy, cn
 
 
-def wind_load(eta, nu, p):
-    """Wind load, eq. 33-35, body frame [N, N, N m], from the wind relative to the moving ship."""
+def wind_load(eta, nu, p, wind_speed=None):
+    """Wind load, eq. 33-35, body frame [N, N, N m], from the wind relative to the moving ship.
+
+    ``wind_speed`` [m/s]: the instantaneous true wind speed (a gusting wind, dpcosim.waves); None: the
+    constant ``p.wind_speed``."""
     beta = math.radians(p.wind_direction_deg)
+    speed = p.wind_speed if wind_speed is None else wind_speed
     # Wind velocity (blowing towards beta + pi), earth frame, rotated to the body frame.
-    vn, ve = -p.wind_speed * math.cos(beta), -p.wind_speed * math.sin(beta)
+    vn, ve = -speed * math.cos(beta), -speed * math.sin(beta)
     c, s = math.cos(eta[2]), math.sin(eta[2])
     uw, vw = c * vn + s * ve, -s * vn + c * ve
     # Air velocity relative to the ship is (uw - u, vw - v); it comes from gamma.
