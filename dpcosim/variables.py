@@ -49,12 +49,34 @@ SIGNALS = {
     "tau_env_x": ("N", "Environmental surge force R(psi)^T b, body-fixed"),
     "tau_env_y": ("N", "Environmental sway force R(psi)^T b, body-fixed"),
     "tau_env_n": ("N.m", "Environmental yaw moment R(psi)^T b, body-fixed"),
+    "x_wf": ("m", "Wave-frequency (first-order) north displacement of the ship, earth-fixed (issue 22)"),
+    "y_wf": ("m", "Wave-frequency (first-order) east displacement of the ship, earth-fixed (issue 22)"),
+    "psi_wf": ("rad", "Wave-frequency (first-order) yaw motion of the ship (issue 22)"),
+    "wave_elevation": ("m", "Wave elevation at the ship (issue 22)"),
+    "wind_speed_true": ("m/s", "Instantaneous true wind speed at 10 m, mean + gust (issue 22)"),
+    "wind_direction_true": ("rad", "Direction the true wind comes from, earth-fixed, 0 = from north (issue 22)"),
+    "tau_wind_x": ("N", "Wind surge force, body-fixed (part of tau_env)"),
+    "tau_wind_y": ("N", "Wind sway force, body-fixed (part of tau_env)"),
+    "tau_wind_n": ("N.m", "Wind yaw moment, body-fixed (part of tau_env)"),
+    "tau_drift_x": ("N", "Wave drift surge force, body-fixed (part of tau_env)"),
+    "tau_drift_y": ("N", "Wave drift sway force, body-fixed (part of tau_env)"),
+    "tau_drift_n": ("N.m", "Wave drift yaw moment, body-fixed (part of tau_env)"),
+    "tau_current_x": ("N", "Current surge force, body-fixed (part of tau_env)"),
+    "tau_current_y": ("N", "Current sway force, body-fixed (part of tau_env)"),
+    "tau_current_n": ("N.m", "Current yaw moment, body-fixed (part of tau_env)"),
 }
 
 STATE = ("x", "y", "psi", "u", "v", "r")
 THRUST = ("tau_x", "tau_y", "tau_n")
 THRUST_COMMAND = ("tau_c_x", "tau_c_y", "tau_c_n")
 ENV_LOAD = ("tau_env_x", "tau_env_y", "tau_env_n")
+WAVE_MOTION = ("x_wf", "y_wf", "psi_wf")
+WIND_TRUE = ("wind_speed_true", "wind_direction_true")
+ENV_WIND = ("tau_wind_x", "tau_wind_y", "tau_wind_n")
+ENV_DRIFT = ("tau_drift_x", "tau_drift_y", "tau_drift_n")
+ENV_CURRENT = ("tau_current_x", "tau_current_y", "tau_current_n")
+#: every output of the environment FMU: the total load, its parts, the WF motion, elevation, true wind
+ENV_OUTPUTS = ENV_LOAD + ENV_WIND + ENV_DRIFT + ENV_CURRENT + WAVE_MOTION + ("wave_elevation",) + WIND_TRUE
 
 
 def unit_of(name):

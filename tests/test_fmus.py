@@ -32,6 +32,11 @@ NAMES = ("vessel", "environment", "controller_bcfaa", "controller_pid")
 STATE = ("x", "y", "psi", "u", "v", "r")
 THRUST = ("tau_x", "tau_y", "tau_n")
 ENV = ("tau_env_x", "tau_env_y", "tau_env_n")
+# the environment's other outputs (issue 22, docs/interface.md): parts of tau_env, WF motion, elevation, wind
+ENV_PARTS = ("tau_wind_x", "tau_wind_y", "tau_wind_n", "tau_drift_x", "tau_drift_y", "tau_drift_n",
+             "tau_current_x", "tau_current_y", "tau_current_n")
+ENV_SEA = ("x_wf", "y_wf", "psi_wf", "wave_elevation", "wind_speed_true", "wind_direction_true")
+ENV_ALL = ENV + ENV_PARTS + ENV_SEA
 
 
 def f_typed(t, x, u):
@@ -264,6 +269,113 @@ def test_environment_fmu_rejects_unknown_disturbance(slave):
         slave("environment", {"disturbance": "storm"})
 
 
+IRREGULAR = {"sea": "irregular", "beaufort": 8, "gusts": 1, "seed": 7, "spreading_s": 2.0, "collinear": 1,
+             "direction_deg": 90.0, "components": 150}
+
+
+def run_env(s, n=40, h=0.5):
+    rng = np.random.default_rng(3)
+    out = []
+    for k in range(n):
+        s.set(x=rng.normal(), y=rng.normal(), psi=0.1 * rng.normal(), u=0.1, v=-0.1, r=0.001)
+        out.append(s.get(*ENV_ALL))
+        s.step(k * h, h)
+    return np.array(out)
+
+
+def test_environment_fmu_regular_parts_and_sea_outputs(slave):
+    """Regular mode (the default): tau_env is the eq. 32 sum of the parts, the WF motion and the
+    elevation are 0, the true wind is the constant one (10 m/s from 30 deg); sf and none: parts 0."""
+    out = run_env(slave("environment"), n=5)
+    parts = out[:, 3:12].reshape(-1, 3, 3).sum(axis=1)
+    np.testing.assert_allclose(out[:, :3], parts, rtol=1e-12)
+    np.testing.assert_array_equal(out[:, 12:16], 0.0)
+    np.testing.assert_allclose(out[:, 16:], [[10.0, math.radians(30.0)]] * 5, rtol=1e-15)
+    for mode in ("sf", "none"):
+        np.testing.assert_array_equal(run_env(slave("environment", {"disturbance": mode}), n=3)[:, 3:], 0.0)
+
+
+def test_environment_fmu_irregular_is_finite_reproducible_and_seeded(slave):
+    a = run_env(slave("environment", IRREGULAR))
+    b = run_env(slave("environment", IRREGULAR))
+    c = run_env(slave("environment", dict(IRREGULAR, seed=8)))
+    assert np.isfinite(a).all()
+    np.testing.assert_array_equal(a, b)                               # same seed, same bits
+    assert not np.array_equal(a[:, 3:], c[:, 3:])                     # another seed, another sea
+    np.testing.assert_array_equal(a[:, 9:12], c[:, 9:12])             # ... but the same current
+    parts = a[:, 3:12].reshape(-1, 3, 3).sum(axis=1)
+    np.testing.assert_allclose(a[:, :3], parts, rtol=1e-12, atol=1e-6)
+    for col in (4, 7, 12, 13, 14, 15, 16):                           # drift, wind, WF, elevation vary
+        assert a[:, col].std() > 0, ENV_ALL[col]
+    assert 0.5 < a[:, 15].std() < 5.0                                 # BF 8: Hs 5.7 m, std ~ 1.4 m
+    # the FMU's sea is dpcosim.waves' sea of the same parameters
+    from dpcosim import environment, waves
+    p = environment.resolve_sea_state(environment.EnvironmentParams(), beaufort=8, direction_deg=90.0)
+    sea = waves.IrregularSea(5.7, 10.0, 90.0, p, spreading_s=2.0, components=150, seed=7, gusts=True)
+    assert sea.elevation(0.0, 0.0, 0.0) != 0.0
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(), rng.normal()
+    assert a[0, 15] == pytest.approx(sea.elevation(0.0, x, y), rel=1e-12)
+
+
+def test_environment_fmu_irregular_state_survives_get_set_fmu_state(slave):
+    s = slave("environment", IRREGULAR)
+    h = 0.5
+    for k in range(5):
+        s.set(x=0.0, y=0.0, psi=0.0, u=0.0, v=0.0, r=0.0)
+        s.step(k * h, h)
+    state = s.fmu.getFMUstate()
+    first = run_after(s, 5, h)
+    s.fmu.setFMUstate(state)
+    again = run_after(s, 5, h)
+    s.fmu.freeFMUstate(state)
+    np.testing.assert_array_equal(again, first)
+    assert np.abs(first[-1] - first[0]).max() > 0
+
+
+def run_after(s, k0, h, n=5):
+    out = []
+    for k in range(k0, k0 + n):
+        s.set(x=0.5, y=-0.5, psi=0.2, u=0.0, v=0.0, r=0.0)
+        out.append(s.get(*ENV_ALL))
+        s.step(k * h, h)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("start, message", [
+    ({"sea": "stormy"}, "sea must be one of ('regular', 'irregular'), got sea = 'stormy'"),
+    ({"sea": "irregular", "hs": -1.0, "tp": 8.0}, "hs = -1.0 is outside its range"),
+    ({"sea": "irregular", "hs": 3.0, "tp": 0.0}, "hs > 0 needs tp > 0 [s], got hs=3.0, tp=0.0"),
+    ({"sea": "irregular", "wave_length": 0.0}, "tp = 0.0 (from wave_length = 0.0)"),
+    ({"sea": "irregular", "peak_factor": 0.5}, "peak_factor = 0.5: JONSWAP's gamma must be >= 1"),
+    ({"sea": "irregular", "components": 0}, "components = 0 is outside its range [1, 2000]"),
+    ({"sea": "irregular", "components": 2001}, "components = 2001 is outside its range [1, 2000]"),
+    ({"sea": "irregular", "disturbance": "sf"}, "sea = 'irregular' needs disturbance = 'svd'"),
+    ({"gusts": 1}, "gusts = 1 needs sea = 'irregular'"),
+    ({"wind_speed": -5.0}, "wind_speed = -5.0 is outside its range"),
+    ({"beaufort": 12}, "beaufort = 12 is outside its range [0, 11]"),
+])
+def test_environment_fmu_refuses_bad_sea_input_naming_it(fmu_dirs, capsys, start, message):
+    """Refused when leaving initialisation, the log naming the parameter and the value."""
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi1 import FMICallException
+
+    md, unzipdir = fmu_dirs["environment"]
+    vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="refusal")
+    fmu.instantiate(loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    for name, value in start.items():
+        ref, kind = vr[name]
+        {"String": fmu.setString, "Integer": fmu.setInteger, "Real": fmu.setReal}[kind](
+            [ref], [int(value) if kind == "Integer" else value])
+    with pytest.raises(FMICallException):
+        fmu.exitInitializationMode()          # fatal: FMI forbids freeing the instance afterwards
+    assert message in capsys.readouterr().out
+
+
 # ---- controllers --------------------------------------------------------------------------------
 def test_pid_fmu_equals_typed_eq_41_with_integral(slave):
     """tau = -R(psi)^T (KP e + KI int e + KD e_dot) - tau_env (eq. 41, sign erratum corrected, SPEC
@@ -410,7 +522,7 @@ def test_fmpy_validate_reports_no_problem(fmus, name):
 
 CONTRACT = {
     "vessel": (THRUST + ENV, STATE, False),
-    "environment": (STATE, ENV, True),
+    "environment": (STATE, ENV_ALL, True),
     "controller_bcfaa": (STATE + ENV, THRUST, True),
     "controller_pid": (STATE + ENV, THRUST, True),
 }

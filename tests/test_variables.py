@@ -23,6 +23,13 @@ PAPER_UNITS = {
     "tau_x": "N", "tau_y": "N", "tau_n": "N.m",
     "tau_c_x": "N", "tau_c_y": "N", "tau_c_n": "N.m",
     "tau_env_x": "N", "tau_env_y": "N", "tau_env_n": "N.m",
+    # issue 22 (SPEC section 10): the environment's parts of R^T b (forces N, moments N m, body frame),
+    # the wave-frequency motion (displacements m, yaw rad), elevation m, true wind m/s and rad
+    "tau_wind_x": "N", "tau_wind_y": "N", "tau_wind_n": "N.m",
+    "tau_drift_x": "N", "tau_drift_y": "N", "tau_drift_n": "N.m",
+    "tau_current_x": "N", "tau_current_y": "N", "tau_current_n": "N.m",
+    "x_wf": "m", "y_wf": "m", "psi_wf": "rad", "wave_elevation": "m",
+    "wind_speed_true": "m/s", "wind_direction_true": "rad",
 }
 
 # SI: the base units (FMI 2.0 BaseUnit attributes kg, m, s, rad) and the derived ones by definition
@@ -64,7 +71,9 @@ def test_groups_are_the_papers_vectors():
     assert variables.THRUST == ("tau_x", "tau_y", "tau_n")
     assert variables.THRUST_COMMAND == ("tau_c_x", "tau_c_y", "tau_c_n")
     assert variables.ENV_LOAD == ("tau_env_x", "tau_env_y", "tau_env_n")
-    for group in (variables.THRUST, variables.THRUST_COMMAND, variables.ENV_LOAD):
+    assert variables.ENV_OUTPUTS[:3] == variables.ENV_LOAD and len(set(variables.ENV_OUTPUTS)) == 18
+    for group in (variables.THRUST, variables.THRUST_COMMAND, variables.ENV_LOAD, variables.ENV_WIND,
+                  variables.ENV_DRIFT, variables.ENV_CURRENT):
         assert [variables.unit_of(n) for n in group] == ["N", "N", "N.m"]     # two forces, a moment
 
 
