@@ -113,7 +113,7 @@ class DPEnvironment(DPSlave):
                        "direction (0 = long-crested)", min=BOUNDS["spreading_s"][0], max=BOUNDS["spreading_s"][1])
         self.integer_parameter("gusts", 0, "1: gusting wind (NPD / ISO 19901-1 at the 1-h mean of the "
                                "10-min mean wind_speed), irregular sea only", min=0, max=1)
-        self.integer_parameter("components", 200, f"Number of wave (and gust) components, 1-"
+        self.integer_parameter("components", 400, f"Number of wave (and gust) components, 1-"
                                f"{waves.MAX_COMPONENTS} (irregular sea)", min=1, max=waves.MAX_COMPONENTS)
 
     def initialize(self):
