@@ -15,21 +15,10 @@ import math
 import numpy as np
 
 from dp_sensors_lib.dpcosim import sensors
-from pythonfmu import Fmi2Causality
-
-from dp_sensors_lib.dpcosim.variables import SIGNALS, STATE
+from dp_sensors_lib.dpcosim.variables import STATE, WAVE_MOTION, WIND_TRUE
 from dp_sensors_lib.fmu_base import DPSlave
 
-WF_INPUTS = ("x_wf", "y_wf", "psi_wf", "wind_speed_true", "wind_direction_true")
-#: the environment's outputs of docs/interface.md (issue 22 adds them to SIGNALS; until that branch is
-#: merged their unit and description come from here, the interface's own words)
-WF_FALLBACK = {
-    "x_wf": ("m", "Wave-frequency (first-order) motion of the ship, earth-fixed north displacement"),
-    "y_wf": ("m", "Wave-frequency (first-order) motion of the ship, earth-fixed east displacement"),
-    "psi_wf": ("rad", "Wave-frequency yaw motion"),
-    "wind_speed_true": ("m/s", "Instantaneous true wind speed at 10 m (mean + gust)"),
-    "wind_direction_true": ("rad", "Direction the true wind comes from, earth-fixed (0 = from north)"),
-}
+WF_INPUTS = WAVE_MOTION + WIND_TRUE
 OUTPUTS = ("x_meas", "y_meas", "psi_meas", "pos_valid", "wind_speed_rel", "wind_angle_rel")
 #: sensor-suite state keys, saved by getFMUstate as attributes _sens_<key>
 STATE_KEYS = ("n", "gm_pos", "gm_psi", "pending", "pos", "pos_valid", "psi", "wind")
@@ -46,10 +35,7 @@ class DPSensors(DPSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.inputs(*STATE)
-        for name in WF_INPUTS:
-            unit, text = SIGNALS.get(name, WF_FALLBACK[name])
-            self.real(name, Fmi2Causality.input, start=0.0, unit=unit, description=text)
+        self.inputs(*STATE, *WF_INPUTS)
         self.outputs(*OUTPUTS)
         d = sensors.SensorParams()
         self.integer_parameter("seed", 0, "Seed of every sensor noise source", min=0, max=2**31 - 1)
