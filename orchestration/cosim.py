@@ -86,7 +86,8 @@ def list_systems():
     for name in system_mod.catalogue_names():
         try:
             s = system_mod.load(name)
-            print(f"{name:<28} {s.description}")
+            info = str(s.notes.get("information", "")).split(":", 1)[0]   # what the controller reads
+            print(f"{name:<28} {s.description}" + (f" [{info}]" if info else ""))
         except CosimError as exc:
             print(f"{name:<28} (invalid: {exc})")
 
