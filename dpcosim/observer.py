@@ -34,19 +34,24 @@ dynamics are passive when h0 H_B is strictly positive real, which the frequency 
 
 where w_v is the bandwidth of the velocity-error loop (at low frequency y~ ~ nu~ / wc, so K4 adds
 the damping K4 / wc = w_v M_ii: velocity errors decay at ~w_v + D_ii / M_ii) and w_b the corner of
-the bias integration. Why D enters K3: at rest under a constant load b the observer settles with
+the bias integration. Why D enters K3, and why T_b = 1e4 s: at rest under a constant load b the observer settles with
 nu^ = -R^T K2 y~ and b^ = T_b K3 y~, so b^ = b / (1 + (K4_i + wc_i D_ii) / (T_b K3_i)): the leak
 1/T_b costs the fraction 1 / (1 + T_b w_b) on every axis only if K3 is scaled with K4 + wc D (for
-yaw wc D33 = 8 K4: with K3 = w_b K4 the yaw bias would settle at 75 % of the load). With
-T_b = 1000 s and w_b = 0.030 rad/s that is 3.3 % (tests: a constant load). Defaults w_v = 0.2 w0, w_b = 0.04 w0 (for Tp = 8.5 s: w_v = 0.148,
-w_b = 0.030 rad/s, 1/T_b = 0.001 rad/s). tests/test_observer.py checks the poles of the linearised
+yaw wc D33 = 8 K4: with K3 = w_b K4 the yaw bias would settle at 75 % of the load). The residual
+y~ of one axis also leaks into the others through the off-diagonal D (nu^_v = -wc y~_y drives
+D32 nu^_v in yaw): measured in the 3 h BF 6 runs with T_b = 1000 s (leak 3.3 %), the sway leak put
+the mean yaw load estimate 10-13 % high (docs/observer.md). With T_b = 1e4 s (1/T_b = 1e-4 rad/s,
+still << K3/K4) the leak is 0.34 % and the cross-coupled error ten times smaller; T_b does not set
+the convergence rate (w_b does). Defaults w_v = 0.2 w0, w_b = 0.04 w0 (for Tp = 8.5 s: w_v =
+0.148, w_b = 0.030 rad/s). tests/test_observer.py checks the poles of the linearised
 error dynamics and the phase of h0 H_B numerically. Measured: every pole of the linearised error
-dynamics in the left half plane (slowest -0.022 1/s); the phase of h0 H_B lies in
-[-92.8, +2.8] deg (surge), [-94.2, 2.0] (sway), [-114.6, 0] (yaw): strict positive realness fails by 3-25 deg near 0.57
-rad/s, where h0 alone reaches -89.5 deg (l = 0.1, z = 1 leave h0 no margin) and the bias
-integrator's lag adds ~3 deg. Passivity is a sufficient condition; the linear error dynamics are
-stable with margin, and w_b = 0.005 w0 (which would restore SPR) makes the bias converge in
-~40 min instead of ~5 min. We keep the faster bias and say so (docs/observer.md).
+dynamics in the left half plane (slowest -0.021 1/s); the phase of h0 H_B lies in
+[-92.8, +2.8] deg (surge), [-94.2, 2.0] (sway), [-114.6, -0.6] (yaw): strict positive realness fails by 3-25 deg near 0.57
+rad/s, where h0 alone reaches -89.5 deg (l = 0.1, z = 1 leave h0 no margin) and the lag of the
+bias integration K3 / (s + 1/T_b) adds the rest (most in yaw, where K3 carries wc D33). Passivity is
+a sufficient condition; the linear error dynamics are stable with margin, and a bias corner small
+enough to restore SPR (w_b <~ 0.005 w0 in surge) makes the bias converge in ~40 min instead of
+~5 min. We keep the faster bias and say so (docs/observer.md).
 
 Integration: the observer's equations are linear over a step (the measured heading, tau and y~
 inputs held), integrated by classical RK4 with ``substeps`` per step (its fastest error mode,
@@ -111,7 +116,7 @@ class ObserverParams:
         return A
 
 
-def tune(M, D, Tp, lam=0.1, zeta=1.0, wc_ratio=1.1, T_b=1000.0, wv_ratio=0.2, wb_ratio=0.04):
+def tune(M, D, Tp, lam=0.1, zeta=1.0, wc_ratio=1.1, T_b=1.0e4, wv_ratio=0.2, wb_ratio=0.04):
     """Observer gains for a ship (M, D) in a sea of peak period Tp [s] (module docstring).
 
     Returns

@@ -3,7 +3,7 @@
 Truth: Fossen & Strand (1999): with K1, K2 of their eq. (as SPEC 10 writes them) the measurement
 part of the error dynamics has the characteristic polynomial (s^2 + 2 z w0 s + w0^2)(s + wc) per axis
 and the transfer h0(s) = (s^2 + 2 l w0 s + w0^2) / ((s^2 + 2 z w0 s + w0^2)(s + wc)); the settled bias
-under a constant load b / (1 + (K4 + wc D) / (T_b K3)) (derived in the module docstring from the
+under a constant load b / (1 + (K4 + wc D) / (T_b K3)) (0.9966 at T_b = 1e4 s) (derived in the module docstring from the
 equilibrium of the equations); a pure sinusoid at w0 is removed by the notch; Isherwood's load of
 dpcosim.environment.wind_load for the same relative wind.
 """
@@ -65,7 +65,7 @@ def test_h0_from_the_state_space_is_fossen_strand(p):
 
 def test_full_error_dynamics_stable_and_loop_phase(p):
     ev = np.linalg.eigvals(observer.error_dynamics(p))
-    assert ev.real.max() < -0.01                     # measured -0.022 1/s (the bias mode)
+    assert ev.real.max() < -0.01                     # measured -0.021 1/s (the bias mode)
     w = np.logspace(-6, 3, 4000)
     phase = [np.degrees(np.angle(observer.h0(p, 1j * w, i) * observer.hb(p, 1j * w, i))) for i in range(3)]
     # what docs/observer.md states: SPR (|phase| < 90) fails by 3 (surge) ... 25 deg (yaw)
@@ -148,9 +148,9 @@ def test_bias_converges_to_a_constant_load_closed_form(p):
     bias = r[-1, 13:16]
     psi = r[-1, 3]
     body = rotation(psi).T @ load
-    expected = 1.0 / (1.0 + (p.K4 + p.wc * np.diag(D)) / (p.T_b * p.K3))   # 0.967 every axis
-    assert np.allclose(expected, expected[0]) and expected[0] == pytest.approx(0.967, abs=1e-3)
-    assert bias / body == pytest.approx(expected, abs=0.03)
+    expected = 1.0 / (1.0 + (p.K4 + p.wc * np.diag(D)) / (p.T_b * p.K3))   # 0.9966 every axis
+    assert np.allclose(expected, expected[0]) and expected[0] == pytest.approx(0.9966, abs=1e-4)
+    np.testing.assert_allclose(bias / body, expected, atol=0.01)
     assert np.all(np.abs(r[r[:, 0] >= 300, 13:16] / body - 1) < 0.1)   # within 10 % after 5 min
 
 

@@ -51,7 +51,7 @@ class DPObserver(DPSlave):
         self.parameter("lam", 0.1, "1", "Wave filter relative damping (lambda)", min=0.01, max=1.0)
         self.parameter("zeta", 1.0, "1", "Notch relative damping (zeta > lambda)", min=0.01, max=5.0)
         self.parameter("wc_ratio", 1.1, "1", "Filter cut-off wc / w0", min=1.0, max=10.0)
-        self.parameter("T_b", 1000.0, "s", "Bias time constant", min=1.0, max=1e7)
+        self.parameter("T_b", 1.0e4, "s", "Bias time constant (1e4 s: dpcosim/observer.py, the leak)", min=1.0, max=1e7)
         self.parameter("wv_ratio", 0.2, "1", "Velocity-error bandwidth w_v / w0 (K4 = w_v wc M_ii)",
                        min=1e-4, max=1.0)
         self.parameter("wb_ratio", 0.04, "1", "Bias corner w_b / w0 (K3 = w_b (K4 + wc D_ii))", min=1e-5, max=1.0)
