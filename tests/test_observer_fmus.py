@@ -118,3 +118,9 @@ def test_contract_no_feedthrough_in_the_observer(fmus):
     assert all(not u.dependencies for u in md.outputs)
     md = read_model_description(str(fmus["sensors"]))
     assert sorted(v.name for v in md.modelVariables if v.causality == "input") == sorted(STATE + WF_IN)
+
+
+@pytest.mark.parametrize("name", ["sensors", "observer"])
+def test_fmpy_validate_reports_no_problem(fmus, name):
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(fmus[name])) == []
