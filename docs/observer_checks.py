@@ -1,19 +1,20 @@
 """Evidence for docs/observer.md (issue 23): the honest systems in a 3 h irregular BF 6 sea.
 
-    python docs/observer_checks.py [--runs DIR] [--hours 3] [--only NAME ...]
+    python docs/observer_checks.py [--runs DIR] [--hours 3] [--oracle-hours 3] [--only NAME ...]
 
 Runs (or reuses, when DIR/<run>/results.csv is complete) and prints:
 
-1. observer against the truth (bcfaa_sea, pid_sea, 3 h): LF error std of x, y [m] and psi [deg]
-   after the 20 min build-up;
+1. observer against the truth (bcfaa_sea, pid_sea, --hours long, with a 60 s position dropout at
+   40 min): LF error std of x, y [m] and psi [deg] after the 20 min build-up, the dropout and the 5 min
+   after it left out;
 2. the load estimate: observer.tau_env_hat (bias + wind feedforward) against the mean load the
    vessel really receives (environment.tau_env + the plant's unmodelled constant load, the vessel's
    bias_* of systems/base/mismatch.toml), per axis, mean over t >= 20 min;
 3. wave filtering: the commanded thrust's power in the 4-15 s band, the controller fed the observer
-   against the same controller fed the raw measured pose (same seed, same sea), 20 min windows;
+   against the same controller fed the raw measured pose (same seed, same sea), over 600-1200 s;
 4. station keeping over 3 h after the build-up: max |position| [m], max |heading error| [deg],
    share of time at the thrusters' capability, mean power, wear;
-5. a 60 s position dropout at t = 30 min: excursion, and the observer's recovery time;
+5. the 60 s position dropout at t = 40 min: excursion, and the observer's recovery time;
 6. the same controllers with the oracle (true state, true load; the paper's set-up) in the same sea;
 7. one load estimate: BCFAA with the observer's bias (the default) against the predictor's own load
    observer with the wind feedforward only.
@@ -43,7 +44,9 @@ from orchestration.run import run_system  # noqa: E402
 FIG = ROOT / "docs" / "figures" / "observer"
 SYSTEMS = ROOT / "systems"
 BUILDUP = 1200.0          # s: the first 20 min (start from eta0 of the paper, build-up) are not assessed
-DROP_AT, DROP_LEN = 1800.0, 60.0
+DROP_AT, DROP_LEN = 2400.0, 60.0   # s: the 60 s position dropout inside the main run
+EXCLUDE = 300.0           # s after the dropout's end left out of the steady statistics
+RAW_STOP = 1200.0         # s: the raw-pose runs (wave filtering compared over 600-1200 s)
 AXES = ("x", "y", "n")
 
 
@@ -163,6 +166,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=ROOT / "results" / "observer_checks")
     ap.add_argument("--hours", type=float, default=3.0)
+    ap.add_argument("--oracle-hours", type=float, default=3.0, help="length of the oracle runs (compared "
+                    "with the honest run over the same window)")
     ap.add_argument("--only", nargs="*", default=None, help="subset of: main raw dropout oracle load")
     args = ap.parse_args(argv)
     runs = args.runs
@@ -175,17 +180,19 @@ def main(argv=None):
         name = f"{ctrl}_sea"
         system = system_mod.load(name)
         print(f"\n=== {name} ({system.description})")
-        d = run(runs, f"{name}_3h", name, stop)
-        m = window(d, BUILDUP)
+        drop = {"sensors.dropout_start": DROP_AT, "sensors.dropout_duration": DROP_LEN}
+        d = run(runs, f"{name}_{args.hours:g}h", name, stop, start=drop)
+        t_all = d["time"]
+        m = window(d, BUILDUP) & ~((t_all >= DROP_AT) & (t_all < DROP_AT + DROP_LEN + EXCLUDE))
         if "main" in want:
             ex, ey, ep = observer_errors(d, m)
-            print(f"1. observer LF error after 20 min: std x {ex.std():.3f} m, y {ey.std():.3f} m, "
+            print(f"1. observer LF error after 20 min (the dropout + 5 min left out): std x {ex.std():.3f} m, y {ey.std():.3f} m, "
                   f"psi {ep.std():.3f} deg (means {ex.mean():.3f} m, {ey.mean():.3f} m, {ep.mean():.3f} deg)")
             true, est = mean_load(d, m, system)
             rel = (est - true) / np.abs(true)
             print(f"2. mean load the vessel receives {fmt3(true)} N, N, N m; bias + wind ff {fmt3(est)}; "
                   f"error {fmt3(100 * rel, '{:+.1f}')} %")
-            for t0, t1 in ((1200, 2400), (2400, 3600)):
+            for t0, t1 in ((1200, 1800), (1800, 2400), (3000, 3600)):
                 w = window(d, t0, t1)
                 tr, es = mean_load(d, w, system)
                 print(f"   window {t0:.0f}-{t1:.0f} s: error {fmt3(100 * (es - tr) / np.abs(tr), '{:+.1f}')} %")
@@ -197,29 +204,28 @@ def main(argv=None):
             plot_main(d, name)
         if "raw" in want:
             rp = variant(runs, f"{name}_raw", name, RAW)
-            r = run(runs, f"{name}_raw", rp, 1800.0)
+            r = run(runs, f"{name}_raw", rp, RAW_STOP)
             ratios = []
             spectra = []
             for a in AXES:
-                w1, w2 = window(d, 600, 1800), window(r, 600, 1800)
+                w1, w2 = window(d, 600, RAW_STOP), window(r, 600, RAW_STOP)
                 p_obs, f, P1 = band_power(d["time"][w1], d[f"controller.tau_{a}"][w1])
                 p_raw, _, P2 = band_power(r["time"][w2], r[f"controller.tau_{a}"][w2])
                 ratios.append(p_obs / p_raw)
                 spectra.append((f, P1, P2))
-            print(f"3. wave filtering, commanded thrust power in 4-15 s (600-1800 s): observer / raw pose "
+            print(f"3. wave filtering, commanded thrust power in 4-15 s (600-{RAW_STOP:.0f} s): observer / raw pose "
                   f"{fmt3(ratios)} (x, y, n)")
             summary[name + "_raw"] = ratios
             plot_spectra(spectra, name)
         if "dropout" in want:
-            start = {"sensors.dropout_start": DROP_AT, "sensors.dropout_duration": DROP_LEN}
-            dd = run(runs, f"{name}_dropout", name, DROP_AT + 600.0, start=start)
+            dd = d                                          # the dropout is inside the main run
             pre = window(dd, BUILDUP, DROP_AT)
             during = window(dd, DROP_AT, DROP_AT + DROP_LEN + 120)
             ex, ey, ep = observer_errors(dd, slice(None))
             err = np.hypot(ex, ey)
             limit = err[pre].max()
             t = dd["time"]
-            after = t >= DROP_AT + DROP_LEN
+            after = (t >= DROP_AT + DROP_LEN) & (t < DROP_AT + DROP_LEN + EXCLUDE)
             bad = after & (err > limit)
             t_rec = (t[bad].max() - (DROP_AT + DROP_LEN)) if bad.any() else 0.0
             status = dd["observer.obs_status"]
@@ -233,18 +239,21 @@ def main(argv=None):
             plot_dropout(dd, err, name)
         if "oracle" in want:
             op = variant(runs, f"{name}_oracle", name, ORACLE)
-            o = run(runs, f"{name}_oracle_3h", op, stop)
-            k = keeping(o, window(o, BUILDUP))
-            summary[name + "_oracle"] = k
-            print(f"6. oracle (true state, true load), same sea: max |pos| "
-                  f"{k['pos_max']:.2f} m (95 % {k['pos_p95']:.2f}), max |psi| {k['psi_max']:.2f} deg, at capability "
-                  f"{100 * k['sat']:.1f} %, mean power {k['power_MW']:.2f} MW, wear {fmt3(k['wear'])}")
+            ostop = 3600.0 * args.oracle_hours
+            o = run(runs, f"{name}_oracle_{args.oracle_hours:g}h", op, ostop)
+            for label, dd in (("honest", d), ("oracle (true state, true load)", o)):
+                tt = dd["time"]
+                k = keeping(dd, window(dd, BUILDUP, ostop) & ~((tt >= DROP_AT) & (tt < DROP_AT + DROP_LEN + EXCLUDE)))
+                summary[f"{name}_{label.split()[0]}_window"] = k
+                print(f"6. {label}, same sea, 20 min - {ostop / 3600:g} h (without the dropout window): max |pos| {k['pos_max']:.2f} m "
+                      f"(95 % {k['pos_p95']:.2f}, std {k['pos_std']:.2f}), max |psi| {k['psi_max']:.2f} deg, at "
+                      f"capability {100 * k['sat']:.1f} %, mean power {k['power_MW']:.2f} MW, wear {fmt3(k['wear'])}")
         if "load" in want and ctrl == "bcfaa":
             lp = variant(runs, f"{name}_ownload", name, OWN_LOAD)
-            L = run(runs, f"{name}_ownload", lp, 3600.0)
-            kl = keeping(L, window(L, BUILDUP))
-            kd = keeping(d, window(d, BUILDUP, 3600.0))
-            print(f"7. one load estimate, 20-60 min: observer bias -> tau_env (default) max |pos| {kd['pos_max']:.2f} m, "
+            L = run(runs, f"{name}_ownload", lp, DROP_AT)
+            kl = keeping(L, window(L, BUILDUP, DROP_AT))
+            kd = keeping(d, window(d, BUILDUP, DROP_AT))
+            print(f"7. one load estimate, 20-{DROP_AT / 60:.0f} min: observer bias -> tau_env (default) max |pos| {kd['pos_max']:.2f} m, "
                   f"std |pos| {kd['pos_std']:.2f} m, power {kd['power_MW']:.2f} MW; predictor's own observer + wind ff "
                   f"max |pos| {kl['pos_max']:.2f} m, std {kl['pos_std']:.2f} m, power {kl['power_MW']:.2f} MW")
     return summary
@@ -288,13 +297,16 @@ def plot_spectra(spectra, name):
         a.set_xlabel("frequency [Hz]")
     ax[0].set_ylabel("PSD [N^2/Hz, N^2 m^2/Hz]")
     ax[0].legend(fontsize=8)
-    fig.suptitle(f"{name}: commanded thrust spectra, 600-1800 s, same seed (grey: 4-15 s band)")
+    fig.suptitle(f"{name}: commanded thrust spectra, 600-{RAW_STOP:.0f} s, same seed (grey: 4-15 s band)")
     fig.tight_layout()
     fig.savefig(FIG / f"{name}_wave_filtering.png", dpi=110)
     plt.close(fig)
 
 
 def plot_dropout(d, err, name):
+    m = window(d, DROP_AT - 300, DROP_AT + DROP_LEN + EXCLUDE)
+    d = d[m]
+    err = err[m]
     t = d["time"] / 60
     fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     ax[0].plot(t, np.hypot(d["vessel.x"], d["vessel.y"]), lw=0.7)
@@ -307,7 +319,7 @@ def plot_dropout(d, err, name):
     ax[2].set_xlabel("time [min]")
     for a in ax:
         a.axvspan(DROP_AT / 60, (DROP_AT + DROP_LEN) / 60, color="0.9")
-    fig.suptitle(f"{name}: 60 s position dropout at 30 min, BF 6")
+    fig.suptitle(f"{name}: 60 s position dropout at {DROP_AT / 60:.0f} min, BF 6")
     fig.tight_layout()
     fig.savefig(FIG / f"{name}_dropout.png", dpi=110)
     plt.close(fig)
