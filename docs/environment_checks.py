@@ -63,15 +63,18 @@ def spectral_drift_mean(sea, p, chi):
                                         points=[wp], limit=400)[0] for d in range(3)])
 
 
-def drift_spectrum_closed_form(mu, sea, p, chi):
-    """S_F(mu) = 8 int S(w) S(w + mu) T(w + mu/2)^2 dw (one-sided, per rad/s), SPEC section 10."""
+def drift_spectrum_closed_form(mu, sea, p, chi, exact_q=False):
+    """S_F(mu) = 8 int S(w) S(w + mu) T(w + mu/2)^2 dw (one-sided, per rad/s), SPEC section 10, over
+    0.3-6 wp. ``exact_q``: Newman's Q = (T(w) + T(w + mu)) / 2 instead of T(w + mu/2), over the
+    discretised range (w and w + mu in FREQUENCY_RANGE x wp): the spectrum the realisation has."""
     wp = 2 * math.pi / sea.tp
-    w = np.linspace(0.3 * wp, 6 * wp, 6000)
-    S = waves.jonswap(w, sea.hs, sea.tp, sea.gamma)
+    lo, hi = (waves.FREQUENCY_RANGE[0] * wp, waves.FREQUENCY_RANGE[1] * wp) if exact_q else (0.3 * wp, 6 * wp)
     out = np.zeros((3, mu.size))
     for i, m in enumerate(mu):
-        T = drift_T(w + m / 2, chi, p)
-        integrand = 8 * S * waves.jonswap(w + m, sea.hs, sea.tp, sea.gamma) * T**2
+        w = np.linspace(lo, max(hi - m, lo), 6000) if exact_q else np.linspace(lo, hi, 6000)
+        S = waves.jonswap(w, sea.hs, sea.tp, sea.gamma)
+        Q = 0.5 * (drift_T(w, chi, p) + drift_T(w + m, chi, p)) if exact_q else drift_T(w + m / 2, chi, p)
+        integrand = 8 * S * waves.jonswap(w + m, sea.hs, sea.tp, sea.gamma) * Q**2
         out[:, i] = np.trapezoid(integrand, w, axis=1)
     return out
 
@@ -183,10 +186,17 @@ def main(argv=None):
         mu = 2 * math.pi * fF
         keep = (mu > 0) & (mu < 0.5)
         closed = drift_spectrum_closed_form(mu[keep], sea, p, chi)
+        exact = drift_spectrum_closed_form(mu[keep], sea, p, chi, exact_q=True)
+        var_w = np.trapezoid(PF[keep] / (2 * math.pi), mu[keep], axis=0)
+        var_c = np.trapezoid(closed, mu[keep], axis=1)
+        print(f"       drift variance below 0.5 rad/s, Welch / closed form: X {var_w[0] / var_c[0]:.3f}, "
+              f"Y {var_w[1] / var_c[1]:.3f}, N {var_w[2] / var_c[2]:.3f}; Welch / exact-Q form: "
+              f"X {var_w[0] / np.trapezoid(exact[0], mu[keep]):.3f}, Y {var_w[1] / np.trapezoid(exact[1], mu[keep]):.3f}")
         for row, d in enumerate((0, 1)):
             a = ax_f[row, col]
             a.semilogy(mu[keep], PF[keep, d] / (2 * math.pi), label="Welch, realised drift")
             a.semilogy(mu[keep], closed[d], "k--", label="8 int S(w) S(w+m) T(w+m/2)^2 dw")
+            a.semilogy(mu[keep], exact[d], "r:", label="same, Q = (T(w) + T(w+m))/2, discretised range")
             a.set(title=f"BF {bf}: drift {'XY'[d]}", xlabel="difference frequency m [rad/s]",
                   ylabel="S_F(m) [N^2 s/rad]")
             lo = max(closed[d].max() * 1e-4, 1e-30)
@@ -204,7 +214,7 @@ def main(argv=None):
         for d, name in enumerate(("X", "Y")):
             ratio = W[:, d].std() / abs(W[:, d].mean())
             print(f"       wind force {name}: mean {W[:, d].mean(): .4e} N, std {W[:, d].std():.4e} N, std/|mean| "
-                  f"{ratio:.3f} vs 2 sigma_u / U0 = {2 * U.std() / sea.u0:.3f}; peak/mean {W[:, d].max() / W[:, d].mean():.2f}")
+                  f"{ratio:.3f} vs 2 sigma_u / U0 = {2 * U.std() / sea.u0:.3f}; peak/mean {(W[:, d] / W[:, d].mean()).max():.2f}")
         wfm = r["wf"]
         print(f"       WF motion std: x_wf {wfm[:, 0].std():.3f} m, y_wf {wfm[:, 1].std():.3f} m, "
               f"psi_wf {math.degrees(wfm[:, 2].std()):.3f} deg\n")
@@ -245,13 +255,22 @@ def main(argv=None):
         print(f"\nenvironment FMU through FMPy, 6000 steps of 0.1 s: regular {1e6 * cost['regular']:.1f} us/step, "
               f"irregular BF 8 with gusts, N = {args.components}: {1e6 * cost['irregular']:.1f} us/step "
               f"(ratio {cost['irregular'] / cost['regular']:.2f})")
-        for label, extra in (("regular", []), ("irregular", ["--set", "environment.sea=irregular", "--set",
-                                                             "environment.gusts=1", "--set", "environment.beaufort=6"])):
+        runs = {"regular": [], "irregular": []}
+        irregular = ["--set", "environment.sea=irregular", "--set", "environment.gusts=1", "--set",
+                     "environment.beaufort=6"]
+        for label in ("regular", "irregular", "irregular", "regular"):     # alternated: the machine is shared
             out = subprocess.run([sys.executable, str(ROOT / "orchestration" / "cosim.py"), "--system", "bcfaa_svd",
-                                  "--no-plot", "--out", f"/tmp/env_checks_{label}"] + extra,
-                                 capture_output=True, text=True)
+                                  "--no-plot", "--out", f"/tmp/env_checks_{label}"]
+                                 + (irregular if label == "irregular" else []), capture_output=True, text=True)
             line = [ln for ln in out.stdout.splitlines() if "wall" in ln]
-            print(f"  bcfaa_svd, {label}: {line[0] if line else out.stdout[-300:] + out.stderr[-300:]}")
+            if not line:
+                print(out.stdout[-300:] + out.stderr[-300:])
+                continue
+            runs[label].append(float(line[0].split("wall")[1].split("s,")[0]))
+        if runs["regular"] and runs["irregular"]:
+            print(f"  bcfaa_svd 600 s, whole co-simulation (best of 2): regular {min(runs['regular']):.2f} s wall, "
+                  f"irregular BF 6 with gusts {min(runs['irregular']):.2f} s "
+                  f"(ratio {min(runs['irregular']) / min(runs['regular']):.2f})")
 
 
 if __name__ == "__main__":

@@ -104,6 +104,19 @@ def eta_d_of(master):
     return tuple(out)
 
 
+def _seeds(master, system):
+    """{"component.seed": value} of every Integer parameter named ``seed`` or ``*_seed`` (the seeded
+    random sources: the irregular sea and gusts of the environment, issue 22; sensor noise): the start
+    value of the run, else the FMU's default. Recorded even when unused (a regular sea), so that a run
+    with randomness can always be repeated."""
+    out = {}
+    for n, s in master.slaves.items():
+        for v in s.md.modelVariables:
+            if v.causality == "parameter" and v.type == "Integer" and (v.name == "seed" or v.name.endswith("_seed")):
+                out[f"{n}.{v.name}"] = int(system.components[n].start.get(v.name, v.start))
+    return out
+
+
 def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm=None, start=None,
                plot=True, progress=None, fmu_dir=DEFAULT_OUT, raise_errors=True, fmus=None, keep=True):
     """Co-simulate a system and write its results; returns a :class:`RunResult`.
@@ -148,6 +161,7 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
         "notes": system.notes, "experiment": system.experiment,
         "components": {n: {"fmu": s.path, "sha256": sha256(s.path), "start": system.components[n].start}
                        for n, s in master.slaves.items()},
+        "seeds": _seeds(master, system),
         "connections": [{"from": c.source, "to": c.destination, "delay": c.delay} for c in system.connections],
         "dp": None if dp is None else {**dp, "eta_d": list(eta_d)},
         "column_types": dict(zip(master.columns, master.column_types)),

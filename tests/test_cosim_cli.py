@@ -334,3 +334,24 @@ def test_start_value_of_the_wrong_type_names_file_field_and_value(tmp_path):
                                  "is Integer", "0.5", "not an integer")
     assert "kept" not in line
     assert not (tmp_path / "results.csv").exists()      # refused before anything ran
+
+
+def test_irregular_sea_run_records_its_seed_and_the_sea(tmp_path):
+    """issue 22: a run with the irregular sea records the environment's seed in metadata.json, and
+    results.csv holds the new environment outputs (elevation, WF motion, the parts of tau_env); a
+    regular run records the (unused) default seed too."""
+    proc = cosim("--system", "pid_svd_nodelay", "--stop-time", "20", "--no-plot", "--out", tmp_path,
+                 "--set", "environment.sea=irregular", "--set", "environment.seed=5",
+                 "--set", "environment.beaufort=6")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    md = json.loads((tmp_path / "metadata.json").read_text())
+    assert md["seeds"] == {"environment.seed": 5}
+    from orchestration.results import read_csv
+    res = read_csv(tmp_path / "results.csv")
+    z = np.asarray(res["environment.wave_elevation"])
+    assert np.isfinite(z).all() and 0.1 < z.std() < 3.0            # BF 6: Hs 3.1 m, std ~0.78 m
+    total = sum(np.asarray(res[f"environment.tau_{part}_y"]) for part in ("wind", "drift", "current"))
+    np.testing.assert_allclose(np.asarray(res["environment.tau_env_y"]), total, rtol=1e-9, atol=1e-6)
+    proc = cosim("--system", "pid_svd_nodelay", "--stop-time", "1", "--no-plot", "--out", tmp_path / "r")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((tmp_path / "r" / "metadata.json").read_text())["seeds"] == {"environment.seed": 0}

@@ -508,3 +508,19 @@ def test_environment_fmu_sea_state_inputs_equal_pure_model(slave):
 def test_environment_fmu_refuses_beaufort_and_hs_together(slave):
     with pytest.raises(Exception):
         slave("environment", {"beaufort": 4, "hs": 1.0, "tp": 5.0})
+
+
+def test_wind_load_at_an_instantaneous_speed_is_the_load_of_that_constant_wind():
+    """issue 22: a gusting wind reuses eq. 33-35 with the instantaneous speed (dpcosim.waves); it is the
+    load of a constant wind of that speed, bit for bit, and the default (None) is p.wind_speed."""
+    import dataclasses
+    p = EnvironmentParams(wind_direction_deg=70.0)
+    eta, nu = np.array([1.0, 2.0, 0.3]), np.array([0.5, -0.2, 0.01])
+    for U in (0.0, 7.3, 23.9):
+        np.testing.assert_array_equal(env.wind_load(eta, nu, p, wind_speed=U),
+                                      env.wind_load(eta, nu, dataclasses.replace(p, wind_speed=U)))
+    np.testing.assert_array_equal(env.wind_load(eta, nu, p), env.wind_load(eta, nu, p, wind_speed=10.0))
+    # V^2: at rest, twice the speed is four times the load
+    rest = np.zeros(3)
+    np.testing.assert_allclose(env.wind_load(eta, rest, p, wind_speed=20.0),
+                               4 * env.wind_load(eta, rest, p, wind_speed=10.0), rtol=1e-12)

@@ -227,3 +227,20 @@ def test_calm_sea_and_calm_air_give_zero_not_nan():
     e = s.evaluate(10.0, np.zeros(3), np.zeros(3))
     for key, value in e.items():
         np.testing.assert_array_equal(np.asarray(value, dtype=float), 0.0 * np.asarray(value, dtype=float))
+
+
+def test_same_seed_same_bits_in_another_process():
+    """np.random.default_rng(seed) and numpy's float arithmetic: a fresh interpreter gives the same bits."""
+    import subprocess
+    import sys
+    code = ("import numpy as np; from dpcosim import waves, environment as env; "
+            "s = waves.IrregularSea(5.7, 10.0, 90.0, env.EnvironmentParams(), spreading_s=2.0, seed=21, gusts=True); "
+            "e = s.evaluate(321.0, np.array([1.0, -1.0, 0.2]), np.zeros(3)); "
+            "print(' '.join(float(v).hex() for v in list(e['tau_drift']) + list(e['wf']) + [e['elevation'], e['wind_speed']]))")
+    from pathlib import Path
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1]).stdout.split()
+    s = sea(spreading_s=2.0, seed=21, gusts=True)
+    e = s.evaluate(321.0, np.array([1.0, -1.0, 0.2]), np.zeros(3))
+    here = [float(v).hex() for v in list(e["tau_drift"]) + list(e["wf"]) + [e["elevation"], e["wind_speed"]]]
+    assert out == here
