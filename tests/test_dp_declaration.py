@@ -174,11 +174,15 @@ def test_thrust_fed_without_a_delay_field_is_recorded(fmus, tmp_path):
 
 def test_catalogue_columns_keep_the_old_ones_first(fmus):
     """The columns before issue 15 (outputs, then the delayed-connection inputs) come first and
-    in the same order; every other input follows."""
+    in the same order, with the environment's outputs of issue 22 (the parts of tau_env, WF motion,
+    elevation, true wind) right after its load; every other input follows."""
+    from dpcosim.variables import ENV_OUTPUTS
     m = Master(system_mod.load("bcfaa_svd"), {k: str(v) for k, v in fmus.items()})
     old = ["time", "vessel.x", "vessel.y", "vessel.psi", "vessel.u", "vessel.v", "vessel.r",
            "environment.tau_env_x", "environment.tau_env_y", "environment.tau_env_n",
            "controller.tau_x", "controller.tau_y", "controller.tau_n", "vessel.tau_x", "vessel.tau_y", "vessel.tau_n"]
+    assert ENV_OUTPUTS[:3] == ("tau_env_x", "tau_env_y", "tau_env_n")
+    old = old[:10] + [f"environment.{v}" for v in ENV_OUTPUTS[3:]] + old[10:]
     assert m.columns[:len(old)] == old
     inputs = {f"{n}.{v.name}" for n, s in m.slaves.items() for v in s.md.modelVariables if v.causality == "input"}
     assert set(m.columns[len(old):]) | {"vessel.tau_x", "vessel.tau_y", "vessel.tau_n"} == inputs

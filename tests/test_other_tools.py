@@ -158,7 +158,9 @@ def exported(fmus, tmp_path_factory):
 
 def _sampled(system, fmus):
     cols, rows, master = export.run_reference(system, fmus, sampled=True)
-    post = np.array([np.concatenate([d["environment"], d["controller"]]) for d in master.post_set])
+    # the environment's first three outputs are the load tau_env (its parts, WF motion, elevation and
+    # wind follow since issue 22, dpcosim.variables.ENV_OUTPUTS)
+    post = np.array([np.concatenate([d["environment"][:3], d["controller"]]) for d in master.post_set])
     return cols, rows, post
 
 
