@@ -17,9 +17,11 @@ damping, SVD environment, input delay T = [15, 10, 12] s), h = 0.1 s, 600 s simu
 4. the same system in libcosim (libcosimpy) from the OSP export (orchestration/export.py, the
    thrust delay as a delay_line FMU), same FMUs, same step and stop time, and the ratio;
 5. 24 h simulated (864,000 steps) with the rows streamed to disk (run_system(keep=False)) in a
-   subprocess, with its peak RSS growth (VmHWM after the run minus VmRSS before it).
+   subprocess, with its peak RSS growth (VmHWM after the run minus VmRSS before it);
+6. the irregular sea of issue 22 (BF 6, gusts) against the regular one: the environment FMU's cost
+   per step (its FMI calls, one instrumented run each) and the loop's wall time.
 
-Options: ``--reps N`` (default 3), ``--stop S`` (default 600), ``--no-24h``, ``--no-libcosim``,
+Options: ``--reps N`` (default 3), ``--stop S`` (default 600), ``--no-24h``, ``--no-sea``, ``--no-libcosim``,
 ``--json FILE`` (write the figures).
 """
 
@@ -53,14 +55,20 @@ H = 0.1
 STATE = ("x", "y", "psi", "u", "v", "r")
 
 
-def _system(stop):
-    return system_mod.with_overrides(system_mod.load(SYSTEM), stop_time=stop, step_size=H)
+def _system(stop, start=None):
+    return system_mod.with_overrides(system_mod.load(SYSTEM), stop_time=stop, step_size=H, start=start)
+
+
+#: section 6: the irregular sea of issue 22 (docs/environment.md) in place of the paper's regular one
+IRREGULAR = {"environment.sea": "irregular", "environment.beaufort": 6, "environment.gusts": 1,
+             "environment.seed": 1}
 
 
 # ---- 1. the co-simulation ---------------------------------------------------------------------------
-def cosim(fmus, stop, instrument=False):
-    """One run of our master; returns (timing dict, rows array, columns, per-call costs or None)."""
-    master = Master(_system(stop), {k: str(v) for k, v in fmus.items()})
+def cosim(fmus, stop, instrument=False, start=None):
+    """One run of our master; returns (timing dict, rows array, columns, per-call costs or None).
+    ``start``: extra start values {"component.variable": value}."""
+    master = Master(_system(stop, start), {k: str(v) for k, v in fmus.items()})
     rows = []
     calls = None
     if instrument:
@@ -351,6 +359,7 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--stop", type=float, default=600.0)
     ap.add_argument("--no-24h", action="store_true")
+    ap.add_argument("--no-sea", action="store_true", help="skip section 6 (irregular sea against regular)")
     ap.add_argument("--no-libcosim", action="store_true")
     ap.add_argument("--no-startup", action="store_true")
     ap.add_argument("--no-catalogue", action="store_true")
@@ -579,6 +588,24 @@ def main(argv=None):
                   f"{sw['compiled']['sim_s_per_wall_s'] / sw['numpy fallback']['sim_s_per_wall_s']:.2f}x, CPU "
                   f"{sw['compiled']['sim_s_per_worker_cpu_s'] / sw['numpy fallback']['sim_s_per_worker_cpu_s']:.2f}x")
         figures["sweep"] = sw
+
+    # ---- 6. the irregular sea (issue 22) against the paper's regular one, one instrumented run each
+    if not args.no_sea:
+        sea = {}
+        for name, start in (("regular", None), ("irregular", IRREGULAR)):
+            timing, _, _, calls = cosim(fmus, stop, instrument=True, start=start)
+            n = timing["steps"]
+            env = sum(v[0] for (comp, _), v in calls.items() if comp == "environment")
+            sea[name] = {"loop_s": timing["loop_s"], "environment_us_per_step": 1e6 * env / n}
+        r, i = sea["regular"], sea["irregular"]
+        print()
+        print(f"sea states ({SYSTEM}, {stop:g} s, one run each; irregular: BF 6, gusts, "
+              f"seed {IRREGULAR['environment.seed']}, the FMU's default components): environment FMU "
+              f"getReal + setReal + doStep {r['environment_us_per_step']:.1f} us/step regular, "
+              f"{i['environment_us_per_step']:.1f} us/step irregular (ratio "
+              f"{i['environment_us_per_step'] / r['environment_us_per_step']:.2f}); loop {r['loop_s']:.3f} s "
+              f"regular, {i['loop_s']:.3f} s irregular (ratio {i['loop_s'] / r['loop_s']:.2f})")
+        figures["sea"] = sea
 
     # ---- 5. 24 h
     if not args.no_24h:
