@@ -244,3 +244,19 @@ def test_same_seed_same_bits_in_another_process():
     e = s.evaluate(321.0, np.array([1.0, -1.0, 0.2]), np.zeros(3))
     here = [float(v).hex() for v in list(e["tau_drift"]) + list(e["wf"]) + [e["elevation"], e["wind_speed"]]]
     assert out == here
+
+
+@pytest.mark.parametrize("psi", [0.0, math.pi / 2, math.pi])
+def test_wf_motion_in_long_waves_is_the_water_particle_displacement(psi):
+    """Swell of 25 s from the west (lambda_p ~ 975 m >> L): the ship moves east-west with the water,
+    earth-fixed y_wf ~ the particle displacement sum A sin phi (90 deg behind the elevation) and x_wf ~ 0,
+    whatever the heading (beam seas at psi = 0 and pi, following seas at pi / 2): the phase convention,
+    the RAO direction and the rotation to earth axes together."""
+    s = sea(hs=2.0, tp=25.0, direction=270.0, components=200, seed=6)
+    t = np.arange(0.0, 1200.0, 1.0)
+    eta = np.array([0.0, 0.0, psi])
+    wf = np.array([s.evaluate(tk, eta, np.zeros(3))["wf"] for tk in t])
+    xi = np.array([(s.A * np.sin(s.w * tk + s.eps)).sum() for tk in t])
+    assert np.corrcoef(wf[:, 1], xi)[0, 1] > 0.95
+    assert wf[:, 1].std() == pytest.approx(xi.std(), rel=0.15)
+    assert wf[:, 0].std() < 0.1 * wf[:, 1].std()
