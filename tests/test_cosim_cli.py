@@ -348,7 +348,7 @@ def test_a_start_value_beyond_its_max_is_refused_in_seconds(tmp_path):
     proc = cosim("--system", "bcfaa_svd", "--set", "controller.T_x=1e9", "--stop-time", "1",
                  "--out", tmp_path / "out", "--no-plot", timeout=60)
     elapsed = time.monotonic() - t
-    assert_one_line_error(proc, 1, "components.controller.start.T_x", "1000000000.0",
+    assert_one_line_error(proc, 1, "--set controller.T_x=1e9", "controller.T_x = 1e9",
                           "above its max 120.0 (its range [0.0, 120.0])")
     assert elapsed < 20, elapsed
     assert not (tmp_path / "out" / "results.csv").exists()
@@ -356,19 +356,15 @@ def test_a_start_value_beyond_its_max_is_refused_in_seconds(tmp_path):
 
 def test_a_nan_start_value_of_a_bounded_parameter_is_refused(tmp_path):
     proc = cosim("--system", "pid_svd", "--set", "vessel.mass_scale=nan", "--out", tmp_path / "out", "--no-plot")
-    assert_one_line_error(proc, 1, "components.vessel.start.mass_scale", "is not a number, outside its range "
-                                   "[0.01, 100.0]")
+    assert_one_line_error(proc, 1, "--set vessel.mass_scale=nan", "vessel.mass_scale = nan is not a number, "
+                                   "outside its range [0.01, 100.0]")
 
 
-# FOR THE LEAD: the environment FMU's bounds come with the sea-state work (issue 27 item 1 excludes
-# them here). This test states the expectation and is marked xfail(strict) until they land: when
-# environment.wind_speed declares min = 0 it passes, strict xfail turns that into a failure, and the
-# mark must then be removed.
-@pytest.mark.xfail(strict=True, reason="environment bounds arrive with the sea-state helper's work (issue 27)")
 def test_a_negative_wind_speed_is_refused(tmp_path):
     proc = cosim("--system", "bcfaa_svd", "--set", "environment.wind_speed=-5", "--stop-time", "1",
                  "--out", tmp_path / "out", "--no-plot", timeout=60)
-    assert_one_line_error(proc, 1, "components.environment.start.wind_speed", "-5", "below its min 0")
+    assert_one_line_error(proc, 1, "--set environment.wind_speed=-5", "environment.wind_speed = -5",
+                          "below its min 0.0 (its range [0.0, 100.0])")
 
 
 def test_a_delay_beyond_a_million_steps_is_refused(tmp_path):
@@ -380,3 +376,24 @@ def test_a_delay_beyond_a_million_steps_is_refused(tmp_path):
     ok = cosim("--system", "bcfaa_svd", "--delay-factor", "thrust=2", "--stop-time", "0.5", "--out",
                tmp_path / "ok", "--no-plot")
     assert ok.returncode in (0, 3), ok.stderr[-2000:]
+
+
+def test_irregular_sea_run_records_its_seed_and_the_sea(tmp_path):
+    """issue 22: a run with the irregular sea records the environment's seed in metadata.json, and
+    results.csv holds the new environment outputs (elevation, WF motion, the parts of tau_env); a
+    regular run records the (unused) default seed too."""
+    proc = cosim("--system", "pid_svd_nodelay", "--stop-time", "20", "--no-plot", "--out", tmp_path,
+                 "--set", "environment.sea=irregular", "--set", "environment.seed=5",
+                 "--set", "environment.beaufort=6")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    md = json.loads((tmp_path / "metadata.json").read_text())
+    assert md["seeds"] == {"environment.seed": 5}
+    from orchestration.results import read_csv
+    res = read_csv(tmp_path / "results.csv")
+    z = np.asarray(res["environment.wave_elevation"])
+    assert np.isfinite(z).all() and 0.1 < z.std() < 3.0            # BF 6: Hs 3.1 m, std ~0.78 m
+    total = sum(np.asarray(res[f"environment.tau_{part}_y"]) for part in ("wind", "drift", "current"))
+    np.testing.assert_allclose(np.asarray(res["environment.tau_env_y"]), total, rtol=1e-9, atol=1e-6)
+    proc = cosim("--system", "pid_svd_nodelay", "--stop-time", "1", "--no-plot", "--out", tmp_path / "r")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((tmp_path / "r" / "metadata.json").read_text())["seeds"] == {"environment.seed": 0}

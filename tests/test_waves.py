@@ -227,3 +227,36 @@ def test_calm_sea_and_calm_air_give_zero_not_nan():
     e = s.evaluate(10.0, np.zeros(3), np.zeros(3))
     for key, value in e.items():
         np.testing.assert_array_equal(np.asarray(value, dtype=float), 0.0 * np.asarray(value, dtype=float))
+
+
+def test_same_seed_same_bits_in_another_process():
+    """np.random.default_rng(seed) and numpy's float arithmetic: a fresh interpreter gives the same bits."""
+    import subprocess
+    import sys
+    code = ("import numpy as np; from dpcosim import waves, environment as env; "
+            "s = waves.IrregularSea(5.7, 10.0, 90.0, env.EnvironmentParams(), spreading_s=2.0, seed=21, gusts=True); "
+            "e = s.evaluate(321.0, np.array([1.0, -1.0, 0.2]), np.zeros(3)); "
+            "print(' '.join(float(v).hex() for v in list(e['tau_drift']) + list(e['wf']) + [e['elevation'], e['wind_speed']]))")
+    from pathlib import Path
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1]).stdout.split()
+    s = sea(spreading_s=2.0, seed=21, gusts=True)
+    e = s.evaluate(321.0, np.array([1.0, -1.0, 0.2]), np.zeros(3))
+    here = [float(v).hex() for v in list(e["tau_drift"]) + list(e["wf"]) + [e["elevation"], e["wind_speed"]]]
+    assert out == here
+
+
+@pytest.mark.parametrize("psi", [0.0, math.pi / 2, math.pi])
+def test_wf_motion_in_long_waves_is_the_water_particle_displacement(psi):
+    """Swell of 25 s from the west (lambda_p ~ 975 m >> L): the ship moves east-west with the water,
+    earth-fixed y_wf ~ the particle displacement sum A sin phi (90 deg behind the elevation) and x_wf ~ 0,
+    whatever the heading (beam seas at psi = 0 and pi, following seas at pi / 2): the phase convention,
+    the RAO direction and the rotation to earth axes together."""
+    s = sea(hs=2.0, tp=25.0, direction=270.0, components=200, seed=6)
+    t = np.arange(0.0, 1200.0, 1.0)
+    eta = np.array([0.0, 0.0, psi])
+    wf = np.array([s.evaluate(tk, eta, np.zeros(3))["wf"] for tk in t])
+    xi = np.array([(s.A * np.sin(s.w * tk + s.eps)).sum() for tk in t])
+    assert np.corrcoef(wf[:, 1], xi)[0, 1] > 0.95
+    assert wf[:, 1].std() == pytest.approx(xi.std(), rel=0.15)
+    assert wf[:, 0].std() < 0.1 * wf[:, 1].std()
