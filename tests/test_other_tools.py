@@ -664,3 +664,60 @@ def test_an_fmu_error_mid_run_in_ecos(fmus, capfd):
     assert "fmi2Error" in log and "doStep failed at t = 0.6: the vessel state became non-finite" in log, log
     assert "refused doStep at t = 0.7" in log and "the FMU is at t = 0.6" in log, log
     print("\necos: " + next(line for line in log.splitlines() if "doStep failed" in line).strip())
+
+
+# ---- the irregular sea: same seed, same bits in every host (issue 22) -------------------------------
+SEA = {"sea": "irregular", "beaufort": 8, "gusts": 1, "spreading_s": 4.0, "seed": 11,
+       "x": 1.0, "y": 2.0, "psi": 0.3, "u": 0.5, "v": 0.1, "r": 0.01}
+SEA_OUT = ["tau_env_x", "tau_env_y", "tau_env_n", "x_wf", "y_wf", "psi_wf", "wave_elevation", "wind_speed_true"]
+
+
+def _sea_fmpy(slave, seed):
+    s = slave("environment", {**SEA, "seed": seed})
+    rows = [s.get(*SEA_OUT)]
+    for k in range(STEPS):
+        s.step(k * H, H)
+        rows.append(s.get(*SEA_OUT))
+    return np.array(rows)
+
+
+def test_irregular_sea_same_bits_in_fmpy_libcosim_and_ecos(fmus, slave):
+    """One seed gives one realisation, bit for bit, whichever host runs the FMU (FMPy, libcosim,
+    ecos): nothing in the sea depends on the host (time from the step counter, random numbers from
+    the seed only); another seed gives another sea."""
+    ref = _sea_fmpy(slave, 11)
+    assert np.isfinite(ref).all() and np.ptp(ref[:, 6]) > 0      # a sea that moves
+    other = _sea_fmpy(slave, 12)
+    assert not np.array_equal(ref, other)
+
+    ex = CosimExecution.from_step_size(int(round(H * 1e9)))
+    i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmus["environment"]), instance_name="environment"))
+    variables = {v.name.decode(): v for v in ex.slave_variables(i)}
+    for var, value in SEA.items():
+        v = variables[var]
+        vtype = CosimVariableType(v.type)
+        if vtype == CosimVariableType.INTEGER:
+            assert ex.integer_initial_value(i, v.reference, int(value))
+        elif vtype == CosimVariableType.STRING:
+            assert ex.string_initial_value(i, v.reference, value)
+        else:
+            assert ex.real_initial_value(i, v.reference, float(value))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    rows = []
+    for _ in range(STEPS):
+        assert ex.step(1)
+        rows.append(obs.last_real_values(i, [variables[o].reference for o in SEA_OUT]))
+    assert np.array_equal(np.array(rows), ref[1:]), "libcosim's sea differs from FMPy's"
+
+    structure = ecospy.EcosSimulationStructure()
+    structure.add_model("environment", str(fmus["environment"]))
+    structure.add_parameter_set("start", {f"environment::{k}": v for k, v in SEA.items()})
+    with ecospy.EcosSimulation(structure=structure, step_size=H) as sim:
+        sim.init(parameter_set="start")
+        rows = [[sim.get_real(f"environment::{o}") for o in SEA_OUT]]
+        for _ in range(STEPS):
+            sim.step(1)
+            rows.append([sim.get_real(f"environment::{o}") for o in SEA_OUT])
+        sim.terminate()
+    assert np.array_equal(np.array(rows), ref), "ecos's sea differs from FMPy's"

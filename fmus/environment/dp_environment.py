@@ -169,7 +169,10 @@ class DPEnvironment(DPSlave):
                 wind = (0.0, 0.0)
             values = load.tolist() + [float(v) for part in parts for v in part] + [0.0] * 4 + list(wind)
         else:
-            e = self._sea.evaluate(self._time, eta, nu)
+            # The sea at the host's time rounded to the nanosecond: hosts reach the same point on
+            # grids of their own (FMPy's t0 + k h = 0.30000000000000004, libcosim's 300000000 ns =
+            # 0.3), and one seed must give the same bits in every host (issue 22)
+            e = self._sea.evaluate(round(self._time * 1e9) / 1e9, eta, nu)
             total = e["tau_wind"] + e["tau_drift"] + e["tau_current"]
             values = (total.tolist() + e["tau_wind"].tolist() + e["tau_drift"].tolist()
                       + e["tau_current"].tolist() + list(e["wf"]) + [e["elevation"], e["wind_speed"],
