@@ -35,6 +35,7 @@ import shutil
 import site
 import subprocess
 import sys
+import signal
 import sysconfig
 import tempfile
 import uuid
@@ -276,7 +277,11 @@ def ensure_fmus(out=DEFAULT_OUT, force=False, quiet=False):
         cmd = [sys.executable, str(Path(__file__).resolve()), "--out", str(out), "--only", *todo]
         if force:
             cmd.append("--force")
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL if quiet else None)
+        # Ctrl-C reaches the parent only (the child ignores SIGINT; subprocess.run kills it when
+        # the parent's KeyboardInterrupt unwinds), so an interrupted build prints no traceback
+        # of its own; an FMU left half-written is stale by its hash and rebuilt next time
+        ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if os.name == "posix" else None
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL if quiet else None, preexec_fn=ignore)
     return {n: out / f"{n}.fmu" for n in FMUS}
 
 
