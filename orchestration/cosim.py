@@ -192,7 +192,9 @@ def main(argv=None):
             progress.close()
         if args.debug:
             raise
-        print("interrupted before the run started; nothing written", file=sys.stderr)
+        csv = out / "results.csv"
+        print("interrupted" + (f"; results so far in {csv}" if csv.exists() else " before the run started; nothing written"),
+              file=sys.stderr)
         return EXIT_INTERRUPTED
     except CosimError as exc:
         if progress is not None:

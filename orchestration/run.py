@@ -233,8 +233,8 @@ def run_system(name_or_path, out=None, stop_time=None, step_size=None, algorithm
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     result = RunResult(system, out_dir, results, metrics, metadata, error)
     if plot and keep and sink.count > 1 and not isinstance(error, Interrupted):
-        from .plots import plot_outputs, plot_runs
         try:
+            from .plots import plot_outputs, plot_runs     # matplotlib's import is part of the drawing
             if dp is not None:
                 plot_runs([(system.name, results, eta_d)], out_dir, title=f"({system.name})", dp=dp)
             else:
