@@ -471,7 +471,8 @@ class Master:
         SIGINT (Ctrl-C), when the run is in the main thread: the signal only sets a flag, checked
         between communication points, so that no KeyboardInterrupt is ever raised inside an FMU's
         Python code (pythonfmu would report it as fmi2Fatal); the run then ends with
-        :class:`Interrupted` after the FMUs are terminated and freed. The previous handler is
+        :class:`Interrupted` after the FMUs are terminated and freed (also when the signal came
+        during the last step or the close: the user asked to stop). The previous handler is
         restored on return.
         """
         t_stop = self.system.experiment["stop_time"]
@@ -527,3 +528,5 @@ class Master:
                 slave.close()
             if installed:
                 signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
+        if interrupted:    # during the last step or the close: every row is there, but the user asked to stop
+            raise Interrupted(f"interrupted at t = {last_t:g} s", last_t)

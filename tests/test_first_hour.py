@@ -77,6 +77,32 @@ def test_sigint_ends_the_run_with_130_and_keeps_the_rows(built_fmus, tmp_path):
     assert not (out / "motion.png").exists()          # no figures after an interruption
 
 
+def test_sigint_while_drawing_the_figures_keeps_the_whole_run(built_fmus, tmp_path):
+    """SIGINT as soon as the run's last step is done (the figures are being drawn): exit 130, no
+    traceback, the message says the run was complete, and results.csv has every row."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "orchestration/cosim.py", "--system", "bcfaa_svd_thrusters",
+                             "--stop-time", "60", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "DPCOSIM_PROGRESS": "lines"})
+    try:
+        for line in proc.stderr:
+            if "100 %" in line:
+                time.sleep(1.0)          # into the figures (matplotlib's import alone takes longer)
+                proc.send_signal(signal.SIGINT)
+                break
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr and "fatal" not in stderr.lower(), stderr[-2000:]
+    # (on a loaded machine the signal may still find the master closing the FMUs: interrupted at t = 60 s)
+    assert re.search(r"^interrupted (while drawing the figures \(the run had reached t = 60 s\)|at t = 60 s); "
+                     r"601 rows kept in .+results\.csv$", stderr, re.M), stderr[-2000:]
+    assert sum(1 for _ in (out / "results.csv").open()) == 1 + 601
+
+
 # ---- an FMU that asks to stop ------------------------------------------------------------------------------
 STAIR_SYSTEM = """
 description = "one FMU that asks to end the simulation at t = 9 s (the Reference FMUs' Stair)"
