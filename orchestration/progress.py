@@ -13,6 +13,8 @@ import time
 
 #: plain-line checkpoints off a terminal, in % of the total
 CHECKPOINTS = (0, 25, 50, 75, 100)
+#: off a terminal, a changed note (``note``) is written at most this often [s]
+NOTE_EVERY_S = 30.0
 
 
 def _mode(stream):
@@ -54,8 +56,9 @@ class Progress:
         self.n = 0
         self.failed = 0
         self.remark = ""
-        self.t0 = time.perf_counter()
+        self.t0 = self._last_line = time.perf_counter()
         self._next = 0          # index into CHECKPOINTS (lines mode)
+        self._closed = False
         self._bar = None
         if self.mode == "bar":
             from tqdm import tqdm
@@ -80,8 +83,13 @@ class Progress:
             self.close()
 
     def note(self, text):
-        """A remark shown after the counts (``12 runs``), kept until the next note."""
+        """A remark shown after the counts (``12 runs``), kept until the next note. Off a terminal
+        a changed remark is written as a line at most every ``NOTE_EVERY_S`` seconds, so that a
+        long analysis whose counts move slowly still shows that it is alive."""
+        changed = text != self.remark
         self.remark = text
+        if self.mode == "lines" and changed and time.perf_counter() - self._last_line >= NOTE_EVERY_S:
+            self._write()
         if self._bar is not None:
             self._bar.set_postfix_str(", ".join(x for x in (text, f"{self.failed} failed" if self.failed else "") if x))
 
@@ -93,7 +101,12 @@ class Progress:
             return
         while self._next < len(CHECKPOINTS) and CHECKPOINTS[self._next] <= pct + 1e-9:
             self._next += 1
-        elapsed = time.perf_counter() - self.t0
+        self._write()
+
+    def _write(self):
+        pct = 100.0 * self.n / self.total if self.total else 100.0
+        self._last_line = time.perf_counter()
+        elapsed = self._last_line - self.t0
         done = f"{self.n:.0f}/{self.total:.0f} {self.unit}"
         text = f"{self.label}: {pct:3.0f} % ({done}, {_clock(elapsed)} elapsed"
         if 0 < self.n < self.total and elapsed > 0:
@@ -107,10 +120,14 @@ class Progress:
         self.stream.flush()
 
     def close(self):
-        """End the line (a bar stays on screen with its last values)."""
+        """End the line (a bar stays on screen with its last values; off a terminal, a last line
+        when the work stopped short of its total)."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+        elif self.mode == "lines" and self.n < self.total and not self._closed:
+            self._write()
+        self._closed = True
 
 
 class RunProgress:

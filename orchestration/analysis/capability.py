@@ -569,6 +569,8 @@ def run_analysis(systems, out, heading_step=10.0, headings=None, criterion=None,
                         submit(key, nxt)
                     elif bar:
                         bar.update(searches[key].failed is None)
+            if bar:
+                bar.close()
     except KeyboardInterrupt:
         # an interrupted call is part of the analysis' history too (runs done, wall time)
         record["history"].append({"interrupted": datetime.now(timezone.utc).isoformat(timespec="seconds"),
