@@ -266,3 +266,18 @@ def test_metrics_table_units_and_not_settled():
     psi = next(line for line in text.splitlines() if line.startswith("psi"))
     assert psi.split()[1] == "deg" and float(psi.split()[5]) == pytest.approx(2.0)    # max|e| in deg
     assert "not settled" in psi and "nan" not in text
+
+
+def test_an_unfinished_count_ends_with_its_note(monkeypatch):
+    """The capability analysis counts heading searches and notes the runs of runs.csv: stopped
+    short (--max-runs), its last line still gives the runs, the number its summary prints."""
+    import io
+    from orchestration.progress import Progress
+    monkeypatch.delenv("DPCOSIM_PROGRESS", raising=False)
+    stream = io.StringIO()
+    p = Progress(2, "capability", unit="searches", stream=stream)
+    p.note("6 runs")
+    p.close()
+    p.close()
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2 and lines[-1].startswith("capability:   0 % (0/2 searches") and lines[-1].endswith("6 runs)")
