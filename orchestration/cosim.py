@@ -234,5 +234,18 @@ def main(argv=None):
     return EXIT_OK
 
 
+def _main_piped():
+    """``main()`` for the command line: output into a pipe that closes early (``cosim.py ... | head``)
+    ends quietly (Python's advice for SIGPIPE), the run's files being written already."""
+    try:
+        code = main()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = EXIT_OK
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(_main_piped())
