@@ -26,7 +26,6 @@ Delay lines for export (``--delay-units N,N,N.m``): a variant of ``delay_line`` 
 those units, one channel per unit, written to ``delay_line_<units>.fmu``.
 """
 
-import argparse
 import hashlib
 import json
 import os
@@ -288,7 +287,8 @@ def ensure_fmus(out=DEFAULT_OUT, force=False, quiet=False):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from orchestration import cli
+    parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default build/fmus)")
     parser.add_argument("--force", action="store_true", help="rebuild even when up to date")
     parser.add_argument("--only", nargs="*", choices=list(FMUS), help="build only these FMUs")

@@ -13,7 +13,6 @@ orchestration/analysis/capability.py; docs/capability.md. Exit status: 0 every s
 2 some runs failed or searches are incomplete, 1 bad input.
 """
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -28,7 +27,8 @@ from orchestration.errors import CosimError, SystemFileError  # noqa: E402
 def main(argv=None):
     from orchestration.analysis import capability as cap
 
-    p = argparse.ArgumentParser(description="DP capability per heading: time domain on Dask against the "
+    from orchestration import cli
+    p = cli.ArgumentParser(description="DP capability per heading: time domain on Dask against the "
                                 "quasi-static balance (docs/capability.md).")
     p.add_argument("--system", action="append", help="catalogue system with thrusters (repeatable)")
     p.add_argument("--heading-step", type=float, default=10.0, help="heading grid step [deg] (<= 10)")

@@ -9,7 +9,6 @@ The DP columns and the desired pose come from each run's metadata.json (its syst
 table); runs of systems without one are refused (they have no DP figures).
 """
 
-import argparse
 import json
 import math
 import sys
@@ -76,7 +75,8 @@ def run_missing(refs):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from orchestration import cli
+    p = cli.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="results folders or catalogue system names")
     p.add_argument("--out", help="output folder for the figures")
     p.add_argument("--title", default="", help="figure title suffix")

@@ -12,7 +12,6 @@ input (usage errors included) or FMU error, 3 divergence, 130 interrupted (SIGIN
 recorded so far are kept).
 """
 
-import argparse
 import hashlib
 import re
 import sys
@@ -26,9 +25,8 @@ if __package__ in (None, ""):   # run as a script: make the repository importabl
 from orchestration import system as system_mod  # noqa: E402
 from orchestration.errors import CosimError, DivergenceError, Interrupted  # noqa: E402
 from orchestration.metrics import table  # noqa: E402
-
-
-EXIT_OK, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 3, 130
+from orchestration.cli import (ArgumentParser, EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED,  # noqa: E402
+                               EXIT_OK)
 
 
 class SetValue(float):
@@ -116,14 +114,6 @@ def plant_start(delay_factors=(), latencies=(), vessel=None):
     if vessel is not None:
         out["plant.vessel"] = vessel
     return out
-
-
-class ArgumentParser(argparse.ArgumentParser):
-    """argparse with the one exit status of bad input (1) for usage errors too (argparse: 2)."""
-
-    def error(self, message):
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
 def list_systems():

@@ -21,7 +21,6 @@ bit-exactly, and ``tests/conformance/test_crosscheck.py`` re-simulates every FMU
 ``_ref.csv`` and requires equality.
 """
 
-import argparse
 import hashlib
 import math
 import shutil
@@ -185,7 +184,8 @@ def export(fmu, out):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from orchestration import cli
+    parser = cli.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="root of the cross-check tree (gets fmus/2.0/cs/...)")
     parser.add_argument("--fmus", default=None, help="folder of the built FMUs (default build/fmus; "
                         "missing or stale FMUs are built)")

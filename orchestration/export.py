@@ -36,7 +36,6 @@ The master's divergence limits and its ordering (``jacobi`` / ``gauss-seidel``) 
 the engines use their own fixed-step algorithm. They are reported on stderr, not exported.
 """
 
-import argparse
 from dataclasses import dataclass, field
 import hashlib
 import json
@@ -643,7 +642,8 @@ def export_system(name_or_path, fmt, out, stop_time=None, start=None, fmu_dir=DE
 def main(argv=None):
     from orchestration.cosim import parse_set
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from orchestration import cli
+    ap = cli.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", required=True, help="catalogue name or path to a system .toml")
     ap.add_argument("--format", required=True, choices=FORMATS, help="ssp: NAME.ssp in --out; "
                     "osp: --out becomes the folder with OspSystemStructure.xml and the FMUs")

@@ -13,7 +13,6 @@ nominal vessel and the mismatched ones (several minutes), ``--json FILE`` writes
 The report calls :func:`margins_markdown` (and :func:`ablation_markdown`) directly.
 """
 
-import argparse
 import json
 import math
 import sys
@@ -202,7 +201,8 @@ def _jsonable(obj):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from orchestration import cli
+    ap = cli.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--h", type=float, default=0.1, help="communication step of the sampled analysis [s]")
     ap.add_argument("--confirm", action="store_true", help="measure the growth rates in simulation")
     ap.add_argument("--ablation", action="store_true", help="adaptive vs frozen BCFAA (about a minute)")

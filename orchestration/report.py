@@ -12,7 +12,6 @@ is 144 co-simulations); ``--run-maps`` runs the missing ones (or completes them)
 first. A map made with other FMUs than this report's runs is flagged in the report.
 """
 
-import argparse
 import json
 import math
 import sys
@@ -601,7 +600,8 @@ Co-simulations with `controller.gamma_* = 0` (frozen) and the default Gamma = (1
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from orchestration import cli
+    p = cli.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "docs"), help="folder of reproduction.md and figures/")
     p.add_argument("--results", default=str(ROOT / "results" / "report"), help="folder of the runs")
     p.add_argument("--stop-time", type=float, help="override every system's stop time [s] (smoke runs)")

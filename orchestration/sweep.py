@@ -33,7 +33,6 @@ See docs/sweeps.md.
 Exit status: 0 all runs ok, 2 some runs failed (recorded in sweep.csv), 1 bad input.
 """
 
-import argparse
 from dataclasses import dataclass, field
 import csv
 from datetime import datetime, timezone
@@ -807,7 +806,8 @@ def table(result, max_error=110):
 
 # ---- command line --------------------------------------------------------------------------------
 def main(argv=None):
-    p = argparse.ArgumentParser(description="Sweep a system's parameters on Dask: one co-simulation per "
+    from orchestration import cli
+    p = cli.ArgumentParser(description="Sweep a system's parameters on Dask: one co-simulation per "
                                 "combination (or random sample), results in DIR/sweep.csv.")
     p.add_argument("--system", help="catalogue name or path to a system .toml (default with --resume: "
                    "the one in DIR/sweep.json)")

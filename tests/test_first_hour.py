@@ -281,3 +281,19 @@ def test_an_unfinished_count_ends_with_its_note(monkeypatch):
     p.close()
     lines = stream.getvalue().splitlines()
     assert len(lines) == 2 and lines[-1].startswith("capability:   0 % (0/2 searches") and lines[-1].endswith("6 runs)")
+
+
+# ---- one exit status for bad input, usage errors included, in every command line ----------------
+@pytest.mark.parametrize("script", ["orchestration/cosim.py", "orchestration/compare.py", "orchestration/build.py",
+                                    "orchestration/sweep.py", "orchestration/capability.py",
+                                    "orchestration/robustness.py", "orchestration/margins.py",
+                                    "orchestration/report.py", "orchestration/export.py",
+                                    "orchestration/crosscheck.py"])
+def test_a_usage_error_exits_1_in_every_command_line(script):
+    """argparse alone exits 2 on a usage error; the tools exit 1, the status of bad input
+    (orchestration/cli.py), with argparse's usage and its one-line error."""
+    proc = subprocess.run([sys.executable, str(ROOT / script), "--no-such-option"], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-1000:])
+    assert proc.stderr.startswith("usage: ") and ": error: " in proc.stderr
+    assert "Traceback" not in proc.stderr

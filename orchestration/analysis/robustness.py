@@ -513,9 +513,9 @@ def _list(text, option):
 
 
 def main(argv=None):
-    import argparse
-
-    p = argparse.ArgumentParser(description="Robustness map of a system by co-simulation: true thrust delay "
+    
+    from orchestration import cli
+    p = cli.ArgumentParser(description="Robustness map of a system by co-simulation: true thrust delay "
                                 "factor x measurement latency x vessel, on the Dask sweep. Writes "
                                 "OUT/<system>/robustness.csv and robustness.png.")
     p.add_argument("--system", action="append", required=True,
