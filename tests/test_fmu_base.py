@@ -928,16 +928,41 @@ REFUSED_BY_THE_FMU = [
 ]
 
 
+# FMPy's simulate_fmu frees neither the instance nor keeps its logger when initialisation fails:
+# the leaked instance's logger (a ctypes thunk of the lambda below) is freed with simulate_fmu's
+# frame, and the FMU loader's log relay passes error messages to the host's logger (issue 27), so a
+# later FMU call in the same process could end in a segfault (seen). Each case runs in a process of
+# its own, as a host would.
+SIMULATE_REFUSED = """
+import json, sys
+from fmpy import simulate_fmu
+path, start = sys.argv[1], json.loads(sys.argv[2])
+log = []
+try:
+    simulate_fmu(path, stop_time=0.2, step_size=0.1, start_values=start, debug_logging=True,
+                 logger=lambda env, inst, status, cat, msg: log.append((status, msg.decode())))
+    print(json.dumps({"raised": None, "log": log}))
+except Exception as exc:
+    print(json.dumps({"raised": f"{type(exc).__name__}: {exc}", "log": log}))
+sys.stdout.flush()
+import os
+os._exit(0)     # the leaked instance is not freed at exit either
+"""
+
+
 @pytest.mark.parametrize("name, start, message", REFUSED_BY_THE_FMU)
 def test_fmpy_simulate_fmu_is_refused_by_the_fmu_itself(fmus, name, start, message):
-    from fmpy import simulate_fmu
-    from fmpy.fmi1 import FMICallException
+    import json
+    import subprocess
+    import sys
 
-    log = []
-    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode failed"):
-        simulate_fmu(str(fmus[name]), stop_time=0.2, step_size=0.1, start_values=start, debug_logging=True,
-                     logger=lambda env, inst, status, cat, msg: log.append((status, msg.decode())))
-    errors = [m for status, m in log if status == 3]                # fmi2Error
+    proc = subprocess.run([sys.executable, "-c", SIMULATE_REFUSED, str(fmus[name]), json.dumps(start)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["raised"] is not None and out["raised"].startswith("FMICallException: ")
+    assert "fmi2ExitInitializationMode failed" in out["raised"]
+    errors = [m for status, m in out["log"] if status == 3]                # fmi2Error
     assert errors == [f"{FMU_CLASSES[name]}: initialisation failed: {message}"]
 
 
