@@ -1,6 +1,6 @@
 """Evidence for docs/observer.md (issue 23): the honest systems in a 3 h irregular BF 6 sea.
 
-    python docs/observer_checks.py [--runs DIR] [--hours 3] [--oracle-hours 3] [--only NAME ...]
+    python docs/observer_checks.py [--runs DIR] [--hours 3] [--only NAME ...]
 
 Runs (or reuses, when DIR/<run>/results.csv is complete) and prints:
 
@@ -15,9 +15,10 @@ Runs (or reuses, when DIR/<run>/results.csv is complete) and prints:
 4. station keeping over 3 h after the build-up: max |position| [m], max |heading error| [deg],
    share of time at the thrusters' capability, mean power, wear;
 5. the 60 s position dropout at t = 40 min: excursion, and the observer's recovery time;
-6. the same controllers with the oracle (true state, true load; the paper's set-up) in the same sea;
-7. one load estimate: BCFAA with the observer's bias (the default) against the predictor's own load
-   observer with the wind feedforward only.
+6. the same controllers with the oracle (true state, true load; the paper's set-up) in the same sea,
+   20-40 min;
+7. one load estimate: the PID with the observer's bias (the default) against the predictor's own load
+   observer with the wind feedforward only (20-40 min).
 
 Figures: docs/figures/observer/*.png. Needs matplotlib (the test extra).
 """
@@ -90,10 +91,31 @@ pred_use_load = 0
 """
 
 
+NO_RUN = False      # --no-run: use what DIR holds, a partial results.csv up to its last full row
+
+
+def read_partial(csv):
+    """A results.csv that may still be written: every complete row."""
+    lines = Path(csv).read_text().splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]
+    tmp = Path(csv).with_name("complete_rows.csv")
+    tmp.write_text("".join(lines[:-1] if len(lines) > 2 else lines))
+    return results_mod.read_csv(tmp)
+
+
 def run(runs, name, system, stop, start=None):
     """Results of a run (structured array), reused when DIR/name/results.csv reaches ``stop``."""
     out = runs / name
     csv = out / "results.csv"
+    if NO_RUN:
+        if not csv.exists():
+            print(f"  (--no-run: {csv} does not exist: skipped)")
+            return None
+        d = read_partial(csv)
+        if d["time"][-1] < stop - 0.25:
+            print(f"  (--no-run: {name} reaches only {d['time'][-1]:.0f} s of {stop:.0f} s)")
+        return d
     if csv.exists():
         try:
             d = results_mod.read_csv(csv)
@@ -166,10 +188,20 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=ROOT / "results" / "observer_checks")
     ap.add_argument("--hours", type=float, default=3.0)
-    ap.add_argument("--oracle-hours", type=float, default=3.0, help="length of the oracle runs (compared "
-                    "with the honest run over the same window)")
     ap.add_argument("--only", nargs="*", default=None, help="subset of: main raw dropout oracle load")
+    ap.add_argument("--no-run", action="store_true", help="run nothing: use the (possibly partial) runs in DIR")
+    ap.add_argument("--main", action="append", default=[], metavar="CTRL=DIR",
+                    help="the main run of CTRL (bcfaa, pid) from DIR/results.csv instead of DIR/<ctrl>_sea_<h>h")
+    ap.add_argument("--dropout-run", action="append", default=[], metavar="CTRL=DIR@START",
+                    help="a separate 60 s dropout run starting at START s (when the main run is too short)")
+    ap.add_argument("--raw-reference", action="append", default=[], metavar="CTRL=DIR",
+                    help="the observer run the raw-pose run is compared with (default: the main run)")
     args = ap.parse_args(argv)
+    raw_ref = dict(a.split("=", 1) for a in args.raw_reference)
+    global NO_RUN
+    NO_RUN = args.no_run
+    main_over = dict(a.split("=", 1) for a in args.main)
+    drop_over = {k: v.split("@") for k, v in (a.split("=", 1) for a in args.dropout_run)}
     runs = args.runs
     stop = 3600.0 * args.hours
     want = set(args.only or ["main", "raw", "dropout", "oracle", "load"])
@@ -181,7 +213,11 @@ def main(argv=None):
         system = system_mod.load(name)
         print(f"\n=== {name} ({system.description})")
         drop = {"sensors.dropout_start": DROP_AT, "sensors.dropout_duration": DROP_LEN}
-        d = run(runs, f"{name}_{args.hours:g}h", name, stop, start=drop)
+        if ctrl in main_over:
+            d = read_partial(Path(main_over[ctrl]) / "results.csv")
+            print(f"  main run: {main_over[ctrl]} (to {d['time'][-1]:.0f} s)")
+        else:
+            d = run(runs, f"{name}_{args.hours:g}h", name, stop, start=drop)
         t_all = d["time"]
         m = window(d, BUILDUP) & ~((t_all >= DROP_AT) & (t_all < DROP_AT + DROP_LEN + EXCLUDE))
         if "main" in want:
@@ -207,53 +243,63 @@ def main(argv=None):
             r = run(runs, f"{name}_raw", rp, RAW_STOP)
             ratios = []
             spectra = []
+            ref = read_partial(Path(raw_ref[ctrl]) / "results.csv") if ctrl in raw_ref else d
             for a in AXES:
-                w1, w2 = window(d, 600, RAW_STOP), window(r, 600, RAW_STOP)
-                p_obs, f, P1 = band_power(d["time"][w1], d[f"controller.tau_{a}"][w1])
+                t_end = min(RAW_STOP, ref["time"][-1], r["time"][-1])
+                t_beg = 600.0 if t_end >= 1100 else 100.0     # partial runs: the common span after 100 s
+                w1, w2 = window(ref, t_beg, t_end), window(r, t_beg, t_end)
+                p_obs, f, P1 = band_power(ref["time"][w1], ref[f"controller.tau_{a}"][w1])
                 p_raw, _, P2 = band_power(r["time"][w2], r[f"controller.tau_{a}"][w2])
                 ratios.append(p_obs / p_raw)
                 spectra.append((f, P1, P2))
-            print(f"3. wave filtering, commanded thrust power in 4-15 s (600-{RAW_STOP:.0f} s): observer / raw pose "
+            print(f"3. wave filtering, commanded thrust power in 4-15 s ({t_beg:.0f}-{t_end:.0f} s): observer / raw pose "
                   f"{fmt3(ratios)} (x, y, n)")
             summary[name + "_raw"] = ratios
             plot_spectra(spectra, name)
         if "dropout" in want:
+            DROP_AT_, pre0 = DROP_AT, BUILDUP
             dd = d                                          # the dropout is inside the main run
-            pre = window(dd, BUILDUP, DROP_AT)
-            during = window(dd, DROP_AT, DROP_AT + DROP_LEN + 120)
+            if ctrl in drop_over:
+                path, at = drop_over[ctrl]
+                dd, DROP_AT_ = read_partial(Path(path) / "results.csv"), float(at)
+                pre0 = DROP_AT_ / 2
+                print(f"  dropout run: {path}, dropout at {DROP_AT_:.0f} s")
+            pre = window(dd, pre0, DROP_AT_)
+            during = window(dd, DROP_AT_, DROP_AT_ + DROP_LEN + 120)
             ex, ey, ep = observer_errors(dd, slice(None))
             err = np.hypot(ex, ey)
             limit = err[pre].max()
             t = dd["time"]
-            after = (t >= DROP_AT + DROP_LEN) & (t < DROP_AT + DROP_LEN + EXCLUDE)
+            after = (t >= DROP_AT_ + DROP_LEN) & (t < DROP_AT_ + DROP_LEN + EXCLUDE)
             bad = after & (err > limit)
-            t_rec = (t[bad].max() - (DROP_AT + DROP_LEN)) if bad.any() else 0.0
+            t_rec = (t[bad].max() - (DROP_AT_ + DROP_LEN)) if bad.any() else 0.0
             status = dd["observer.obs_status"]
-            dr = (t >= DROP_AT) & (t < DROP_AT + DROP_LEN)
-            print(f"5. dropout {DROP_AT:.0f}-{DROP_AT + DROP_LEN:.0f} s: obs_status 1 during {100 * status[dr].mean():.0f} % "
+            dr = (t >= DROP_AT_) & (t < DROP_AT_ + DROP_LEN)
+            print(f"5. dropout {DROP_AT_:.0f}-{DROP_AT_ + DROP_LEN:.0f} s: obs_status 1 during {100 * status[dr].mean():.0f} % "
                   f"of it; observer error max {err[dr].max():.2f} m during (pre-dropout max {limit:.2f} m); "
                   f"back under that {t_rec:.1f} s after the signal returns; ship max |pos| "
                   f"{np.hypot(dd['vessel.x'], dd['vessel.y'])[during].max():.2f} m, max |psi| "
                   f"{np.degrees(np.abs(dd['vessel.psi'][during])).max():.2f} deg (dropout + 2 min)")
             summary[name + "_dropout"] = (err[dr].max(), t_rec)
-            plot_dropout(dd, err, name)
+            plot_dropout(dd, err, name, DROP_AT_)
         if "oracle" in want:
             op = variant(runs, f"{name}_oracle", name, ORACLE)
-            ostop = 3600.0 * args.oracle_hours
-            o = run(runs, f"{name}_oracle_{args.oracle_hours:g}h", op, ostop)
-            for label, dd in (("honest", d), ("oracle (true state, true load)", o)):
-                tt = dd["time"]
-                k = keeping(dd, window(dd, BUILDUP, ostop) & ~((tt >= DROP_AT) & (tt < DROP_AT + DROP_LEN + EXCLUDE)))
+            ostop = DROP_AT             # the window before the honest run's dropout: 20-40 min
+            o = run(runs, f"{name}_oracle", op, ostop)
+            for label, dd in (("honest", d), ("oracle (true state, true load)", o)) if o is not None else ():
+                k = keeping(dd, window(dd, BUILDUP, ostop))
                 summary[f"{name}_{label.split()[0]}_window"] = k
-                print(f"6. {label}, same sea, 20 min - {ostop / 3600:g} h (without the dropout window): max |pos| {k['pos_max']:.2f} m "
+                print(f"6. {label}, same sea, {BUILDUP / 60:.0f}-{ostop / 60:.0f} min: max |pos| {k['pos_max']:.2f} m "
                       f"(95 % {k['pos_p95']:.2f}, std {k['pos_std']:.2f}), max |psi| {k['psi_max']:.2f} deg, at "
                       f"capability {100 * k['sat']:.1f} %, mean power {k['power_MW']:.2f} MW, wear {fmt3(k['wear'])}")
-        if "load" in want and ctrl == "bcfaa":
+        if "load" in want and ctrl == "pid":
             lp = variant(runs, f"{name}_ownload", name, OWN_LOAD)
             L = run(runs, f"{name}_ownload", lp, DROP_AT)
+            if L is None:
+                continue
             kl = keeping(L, window(L, BUILDUP, DROP_AT))
             kd = keeping(d, window(d, BUILDUP, DROP_AT))
-            print(f"7. one load estimate, 20-{DROP_AT / 60:.0f} min: observer bias -> tau_env (default) max |pos| {kd['pos_max']:.2f} m, "
+            print(f"7. one load estimate ({name}), 20-{DROP_AT / 60:.0f} min: observer bias -> tau_env (default) max |pos| {kd['pos_max']:.2f} m, "
                   f"std |pos| {kd['pos_std']:.2f} m, power {kd['power_MW']:.2f} MW; predictor's own observer + wind ff "
                   f"max |pos| {kl['pos_max']:.2f} m, std {kl['pos_std']:.2f} m, power {kl['power_MW']:.2f} MW")
     return summary
@@ -303,8 +349,8 @@ def plot_spectra(spectra, name):
     plt.close(fig)
 
 
-def plot_dropout(d, err, name):
-    m = window(d, DROP_AT - 300, DROP_AT + DROP_LEN + EXCLUDE)
+def plot_dropout(d, err, name, drop_at=DROP_AT):
+    m = window(d, drop_at - 300, drop_at + DROP_LEN + EXCLUDE)
     d = d[m]
     err = err[m]
     t = d["time"] / 60
@@ -318,8 +364,8 @@ def plot_dropout(d, err, name):
     ax[2].legend(fontsize=8)
     ax[2].set_xlabel("time [min]")
     for a in ax:
-        a.axvspan(DROP_AT / 60, (DROP_AT + DROP_LEN) / 60, color="0.9")
-    fig.suptitle(f"{name}: 60 s position dropout at {DROP_AT / 60:.0f} min, BF 6")
+        a.axvspan(drop_at / 60, (drop_at + DROP_LEN) / 60, color="0.9")
+    fig.suptitle(f"{name}: 60 s position dropout at {drop_at / 60:.0f} min, BF 6")
     fig.tight_layout()
     fig.savefig(FIG / f"{name}_dropout.png", dpi=110)
     plt.close(fig)
