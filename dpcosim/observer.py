@@ -39,7 +39,7 @@ nu^ = -R^T K2 y~ and b^ = T_b K3 y~, so b^ = b / (1 + (K4_i + wc_i D_ii) / (T_b 
 1/T_b costs the fraction 1 / (1 + T_b w_b) on every axis only if K3 is scaled with K4 + wc D (for
 yaw wc D33 = 8 K4: with K3 = w_b K4 the yaw bias would settle at 75 % of the load). The residual
 y~ of one axis also leaks into the others through the off-diagonal D (nu^_v = -wc y~_y drives
-D32 nu^_v in yaw): measured in the 3 h BF 6 runs with T_b = 1000 s (leak 3.3 %), the sway leak put
+D32 nu^_v in yaw): measured in the 1 h BF 6 runs with T_b = 1000 s (leak 3.3 %), the sway leak put
 the mean yaw load estimate 10-13 % high (docs/observer.md). With T_b = 1e4 s (1/T_b = 1e-4 rad/s,
 still << K3/K4) the leak is 0.34 % and the cross-coupled error ten times smaller; T_b does not set
 the convergence rate (w_b does). Defaults w_v = 0.2 w0, w_b = 0.04 w0 (for Tp = 8.5 s: w_v =
