@@ -180,3 +180,63 @@ def pytest_terminal_summary(terminalreporter):
         from kernel_paths import describe
 
         terminalreporter.write_line(f"dpcosim kernels: {describe(sys.modules['dpcosim.kernels'])}")
+
+
+# ---- refusals at initialisation, each in a process of its own --------------------------------------
+REFUSE_SCRIPT = """
+import json, sys
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+unzipdir, start = sys.argv[1], json.loads(sys.argv[2])
+md = read_model_description(unzipdir)
+vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+log = []
+def logger(env, inst, status, cat, msg):
+    log.append([int(status), msg.decode()])
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName="refusal")
+from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
+    fmi2CallbackFreeMemoryTYPE, calloc, free
+callbacks = fmi2CallbackFunctions()
+callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+fmu.instantiate(callbacks=callbacks, loggingOn=True)
+fmu.setupExperiment(startTime=0.0)
+fmu.enterInitializationMode()
+for name, value in start.items():
+    ref, kind = vr[name]
+    {"String": fmu.setString, "Integer": fmu.setInteger, "Real": fmu.setReal,
+     "Boolean": fmu.setBoolean}[kind]([ref], [int(value) if kind == "Integer" else value])
+raised = None
+try:
+    fmu.exitInitializationMode()
+except Exception as exc:
+    raised = f"{type(exc).__name__}: {exc}"
+print(json.dumps({"raised": raised, "log": log}))
+sys.stdout.flush()
+import os
+os._exit(0)     # a fatal instance may not be freed (FMI 2.0), nor may the process tear it down
+"""
+
+
+@pytest.fixture
+def refuse(fmu_dirs):
+    """``refuse(name, start) -> (raised, log)``: the FMU instantiated (logging on), the start values
+    set, exitInitializationMode called, in a process of its own: pythonfmu 0.7.0 reports a refusal
+    as fmi2Fatal, after which its Python objects are unsafe; in the test process such an instance
+    made a later refusal crash the interpreter (seen after the conformance suite) or lose its log.
+    ``raised`` is the exception text (None: accepted), ``log`` a list of (status, message)."""
+    import json
+    import subprocess
+
+    def run(name, start):
+        _, unzipdir = fmu_dirs[name]
+        proc = subprocess.run([sys.executable, "-c", REFUSE_SCRIPT, unzipdir, json.dumps(start)],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        return out["raised"], [tuple(x) for x in out["log"]]
+
+    return run
+

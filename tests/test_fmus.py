@@ -262,11 +262,10 @@ def test_environment_fmu_none_is_zero(slave):
         s.step(k * 0.1, 0.1)
 
 
-def test_environment_fmu_rejects_unknown_disturbance(slave):
-    from fmpy.fmi1 import FMICallException
-
-    with pytest.raises(FMICallException):
-        slave("environment", {"disturbance": "storm"})
+def test_environment_fmu_rejects_unknown_disturbance(refuse):
+    raised, log = refuse("environment", {"disturbance": "storm"})
+    assert raised is not None and raised.startswith("FMICallException: ")
+    assert any("disturbance must be one of" in m and "'storm'" in m for _, m in log), log
 
 
 IRREGULAR = {"sea": "irregular", "beaufort": 8, "gusts": 1, "seed": 7, "spreading_s": 2.0, "collinear": 1,
@@ -355,25 +354,11 @@ def run_after(s, k0, h, n=5):
     ({"wind_speed": -5.0}, "wind_speed = -5.0 is outside its range"),
     ({"beaufort": 12}, "beaufort = 12 is outside its range [0, 11]"),
 ])
-def test_environment_fmu_refuses_bad_sea_input_naming_it(fmu_dirs, capsys, start, message):
+def test_environment_fmu_refuses_bad_sea_input_naming_it(refuse, start, message):
     """Refused when leaving initialisation, the log naming the parameter and the value."""
-    from fmpy.fmi2 import FMU2Slave
-    from fmpy.fmi1 import FMICallException
-
-    md, unzipdir = fmu_dirs["environment"]
-    vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="refusal")
-    fmu.instantiate(loggingOn=True)
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    for name, value in start.items():
-        ref, kind = vr[name]
-        {"String": fmu.setString, "Integer": fmu.setInteger, "Real": fmu.setReal}[kind](
-            [ref], [int(value) if kind == "Integer" else value])
-    with pytest.raises(FMICallException):
-        fmu.exitInitializationMode()          # fatal: FMI forbids freeing the instance afterwards
-    assert message in capsys.readouterr().out
+    raised, log = refuse("environment", start)
+    assert raised is not None and "fmi2ExitInitializationMode failed" in raised
+    assert any(message in m for status, m in log if status == 3), log      # fmi2Error
 
 
 # ---- controllers --------------------------------------------------------------------------------

@@ -415,9 +415,10 @@ def test_catalogue_cosimulation_compiled_equals_numpy(name, fmus):
             return
         worst = max((rel(ref[:, i], got[:, i]), c) for i, c in enumerate(cols))
         if worst[0] >= 1e-12:
-            assert "thrusters" in name, worst
-            x0 = float(__import__("orchestration.system", fromlist=["x"]).load(name)
-                       .components["vessel"].start.get("x0", -10.0))
+            system = __import__("orchestration.system", fromlist=["x"]).load(name)
+            # a loop with limited thrusters (the *_thrusters systems, the honest *_sea ones)
+            assert "thrusters" in system.components, worst
+            x0 = float(system.components["vessel"].start.get("x0", -10.0))
             nudged, _, err_nudged = _cosim(name, fmus, 30.0, start={"vessel.x0": float(np.nextafter(x0, np.inf))})
             assert err_nudged == err_ref and nudged.shape == ref.shape
             sensitivity = max(rel(ref[:, i], nudged[:, i]) for i in range(len(cols)))

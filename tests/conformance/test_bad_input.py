@@ -94,7 +94,8 @@ def test_percent_in_log_messages_is_safe(built, name, fmu, driver):
             assert status == SETTER_REFUSAL, when
             assert _error_logged(log, repr(value)), (when, log)
     if name == "environment":
-        assert strings == {"disturbance": f"bad{PERCENT}", "wave_amplitude_rule": f"bad{PERCENT}"}
+        assert strings == {"disturbance": f"bad{PERCENT}", "wave_amplitude_rule": f"bad{PERCENT}",
+                           "sea": f"bad{PERCENT}"}
 
 
 def test_extraction_to_a_path_with_spaces(built, name, fmu, instance, tmp_path, driver):

@@ -66,8 +66,19 @@ def expected_run(name, start, steps, u):
         p = environment.EnvironmentParams(**{f: start.get(f, getattr(d, f)) for f in d.__dataclass_fields__})
 
         def out(t, uu):
+            # the regular (paper's) mode: the total load, its parts (wind, wave drift, current; one
+            # lumped SF or calm load has none), no wave-frequency motion or elevation, the constant
+            # true wind (issue 22's outputs, dpcosim.variables.ENV_OUTPUTS order)
             eta, nu = np.array([uu["x"], uu["y"], uu["psi"]]), np.array([uu["u"], uu["v"], uu["r"]])
-            return environment.load(start.get("disturbance", "svd"), t, eta, nu, p).tolist()
+            disturbance = start.get("disturbance", "svd")
+            total = environment.load(disturbance, t, eta, nu, p).tolist()
+            if disturbance == "svd":
+                parts = [*environment.wind_load(eta, nu, p), *environment.wave_load(eta, p),
+                         *environment.current_load(eta, p)]
+                wind = [p.wind_speed, float(environment.ssa(math.radians(p.wind_direction_deg)))]
+            else:
+                parts, wind = [0.0] * 9, [0.0, 0.0]
+            return total + [float(v) for v in parts] + [0.0] * 4 + wind
 
         def adv(t, h, uu):
             pass
