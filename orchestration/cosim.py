@@ -116,6 +116,33 @@ def plant_start(delay_factors=(), latencies=(), vessel=None):
     return out
 
 
+def report_failure(exc, out):
+    """Print the one line a failed or interrupted run ends with; return its exit status.
+
+    ``exc``: an :class:`Interrupted` (SIGINT during the run: the rows so far are kept), a
+    ``KeyboardInterrupt`` (before the run: loading the system, building the FMUs) or another
+    :class:`CosimError` (bad input, an FMU error, divergence; the partial result, if any, kept)."""
+    partial = getattr(exc, "result", None)
+    if isinstance(exc, Interrupted):
+        rows = partial.metadata.get("rows", 0) if partial is not None else 0
+        where = partial.out_dir / "results.csv" if partial is not None else out / "results.csv"
+        print(f"{exc}; {rows} rows kept in {where}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if isinstance(exc, KeyboardInterrupt):
+        csv = out / "results.csv"
+        print("interrupted" + (f"; results so far in {csv}" if csv.exists() else " before the run started; nothing written"),
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    kept = ""
+    if partial is not None:
+        rows = partial.metadata.get("rows", 0)
+        kept = (f" (results up to the failure kept in {partial.out_dir}: {rows} rows)" if rows
+                else f" (no results: the run failed before its first communication point; "
+                     f"metadata.json in {partial.out_dir})")
+    print(f"error: {exc}{kept}", file=sys.stderr)
+    return EXIT_DIVERGED if isinstance(exc, DivergenceError) else EXIT_BAD_INPUT
+
+
 def list_systems():
     for name in system_mod.catalogue_names():
         try:
@@ -168,39 +195,12 @@ def main(argv=None):
         result = run_system(args.system, out=out, stop_time=args.stop_time, step_size=args.step_size,
                             algorithm=args.algorithm, start=start, plot=not args.no_plot,
                             progress=progress, verbose=True)
-    except Interrupted as exc:
+    except (CosimError, KeyboardInterrupt) as exc:
         if progress is not None:
             progress.close()
         if args.debug:
             raise
-        partial = getattr(exc, "result", None)
-        rows = partial.metadata.get("rows", 0) if partial is not None else 0
-        where = partial.out_dir / "results.csv" if partial is not None else out / "results.csv"
-        print(f"{exc}; {rows} rows kept in {where}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except KeyboardInterrupt:      # before the run: loading the system, building the FMUs
-        if progress is not None:
-            progress.close()
-        if args.debug:
-            raise
-        csv = out / "results.csv"
-        print("interrupted" + (f"; results so far in {csv}" if csv.exists() else " before the run started; nothing written"),
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except CosimError as exc:
-        if progress is not None:
-            progress.close()
-        if args.debug:
-            raise
-        partial = getattr(exc, "result", None)
-        kept = ""
-        if partial is not None:
-            rows = partial.metadata.get("rows", 0)
-            kept = (f" (results up to the failure kept in {partial.out_dir}: {rows} rows)" if rows
-                    else f" (no results: the run failed before its first communication point; "
-                         f"metadata.json in {partial.out_dir})")
-        print(f"error: {exc}{kept}", file=sys.stderr)
-        return EXIT_DIVERGED if isinstance(exc, DivergenceError) else EXIT_BAD_INPUT
+        return report_failure(exc, out)
     md = result.metadata
     plant = result.system.notes.get("plant")
     if plant:

@@ -88,17 +88,19 @@ def _rows_close(a, b, what, rtol=1e-12):
 
 
 # ---- every FMU in both engines ---------------------------------------------------------------------
-@pytest.mark.parametrize("name", list(CASES))
-def test_fmu_loads_and_steps_in_libcosim(fmus, slave, name):
-    start, outs = CASES[name]
+def _libcosim_rows(path, name, start, outs):
+    """``outs`` after each of STEPS steps of one FMU in libcosim, with ``start`` as initial values."""
     ex = CosimExecution.from_step_size(int(round(H * 1e9)))
-    i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmus[name]), instance_name=name))
-    assert i >= 0, f"libcosim could not load {fmus[name]}"
+    i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name=name))
+    assert i >= 0, f"libcosim could not load {path}"
     variables = {v.name.decode(): v for v in ex.slave_variables(i)}
     for var, value in start.items():
         v = variables[var]
-        if CosimVariableType(v.type) == CosimVariableType.INTEGER:
+        vtype = CosimVariableType(v.type)
+        if vtype == CosimVariableType.INTEGER:
             assert ex.integer_initial_value(i, v.reference, int(value))
+        elif vtype == CosimVariableType.STRING:
+            assert ex.string_initial_value(i, v.reference, value)
         else:
             assert ex.real_initial_value(i, v.reference, float(value))
     obs = CosimObserver.create_last_value()
@@ -108,14 +110,13 @@ def test_fmu_loads_and_steps_in_libcosim(fmus, slave, name):
         assert ex.step(1), f"{name}: libcosim step failed"
         rows.append(obs.last_real_values(i, [variables[o].reference for o in outs]))
     assert ex.status().current_time == STEPS * int(round(H * 1e9))
-    _rows_close(np.array(rows), _fmpy_reference(slave, name)[1:], f"{name} libcosim vs FMPy")
+    return np.array(rows)
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_fmu_loads_and_steps_in_ecos(fmus, slave, name):
-    start, outs = CASES[name]
+def _ecos_rows(path, name, start, outs):
+    """``outs`` at t0 and after each of STEPS steps of one FMU in ecos, ``start`` as a parameter set."""
     structure = ecospy.EcosSimulationStructure()
-    structure.add_model(name, str(fmus[name]))
+    structure.add_model(name, str(path))
     structure.add_parameter_set("start", {f"{name}::{k}": v for k, v in start.items()})
     with ecospy.EcosSimulation(structure=structure, step_size=H) as sim:
         sim.init(parameter_set="start")
@@ -125,7 +126,20 @@ def test_fmu_loads_and_steps_in_ecos(fmus, slave, name):
             rows.append([sim.get_real(f"{name}::{o}") for o in outs])
         assert sim.get_time() == pytest.approx(STEPS * H, abs=1e-12)
         sim.terminate()
-    _rows_close(np.array(rows), _fmpy_reference(slave, name), f"{name} ecos vs FMPy")
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_fmu_loads_and_steps_in_libcosim(fmus, slave, name):
+    start, outs = CASES[name]
+    rows = _libcosim_rows(fmus[name], name, start, outs)
+    _rows_close(rows, _fmpy_reference(slave, name)[1:], f"{name} libcosim vs FMPy")
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_fmu_loads_and_steps_in_ecos(fmus, slave, name):
+    start, outs = CASES[name]
+    _rows_close(_ecos_rows(fmus[name], name, start, outs), _fmpy_reference(slave, name), f"{name} ecos vs FMPy")
 
 
 def test_delay_line_case_is_exact(fmus, slave):
@@ -690,34 +704,7 @@ def test_irregular_sea_same_bits_in_fmpy_libcosim_and_ecos(fmus, slave):
     other = _sea_fmpy(slave, 12)
     assert not np.array_equal(ref, other)
 
-    ex = CosimExecution.from_step_size(int(round(H * 1e9)))
-    i = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmus["environment"]), instance_name="environment"))
-    variables = {v.name.decode(): v for v in ex.slave_variables(i)}
-    for var, value in SEA.items():
-        v = variables[var]
-        vtype = CosimVariableType(v.type)
-        if vtype == CosimVariableType.INTEGER:
-            assert ex.integer_initial_value(i, v.reference, int(value))
-        elif vtype == CosimVariableType.STRING:
-            assert ex.string_initial_value(i, v.reference, value)
-        else:
-            assert ex.real_initial_value(i, v.reference, float(value))
-    obs = CosimObserver.create_last_value()
-    ex.add_observer(obs)
-    rows = []
-    for _ in range(STEPS):
-        assert ex.step(1)
-        rows.append(obs.last_real_values(i, [variables[o].reference for o in SEA_OUT]))
-    assert np.array_equal(np.array(rows), ref[1:]), "libcosim's sea differs from FMPy's"
-
-    structure = ecospy.EcosSimulationStructure()
-    structure.add_model("environment", str(fmus["environment"]))
-    structure.add_parameter_set("start", {f"environment::{k}": v for k, v in SEA.items()})
-    with ecospy.EcosSimulation(structure=structure, step_size=H) as sim:
-        sim.init(parameter_set="start")
-        rows = [[sim.get_real(f"environment::{o}") for o in SEA_OUT]]
-        for _ in range(STEPS):
-            sim.step(1)
-            rows.append([sim.get_real(f"environment::{o}") for o in SEA_OUT])
-        sim.terminate()
-    assert np.array_equal(np.array(rows), ref), "ecos's sea differs from FMPy's"
+    rows = _libcosim_rows(fmus["environment"], "environment", SEA, SEA_OUT)
+    assert np.array_equal(rows, ref[1:]), "libcosim's sea differs from FMPy's"
+    rows = _ecos_rows(fmus["environment"], "environment", SEA, SEA_OUT)
+    assert np.array_equal(rows, ref), "ecos's sea differs from FMPy's"
