@@ -216,6 +216,7 @@ def test_gust_std_is_the_npd_integral():
     (dict(hs=float("nan")), "hs", "nan"),
 ])
 def test_bad_input_is_refused_naming_parameter_and_value(kw, name, value):
+    kw = dict(kw)        # a copy: the parametrised dict is shared by every run of the test (mutmut runs it twice)
     args = dict(hs=5.7, tp=10.0, direction=90.0)
     args.update({k: kw.pop(k) for k in ("hs", "tp") if k in kw})
     with pytest.raises(ValueError, match=rf"^{name} = {value}"):
