@@ -1,8 +1,8 @@
-"""Plant the four bugs of issue 17 one at a time and count the tests that catch each (docs/testing.md).
+"""Plant the bugs of issues 17 and 27 one at a time and count the tests that catch each (docs/testing.md).
 
 Usage::
 
-    python tests/mutation/bugs.py                        # all four bugs, full suite each (numba off)
+    python tests/mutation/bugs.py                        # all seven bugs, full suite each (numba off)
     python tests/mutation/bugs.py quad_damping pid_gain  # some bugs (keys below)
     python tests/mutation/bugs.py --tests tests/test_vessel.py tests/test_fmus.py   # restrict the run
     python tests/mutation/bugs.py --numba                # with the compiled kernels on
@@ -55,7 +55,7 @@ class Bug:
     substitutions: tuple[tuple[str, str], ...]  # (original text, planted text), each found once
 
 
-# The four bugs of issue 17, as its text describes them.
+# The four bugs of issue 17, as its text describes them, and issue 27's three in the new modules.
 BUGS = {b.key: b for b in (
     Bug("quad_damping",
         "sign of the quadratic damping term of the mismatched vessel flipped, in rhs and in step",
@@ -79,6 +79,20 @@ BUGS = {b.key: b for b in (
         (("            g[2].append(self.system.delay_steps(c, self.h))\n",
           "            n_c = self.system.delay_steps(c, self.h)\n"
           "            g[2].append(n_c + 1 if n_c > 0 else n_c)\n"),)),
+    # issue 27, item 3: one bug in each of the new modules (irregular sea, sensors, observer)
+    Bug("drift_sign",
+        "Newman's drift: the sign of the imaginary cross term of the factored double sum flipped",
+        "dpcosim/waves.py",
+        (("            out[d] = pr * zr + pi * zi\n", "            out[d] = pr * zr - pi * zi\n"),)),
+    Bug("sensor_noise_scale",
+        "DGNSS white noise std halved (0.2 m -> 0.1 m per axis)",
+        "dpcosim/sensors.py",
+        (("e = noise * (p.pos_white * normals(self.seed, SRC_GNSS_WHITE, k, 2)",
+          "e = noise * (0.5 * p.pos_white * normals(self.seed, SRC_GNSS_WHITE, k, 2)"),)),
+    Bug("observer_bias_gain",
+        "the observer's bias gain K3 halved in its equations (not in its tuning)",
+        "dpcosim/observer.py",
+        (("        db = -b / p.T_b + p.K3 * yt\n", "        db = -b / p.T_b + 0.5 * p.K3 * yt\n"),)),
 )}
 
 # Closed-loop or FMU-level tests: every test of these files runs FMUs, the master, a co-simulation
