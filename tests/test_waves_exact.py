@@ -320,3 +320,60 @@ def test_edges_of_the_inputs_are_accepted():
                dict(hs=0.0), dict(components=7.0)):
         s = sea(**kw)
         assert s.n == int(kw.get("components", 200))
+
+
+# ---- the edges the mutation run found untested (issue 27) ----------------------------------------
+def test_jonswap_of_integer_frequencies_is_the_float_spectrum():
+    np.testing.assert_array_equal(waves.jonswap([1, 2], 5.7, 10.0, 3.3), waves.jonswap([1.0, 2.0], 5.7, 10.0, 3.3))
+    assert waves.jonswap([1], 5.7, 10.0, 3.3)[0] > 0.01
+
+
+def test_weak_spreading_and_a_small_sea_are_spread_and_rescaled():
+    """0 < s <= 1 is a spread sea; the energy rescaling also holds when sum S w < 1 (a small sea)."""
+    for spread, hs in ((1.0, 4.1), (0.4, 4.1), (2.0, 0.3)):
+        s = sea(hs=hs, tp=9.0, direction=-35.0, components=37, seed=17, spreading_s=spread, peak_factor=2.2)
+        r = realisation(hs, 9.0, -35.0, 37, 17, spread, 2.2)
+        assert not s.long_crested
+        np.testing.assert_allclose(s.beta, r["beta"], rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(s.A, r["A"], rtol=1e-12)
+        assert (s.A**2).sum() / 2 == pytest.approx(s.S.sum() * s.dw, rel=1e-12)   # Hs kept exactly
+
+
+def test_short_peak_periods_are_accepted():
+    s = sea(hs=0.05, tp=0.8, components=10)
+    assert s.tp == 0.8 and np.isfinite(s.evaluate(1.0, np.zeros(3), np.zeros(3))["elevation"])
+
+
+def test_gusts_in_a_light_wind():
+    light = sea(p=env.EnvironmentParams(wind_speed=0.5), components=50, seed=1, gusts=True)
+    assert 0 < light.u0 < 0.5 and np.all(light.gust_amp > 0)
+    assert np.ptp([light.wind_speed(t) for t in np.arange(0, 300, 1.0)]) > 0
+
+
+def test_one_component_sea():
+    s = sea(hs=2.0, tp=8.0, direction=10.0, components=1, seed=5)
+    eta = np.array([3.0, 1.0, 0.4])
+    e = s.evaluate(20.0, eta, np.zeros(3))
+    phi = s.w[0] * 20.0 + s.eps[0] + s.kx[0] * 3.0 + s.ky[0] * 1.0
+    assert e["elevation"] == pytest.approx(s.A[0] * math.cos(phi), rel=1e-12)
+    T = waves.drift_per_amplitude2(s.w, s.beta + math.pi - 0.4, P)[:, 0]
+    np.testing.assert_allclose(e["tau_drift"], s.A[0] ** 2 * T, rtol=1e-12)     # one component: its mean
+    np.testing.assert_allclose(e["wf"], wf_typed(s, 20.0, eta), rtol=1e-10, atol=1e-14)
+
+
+def test_wf_motion_at_a_relative_angle_a_rounding_below_zero():
+    """chi = -4e-16 rad: np.mod gives 360.0 deg, the last column (360 = 0), not past the table."""
+    s = sea(hs=3.0, tp=9.0, direction=30.0, components=12, seed=2)
+    psi = np.nextafter(s.chi0[0], math.inf)
+    chi = np.mod(np.degrees(s.chi0[0] - psi), 360.0)
+    assert chi == 360.0
+    got = s.evaluate(4.0, np.array([0.0, 0.0, psi]), np.zeros(3))["wf"]
+    want = wf_typed(s, 4.0, np.array([0.0, 0.0, psi]))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-14)
+
+
+def test_elevation_defaults_to_the_origin():
+    s = sea(components=30, seed=4, direction=30.0)
+    for t in (0.0, 3.3, 100.0):
+        assert s.elevation(t) == s.elevation(t, 0.0, 0.0)
+    assert s.elevation(3.3) != s.elevation(3.3, 1.0, 0.0) and s.elevation(3.3) != s.elevation(3.3, 0.0, 1.0)
