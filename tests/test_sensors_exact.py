@@ -196,3 +196,67 @@ def test_bad_periods_and_latency_refused_naming_them():
     # on the grid: accepted, including periods equal to the step and a large multiple
     s = sensors.SensorSuite(sensors.SensorParams(pos_period=0.1, wind_period=30.0, pos_latency=0.5), h=0.1)
     assert (s.pos_every, s.wind_every, s.latency_steps) == (1, 300, 5)
+
+
+# ---- the edges the mutation run found untested (issue 27) ----------------------------------------
+def test_default_seed_is_zero():
+    a, b = sensors.SensorSuite(), sensors.SensorSuite(seed=0)
+    for m in range(12):
+        assert a.measure(m, [0] * 6, (0, 0, 0), (5.0, 0.0)) == b.measure(m, [0] * 6, (0, 0, 0), (5.0, 0.0))
+    c = sensors.SensorSuite(seed=1)
+    assert c.measure(0, [0] * 6, (0, 0, 0), (5.0, 0.0))["psi"] != sensors.SensorSuite().measure(0, [0] * 6, (0, 0, 0), (5.0, 0.0))["psi"]
+
+
+def test_grid_tolerance_is_one_in_a_billion_relative():
+    """3.3 s / 1 ms = 3299.9999999999995 in floating point: on the grid (the 1e-9 relative tolerance
+    scales with the multiple); a period or latency 1.5e-9 off one step is not."""
+    p = sensors.SensorParams(pos_period=3.3, wind_period=3.3, pos_latency=3.3)
+    s = sensors.SensorSuite(p, h=0.001)
+    assert (s.pos_every, s.wind_every, s.latency_steps) == (3300, 3300, 3300)
+    off = 0.1 * (1 + 1.5e-9)
+    for kw in (dict(pos_period=off), dict(wind_period=off)):
+        with pytest.raises(ValueError, match="is not a positive multiple of the step"):
+            sensors.SensorSuite(sensors.SensorParams(**kw), h=0.1)
+    with pytest.raises(ValueError, match="is not a non-negative multiple of the step"):
+        sensors.SensorSuite(sensors.SensorParams(pos_latency=off), h=0.1)
+    # within the tolerance: accepted, and rounded to the grid
+    near = 0.1 * (1 + 0.5e-9)
+    s = sensors.SensorSuite(sensors.SensorParams(pos_period=near, wind_period=near, pos_latency=near), h=0.1)
+    assert (s.pos_every, s.wind_every, s.latency_steps) == (1, 1, 1)
+
+
+def test_window_edges_within_the_tolerance():
+    """[start, start + duration) with a 1e-9 s tolerance on both ends: a window starting 1e-9 s after a
+    grid point starts at that point; one of 1e-9 s at t = 0 covers no grid point."""
+    kw = dict(seed=3, params=sensors.SensorParams(pos_latency=0.0))
+    s = sensors.SensorSuite(dropout=(1e-9, 0.5), **kw)
+    assert s.measure(0, [0] * 6, (0, 0, 0), (0, 0))["pos_valid"] == 0.0
+    s = sensors.SensorSuite(dropout=(0.0, 1e-9), **kw)
+    assert s.measure(0, [0] * 6, (0, 0, 0), (0, 0))["pos_valid"] == 1.0
+    s = sensors.SensorSuite(freeze=(0.0, 1e-9), **kw)
+    a = [s.measure(m, [0, 0, 0.1 * m, 0, 0, 0], (0, 0, 0), (0, 0))["psi"] for m in range(3)]
+    assert a[1] != a[0]                                # not frozen at t = 0.1
+
+
+def test_non_finite_truth_gives_zero_outputs_not_nan():
+    """A non-finite sample is never handed out: position (with pos_valid = 0), heading and wind read 0."""
+    s = sensors.SensorSuite(seed=1, params=sensors.SensorParams(pos_latency=0.0))
+    out = s.measure(0, [math.nan, 0.0, math.nan, 0, 0, 0], (0, 0, 0), (math.nan, 0.0))
+    assert out == {"x": 0.0, "y": 0.0, "pos_valid": 0.0, "psi": 0.0, "wind_speed_rel": 0.0, "wind_angle_rel": 0.0}
+
+
+def test_initial_state_is_the_documented_saved_state():
+    """The keys the sensors FMU saves (fmus/sensors STATE_KEYS) with their initial values; after
+    measuring, the same keys, and only the samples not yet released stay pending (bounded)."""
+    s = sensors.SensorSuite(seed=2, params=sensors.SensorParams(pos_latency=0.5))
+    st = s.initial_state()
+    assert list(st) == ["n", "gm_pos", "gm_psi", "pending", "pos", "pos_valid", "psi", "wind"]
+    assert st["n"] == -1 and st["gm_psi"] == 0.0 and st["pos_valid"] == 0.0 and math.isnan(st["psi"])
+    np.testing.assert_array_equal(st["gm_pos"], np.zeros(2))
+    assert st["pending"].shape == (0, 3)
+    assert st["pos"].shape == (2,) and np.all(np.isnan(st["pos"]))
+    assert st["wind"].shape == (2,) and st["wind"].dtype == float and np.all(np.isnan(st["wind"]))
+    for m in range(300):
+        s.measure(m, [0.01 * m, 0, 0, 0, 0, 0], (0, 0, 0), (3.0, 0.2))
+        assert list(s.state) == list(st)
+        assert len(s.state["pending"]) == (1 if m % 10 < 5 else 0), m   # one sample in flight for 0.5 s
