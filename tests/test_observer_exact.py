@@ -228,3 +228,60 @@ def test_wind_feedforward_one_metre_per_second_scale_and_step_argument():
     fx = observer.WindFeedforward(T_f=0.0, ship=big).load(np.array([10.0, 0.0]))
     fx1 = observer.WindFeedforward(T_f=0.0).load(np.array([10.0, 0.0]))
     np.testing.assert_allclose(fx, 2 * fx1, rtol=1e-12)
+
+
+# ---- the edges the mutation run found untested (issue 27) ----------------------------------------
+def test_transfers_per_axis_against_the_state_space_for_a_general_tuning():
+    """zeta != 1, lam != 0.1, and axes with different w0: h0 of each axis (the default is surge)
+    against C (sI - A)^-1 B of the (xi, eta) block, and H_B(s) = K4 + K3 / (s + 1/T_b) typed."""
+    from dataclasses import replace
+    q = observer.tune(M, D, 9.0, lam=0.05, zeta=0.8, T_b=2000.0)
+    q = replace(q, w0=np.array([0.6, 0.7, 0.8]), wc=np.array([0.75, 0.9, 1.0]), zeta=np.array([0.8, 0.9, 0.7]),
+                T_b=np.array([2000.0, 3000.0, 4000.0]))
+    A = observer.error_dynamics(q)[:9, :9]
+    B = np.zeros((9, 3)); B[6:9] = np.eye(3)
+    C = np.zeros((3, 9)); C[:, 3:6] = np.eye(3); C[:, 6:9] = np.eye(3)
+    for w in (0.05, 0.6, 1.7):
+        Gs = np.diag(C @ np.linalg.solve(1j * w * np.eye(9) - A, B))
+        for i in range(3):
+            z, l, w0, wc = q.zeta[i], q.lam[i], q.w0[i], q.wc[i]
+            s = 1j * w
+            typed = (s * s + 2 * l * w0 * s + w0 * w0) / ((s * s + 2 * z * w0 * s + w0 * w0) * (s + wc))
+            assert observer.h0(q, s, i) == pytest.approx(typed, rel=1e-13)
+            assert Gs[i] == pytest.approx(typed, rel=1e-9)
+            assert observer.hb(q, s, i) == pytest.approx(q.K4[i] + q.K3[i] / (s + 1 / q.T_b[i]), rel=1e-14)
+        assert observer.h0(q, 1j * w) == observer.h0(q, 1j * w, 0)
+        assert observer.hb(q, 1j * w) == observer.hb(q, 1j * w, 0)
+    # H_B at s = 0: the static gain K4 + K3 T_b of the settled bias (module docstring)
+    for i in range(3):
+        assert observer.hb(q, 0.0, i) == pytest.approx(q.K4[i] + q.K3[i] * q.T_b[i], rel=1e-14)
+
+
+def test_tune_accepts_short_peak_periods_and_refuses_the_bias_corner_at_the_leak():
+    w0 = 2 * math.pi / 0.9
+    q = observer.tune(M, D, 0.9)
+    assert q.w0[0] == pytest.approx(w0, rel=1e-15)
+    # 1/T_b == w_b exactly (T_b = 32 s, w_b = 1/32 rad/s: a ratio found within a few ulps): refused,
+    # the ordering is strict; a T_b a little longer is accepted
+    w0 = 2.0 * math.pi / TP
+    r = 0.03125 / w0
+    for _ in range(8):
+        if r * w0 == 0.03125:
+            break
+        r = np.nextafter(r, math.inf if r * w0 < 0.03125 else 0.0)
+    assert r * w0 == 0.03125 and 1.0 / 32.0 == 0.03125
+    with pytest.raises(ValueError, match="1/T_b < K3/K4"):
+        observer.tune(M, D, TP, T_b=32.0, wb_ratio=float(r))
+    observer.tune(M, D, TP, T_b=32.001, wb_ratio=float(r))
+
+
+def test_started_state_is_float_and_the_unfiltered_wind_is_the_sample():
+    obs = observer.PassiveObserver(observer.tune(M, D, TP))
+    st = obs.start([5, 6, 0])
+    assert st.eta.dtype == float and st.xi.dtype == float and st.b.dtype == float and st.nu.dtype == float
+    st.eta += 0.25                                   # in place, as a host restoring a state may do
+    assert list(st.eta) == [5.25, 6.25, 0.25]
+    ff = observer.WindFeedforward(T_f=0.0)
+    assert ff.a == 1.0 and ff.weight(0.1) == 1.0
+    v = ff.update(np.array([3.0, -1.0]), 7.0, 0.0, started=True)
+    np.testing.assert_array_equal(v, [7.0, 0.0])
