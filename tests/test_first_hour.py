@@ -88,7 +88,9 @@ def test_sigint_while_drawing_the_figures_keeps_the_whole_run(built_fmus, tmp_pa
     try:
         for line in proc.stderr:
             if "100 %" in line:
-                time.sleep(1.0)          # into the figures (matplotlib's import alone takes longer)
+                # into the figures: they take 1.5-2.7 s here after the last step (measured), and
+                # with 1.0 s the test failed once in a full-suite run on a fresh clone (output lost)
+                time.sleep(0.3)
                 proc.send_signal(signal.SIGINT)
                 break
         _, stderr = proc.communicate(timeout=120)
