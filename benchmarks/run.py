@@ -19,8 +19,14 @@ damping, SVD environment, input delay T = [15, 10, 12] s), h = 0.1 s, 600 s simu
 5. 24 h simulated (864,000 steps) with the rows streamed to disk (run_system(keep=False)) in a
    subprocess, with its peak RSS growth (VmHWM after the run minus VmRSS before it).
 
+9. the realistic loop (issue 25, benchmarks/realistic.py): ``bcfaa_sea`` (vessel, irregular BF 6
+   sea, sensors, observer, BCFAA + predictor, delay, thrusters) at h = 0.1 s and at 1 s, warm, next to
+   ``bcfaa_svd`` in the same run: real-time factor per worker, its ratio to the headline loop, the
+   share of each FMU and of the master per step (``--no-realistic`` leaves it out).
+
 Options: ``--reps N`` (default 3), ``--stop S`` (default 600), ``--no-24h``, ``--no-libcosim``,
-``--json FILE`` (write the figures).
+``--json FILE`` (write the figures), ``--quick`` (1 repetition, 120 s, the loops, the breakdown and
+the realistic loop only: a minute or two).
 """
 
 import argparse
@@ -362,8 +368,15 @@ def main(argv=None):
     ap.add_argument("--no-exact", action="store_true", help="leave out the compiled exact mode "
                     "(DPCOSIM_NUMBA=exact) in the loops and the catalogue")
     ap.add_argument("--sweep-stop", type=float, help="stop time of each sweep run [s] (default --stop)")
+    ap.add_argument("--no-realistic", action="store_true", help="leave out the realistic loop (bcfaa_sea)")
+    ap.add_argument("--realistic-steps", default="0.1,1", help="steps of the realistic loop [s], comma-separated")
+    ap.add_argument("--quick", action="store_true", help="1 repetition of 120 s; loops, breakdown and the "
+                    "realistic loop only")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.reps, args.stop, args.no_exact = 1, 120.0, True
+        args.no_24h = args.no_libcosim = args.no_startup = args.no_catalogue = args.no_sweep = True
     stop, n_steps = args.stop, int(round(args.stop / H))
     fmus = ensure_fmus(quiet=True)
     print(f"system {SYSTEM}: h = {H} s, {stop:g} s simulated ({n_steps} steps), {args.reps} repetitions, "
@@ -382,7 +395,7 @@ def main(argv=None):
         kernels.set_enabled(bool(mode), exact=(mode == "exact"))
 
     if args.no_loops:
-        args.no_breakdown = args.no_libcosim = True
+        args.no_breakdown = args.no_libcosim = args.no_realistic = True
         args.reps_loops = 0
     else:
         args.reps_loops = args.reps
@@ -506,6 +519,14 @@ def main(argv=None):
         figures[label[mode]]["components_us"] = {k: v[0] / n_steps * 1e6 for k, v in costs.items()}
     kernels.set_enabled(have_jit, exact=exact0)
     loop = statistics.median(loops[modes[0]]) if not args.no_loops else None
+
+    # ---- 9. the realistic loop (issue 25)
+    if not args.no_realistic:
+        from benchmarks import realistic
+        print()
+        figures["realistic"] = realistic.report(
+            fmus, stop, reps=args.reps, steps=tuple(float(v) for v in args.realistic_steps.split(",")),
+            emit=lambda line: print(line, flush=True))
 
     # ---- 4. libcosim
     if not args.no_libcosim:

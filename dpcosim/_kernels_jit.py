@@ -920,3 +920,91 @@ def bcfaa_compensated(fp, iw, exact, w_hat, nu_pred, primed, alpha, Ginv, x_hat,
     bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big, P8, R, PhiC, GammaC, gw, h,
                   eta_f, nu_f, w, thetaT, ff, K1, K2, eta_d, M, D, scale, centres, width,
                   small[0], small[1:4], small[4:7], xi_p, small[7:10])
+
+
+# ---- the passive observer's RK4 (reference: observer.PassiveObserver._integrate) ---------------------
+@njit(cache=True)
+def gemv_t_rows(fp, A, n, x, y):
+    """y = A.T @ x for a C-ordered n x n A, as numpy's matmul calls BLAS for the transposed view
+    (F-ordered): cblas_dgemv(RowMajor, Trans, n, n, 1, A, n, x, 1, 0, y, 1). Without BLAS: a loop."""
+    if fp[2] == 0:
+        for i in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += A[k, i] * x[k]
+            y[i] = acc
+        return
+    _call_dgemv(fp[2], 101, 112, n, n, 1.0, _addr(A), n, _addr(x), 1, 0.0, _addr(y), 1)
+
+
+@njit(cache=True)
+def _observer_rhs(fp, z, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD, out, w):
+    """observer.PassiveObserver._rhs into ``out`` (15), in the reference's order of operations, its
+    matrix products by BLAS as numpy calls them; ``w`` a float scratch of 48."""
+    yt = w[0:3]
+    yt[0] = (ym[0] - z[6]) - z[3]
+    yt[1] = (ym[1] - z[7]) - z[4]
+    yt[2] = _ssa((ym[2] - z[8]) - z[5])
+    if not valid:
+        yt[0] = 0.0
+        yt[1] = 0.0
+    xi = w[3:9]
+    for i in range(6):
+        xi[i] = z[i]
+    nu = w[9:12]
+    b = w[12:15]
+    for i in range(3):
+        nu[i] = z[12 + i]
+        b[i] = z[9 + i]
+    a6 = w[15:21]
+    c6 = w[21:27]
+    gemv_rows(fp, A_w, 0, 6, 6, 6, xi, a6)           # A_w @ xi
+    gemv_rows(fp, K1, 0, 3, 6, 3, yt, c6)            # K1 @ yt
+    for i in range(6):
+        out[i] = a6[i] + c6[i]
+    r3 = w[27:30]
+    gemv_rows(fp, R, 0, 3, 3, 3, nu, r3)             # R @ nu
+    for i in range(3):
+        out[6 + i] = r3[i] + wc[i] * yt[i]
+        out[9 + i] = (-b[i]) / T_b[i] + K3[i] * yt[i]
+    d3 = w[30:33]
+    e3 = w[33:36]
+    k4y = w[36:39]
+    f3 = w[39:42]
+    g3 = w[42:45]
+    gemv_rows(fp, negD, 0, 3, 3, 3, nu, d3)          # -D @ nu
+    gemv_t_rows(fp, R, 3, b, e3)                     # R.T @ b
+    for i in range(3):
+        k4y[i] = K4[i] * yt[i]
+    gemv_t_rows(fp, R, 3, k4y, f3)                   # R.T @ (K4 * yt)
+    for i in range(3):
+        g3[i] = ((d3[i] + e3[i]) + tau[i]) + f3[i]
+    gemv_rows(fp, Minv, 0, 3, 3, 3, g3, r3)          # Minv @ (...)
+    for i in range(3):
+        out[12 + i] = r3[i]
+
+
+@njit(cache=True)
+def observer_rk4(fp, z0, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD, n, dt):
+    """n classical RK4 substeps of dt [s] of the observer (reference: PassiveObserver._integrate):
+    z + dt / 6 (k1 + 2 k2 + 2 k3 + k4), each stage's state z + (0.5 dt) k (z + dt k3 for k4)."""
+    z = z0.copy()
+    k = np.empty((4, 15))
+    zs = np.empty(15)
+    w = np.empty(48)
+    hd = 0.5 * dt
+    sd = dt / 6.0
+    for _ in range(n):
+        _observer_rhs(fp, z, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD, k[0], w)
+        for i in range(15):
+            zs[i] = z[i] + hd * k[0, i]
+        _observer_rhs(fp, zs, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD, k[1], w)
+        for i in range(15):
+            zs[i] = z[i] + hd * k[1, i]
+        _observer_rhs(fp, zs, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD, k[2], w)
+        for i in range(15):
+            zs[i] = z[i] + dt * k[2, i]
+        _observer_rhs(fp, zs, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD, k[3], w)
+        for i in range(15):
+            z[i] = z[i] + sd * (((k[0, i] + 2.0 * k[1, i]) + 2.0 * k[2, i]) + k[3, i])
+    return z

@@ -68,6 +68,7 @@ import math
 import numpy as np
 
 from . import environment
+from . import kernels as _kernels
 from .gnc import rotation, ssa
 
 #: status codes
@@ -252,6 +253,19 @@ class PassiveObserver:
         R = rotation(float(y[2]))
         valid = bool(valid)
         ym = y.copy()
+        z = np.concatenate([state.xi, state.eta, state.b, state.nu])
+        dt = (self.h if h is None else float(h)) / self.substeps
+        z = self._integrate(z, ym, valid, R, tau, dt)
+        return ObserverState(z[:6].copy(), z[6:9].copy(), z[9:12].copy(), z[12:15].copy(), True)
+
+    def _integrate(self, z, ym, valid, R, tau, dt):
+        """``substeps`` classical RK4 steps of dt [s] from z = [xi, eta, b, nu] with the measurement
+        ``ym``, its validity, R and ``tau`` held. The compiled kernel (dpcosim/kernels.py, numpy's
+        bits) where it applies; this code is the reference."""
+        if _kernels.ENABLED:                    # pragma: no mutate
+            got = _kernels.observer_integrate(self, z, ym, valid, R, tau, dt)  # pragma: no mutate
+            if got is not None:                 # pragma: no mutate
+                return got                      # pragma: no mutate
 
         def yt_fn(z):
             xi, eta = z[:6], z[6:9]
@@ -260,15 +274,13 @@ class PassiveObserver:
                 yt[:2] = 0.0
             return yt
 
-        z = np.concatenate([state.xi, state.eta, state.b, state.nu])
-        dt = (self.h if h is None else float(h)) / self.substeps
         for _ in range(self.substeps):
             k1 = self._rhs(z, yt_fn, R, tau)
             k2 = self._rhs(z + 0.5 * dt * k1, yt_fn, R, tau)
             k3 = self._rhs(z + 0.5 * dt * k2, yt_fn, R, tau)
             k4 = self._rhs(z + dt * k3, yt_fn, R, tau)
             z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return ObserverState(z[:6].copy(), z[6:9].copy(), z[9:12].copy(), z[12:15].copy(), True)
+        return z
 
 
 # ---- wind feedforward --------------------------------------------------------------------------

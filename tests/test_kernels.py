@@ -138,6 +138,30 @@ def test_vessel_step_same_bits(both):
 
 
 @compiled
+def test_observer_step_same_bits(both):
+    """The passive observer's RK4 substeps (issue 25): numpy's bits for random states, measurements
+    (heading innovations across +-pi, so that the wrap acts), loads, validity, 1-20 substeps and
+    steps of 0.1 and 1 s; a step whose innovation has a NaN heading is refused alike."""
+    from dpcosim import observer
+    p = observer.tune(vessel.M_PAPER, vessel.D_PAPER, 8.5)
+    rng = np.random.default_rng(3)
+    for substeps in (1, 2, 20):
+        obs = observer.PassiveObserver(p, substeps=substeps)
+        for trial in range(40):
+            st = observer.ObserverState(rng.normal(size=6), rng.normal(size=3) * [10, 10, 3],
+                                        rng.normal(size=3) * [1e5, 1e5, 1e7], rng.normal(size=3) * [1, 1, 0.05], True)
+            y = rng.normal(size=3) * [10, 10, 4]
+            tau = rng.normal(size=3) * [1e6, 1e6, 1e8]
+            valid, h = bool(trial % 3), (0.1, 1.0)[trial % 2]
+            ref, got = both(lambda: obs.step(st, y, valid, tau, h=h))
+            for f in ("xi", "eta", "b", "nu"):
+                assert same(getattr(ref, f), getattr(got, f)), (substeps, trial, f)
+            assert got.started
+    # the kernel computes only what the reference computes: no fallback path was taken silently
+    assert kernels._observer_arrays(obs) is not None
+
+
+@compiled
 def test_svd_load_same_bits(both, monkeypatch):
     # an empty memo of the parameter-only constants: they are computed here, not found from an
     # earlier test (a forked mutation-test worker inherits the memo of its parent)

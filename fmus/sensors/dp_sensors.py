@@ -61,6 +61,7 @@ class DPSensors(DPSlave):
         for k in STATE_KEYS:
             setattr(self, "_sens_" + k, None)
         self._suite = None
+        self._measured = None
 
     def initialize(self):
         p = sensors.SensorParams(
@@ -73,6 +74,7 @@ class DPSensors(DPSlave):
                                           dropout=(self.dropout_start, self.dropout_duration),
                                           freeze=(self.freeze_start, self.freeze_duration),
                                           noise=bool(self.noise))
+        self._measured = None
         if self._sens_n is None:          # fresh: the suite's initial state; restored: keep it
             self._store(self._suite.state)
         else:
@@ -93,14 +95,24 @@ class DPSensors(DPSlave):
         return int(n)
 
     def _measure(self, t, commit):
-        self._suite.state = self._load()
-        out = self._suite.measure(
-            self._index(t), [self.x, self.y, self.psi, self.u, self.v, self.r],
-            [self.x_wf, self.y_wf, self.psi_wf], [self.wind_speed_true, self.wind_direction_true],
-            commit=commit)
+        # The outputs read at t (commit False) and the step from t (commit True) measure the same
+        # point from the same inputs and state: the second reuses the first's measurement (the state
+        # objects compared by identity, held by the cache so that none is replaced unseen).
+        inputs = (self.x, self.y, self.psi, self.u, self.v, self.r, self.x_wf, self.y_wf, self.psi_wf,
+                  self.wind_speed_true, self.wind_direction_true)
+        state = tuple(getattr(self, "_sens_" + k) for k in STATE_KEYS)
+        c = self._measured
+        if c is not None and c[0] == t and c[1] == inputs and all(a is b for a, b in zip(c[2], state)):
+            out, new = c[3], c[4]
+        else:
+            self._suite.state = self._load()
+            out = self._suite.measure(self._index(t), inputs[:6], inputs[6:9], inputs[9:], commit=True)
+            new = self._suite.state
+            self._measured = (t, inputs, state, out, new)
         if commit:
-            self._store(self._suite.state)
-        return out
+            self._measured = None
+            self._store(new)
+        return dict(out)
 
     def compute_outputs(self):
         o = self._measure(self._time, commit=False)

@@ -1,0 +1,146 @@
+"""The realistic DP loop (issue 25): the honest BCFAA system in an irregular sea, timed next to the
+headline loop, with the share of each FMU and of the master per step.
+
+``benchmarks/run.py`` calls :func:`report` (its section "realistic loop"); on its own:
+``python benchmarks/realistic.py [--stop S] [--reps N]``.
+
+The realistic loop is ``bcfaa_sea`` (systems/bcfaa_sea.toml: vessel, environment with the irregular
+BF 6 sea and gusts, sensors, observer, BCFAA with the predictor, the delay 15/10/12 s, thrusters).
+It runs at its system file's step and at h = 0.1 s (the step of the paper's systems): a step size
+of the honest systems needs the settings that depend on it (:data:`STEP_SETTINGS`: the sensors'
+sample grid and latency, the observer's RK4 substeps, the predictor's step).
+"""
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import orchestration  # noqa: E402,F401  (first: single-threaded BLAS)
+
+from orchestration import system as system_mod  # noqa: E402
+from orchestration.master import Master  # noqa: E402
+
+#: start values of the honest systems that depend on the communication step h (systems/base/honest.toml
+#: holds those of its default step): the sensors sample on the grid of h (their periods and latency
+#: multiples of it), the observer's RK4 substep stays 0.05 s, the predictor is discretised at h.
+#: At h = 1 s the DGNSS latency of 0.2 s is below the step: it is taken as 0 (docs/performance.md).
+STEP_SETTINGS = {
+    0.1: {"sensors.sample_step": 0.1, "sensors.pos_latency": 0.2, "observer.substeps": 2,
+          "controller.pred_step": 0.1},
+    1.0: {"sensors.sample_step": 1.0, "sensors.pos_latency": 0.0, "observer.substeps": 20,
+          "controller.pred_step": 1.0},
+}
+
+HEADLINE = "bcfaa_svd"
+REALISTIC = "bcfaa_sea"
+
+
+def honest_at(name, h, stop, start=None):
+    """System ``name`` (an honest one) at step ``h`` with :data:`STEP_SETTINGS` [h] applied."""
+    system = system_mod.load(name)
+    settings = dict(STEP_SETTINGS[h]) if "sensors" in system.components else {}
+    if "controller" in system.components and not system.components["controller"].start.get("predictor"):
+        settings.pop("controller.pred_step", None)
+    settings.update(start or {})
+    return system_mod.with_overrides(system, stop_time=stop, step_size=h, start=settings or None)
+
+
+def cases(stop, steps=(0.1, 1.0)):
+    """(label, system) of the headline loop at 0.1 s and the realistic loop at each of ``steps``."""
+    out = [(f"{HEADLINE} h = 0.1 s (headline)", system_mod.with_overrides(system_mod.load(HEADLINE),
+                                                                          stop_time=stop, step_size=0.1))]
+    for h in steps:
+        out.append((f"{REALISTIC} h = {h:g} s", honest_at(REALISTIC, h, stop)))
+    return out
+
+
+def run(system, fmus, instrument=False):
+    """One co-simulation; returns (Master.timing, per-FMU FMI time [s] or None)."""
+    master = Master(system, {k: str(v) for k, v in fmus.items()})
+    per = None
+    if instrument:
+        per = {}
+        clock = time.perf_counter
+        for name, slave in master.slaves.items():
+            acc = per.setdefault(name, [0.0])
+            for meth in ("get_real", "set_real", "do_step", "get_typed", "set_typed"):
+                orig = getattr(slave, meth, None)
+                if orig is None:
+                    continue
+
+                def timed(*args, _orig=orig, _acc=acc):
+                    t = clock()
+                    out = _orig(*args)
+                    _acc[0] += clock() - t
+                    return out
+                setattr(slave, meth, timed)
+    master.run(lambda row: None, logging_on=False)
+    return master.timing, ({n: v[0] for n, v in per.items()} if per is not None else None)
+
+
+def measure(fmus, stop, reps=3, steps=(0.1, 1.0)):
+    """Warm loops (a short run of each case first), ``reps`` interleaved timed runs per case and one
+    instrumented run each. Returns a list of dicts (label, h, loop times, RTF, breakdown)."""
+    cs = cases(stop, steps)
+    for _, system in cs:                       # warm: modules, numba's cache, the sea's tables
+        run(system_mod.with_overrides(system, stop_time=10.0), fmus)
+    loops = {label: [] for label, _ in cs}
+    load = [os.getloadavg()[0]]
+    for _ in range(reps):
+        for label, system in cs:
+            loops[label].append(run(system, fmus)[0]["loop_s"])
+    load.append(os.getloadavg()[0])
+    out = []
+    for label, system in cs:
+        timing, per = run(system, fmus, instrument=True)
+        n = timing["steps"]
+        fmi = sum(per.values())
+        loop = statistics.median(loops[label])
+        out.append({"label": label, "system": system.name, "h": system.experiment["step_size"], "steps": n,
+                    "stop_s": stop, "loop_s": loops[label], "rtf": stop / loop, "us_per_step": loop / n * 1e6,
+                    "instrumented_loop_s": timing["loop_s"],
+                    "per_fmu_us": {k: v / n * 1e6 for k, v in sorted(per.items(), key=lambda kv: -kv[1])},
+                    "master_us": (timing["loop_s"] - fmi) / n * 1e6})
+    load.append(os.getloadavg()[0])
+    for r in out:
+        r["load"] = load
+    return out
+
+
+def report(fmus, stop, reps=3, steps=(0.1, 1.0), emit=print):
+    res = measure(fmus, stop, reps, steps)
+    load = res[0]["load"]
+    emit(f"realistic loop vs headline loop: {stop:g} s simulated each, warm, median of {reps} interleaved "
+         f"runs; load average {load[0]:.1f} -> {load[1]:.1f} -> {load[2]:.1f}")
+    base = res[0]
+    for r in res:
+        emit(f"  {r['label']:34s} loop {statistics.median(r['loop_s']):7.3f} s  ({r['steps']} steps, "
+             f"{r['us_per_step']:7.1f} us/step)  real-time factor per worker {r['rtf']:6.0f}  "
+             f"(ratio to the headline {r['rtf'] / base['rtf']:.2f})")
+    for r in res:
+        tot = r["instrumented_loop_s"] / r["steps"] * 1e6
+        emit(f"  per-step share, {r['label']} (one instrumented run, {tot:.0f} us/step):")
+        for name, us in r["per_fmu_us"].items():
+            emit(f"    {name:14s} {us:8.1f} us  {100 * us / tot:5.1f} %")
+        emit(f"    {'master':14s} {r['master_us']:8.1f} us  {100 * r['master_us'] / tot:5.1f} %")
+    return res
+
+
+def main(argv=None):
+    from orchestration.build import ensure_fmus
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stop", type=float, default=600.0)
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--steps", default="0.1,1", help="steps of the realistic loop [s], comma-separated")
+    args = ap.parse_args(argv)
+    report(ensure_fmus(quiet=True), args.stop, args.reps, tuple(float(s) for s in args.steps.split(",")))
+
+
+if __name__ == "__main__":
+    main()
