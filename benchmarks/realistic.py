@@ -29,10 +29,15 @@ from orchestration.master import Master  # noqa: E402
 #: start values of the honest systems that depend on the communication step h (systems/base/honest.toml
 #: holds those of its default step): the sensors sample on the grid of h (their periods and latency
 #: multiples of it), the observer's RK4 substep stays 0.05 s, the predictor is discretised at h.
-#: At h = 1 s the DGNSS latency of 0.2 s is below the step: it is taken as 0 (docs/performance.md).
+#: At h = 0.5 s and 1 s the DGNSS latency of 0.2 s is not a multiple of the step: it is taken as 0
+#: (docs/performance.md).
 STEP_SETTINGS = {
     0.1: {"sensors.sample_step": 0.1, "sensors.pos_latency": 0.2, "observer.substeps": 2,
           "controller.pred_step": 0.1},
+    0.2: {"sensors.sample_step": 0.2, "sensors.pos_latency": 0.2, "observer.substeps": 4,
+          "controller.pred_step": 0.2},
+    0.5: {"sensors.sample_step": 0.5, "sensors.pos_latency": 0.0, "observer.substeps": 10,
+          "controller.pred_step": 0.5},
     1.0: {"sensors.sample_step": 1.0, "sensors.pos_latency": 0.0, "observer.substeps": 20,
           "controller.pred_step": 1.0},
 }
@@ -144,3 +149,46 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
+
+
+# ---- Dask: a capability slice on 1 and 2 workers ------------------------------------------------------
+def capability_slice(workers, out, systems=("bcfaa_svd_thrusters",), headings=(0.0, 45.0, 90.0, 135.0),
+                     stop=300.0, bisect=1):
+    """A slice of the Level 3 capability analysis (orchestration/analysis/capability.py: per heading the
+    bracketing search and ``bisect`` bisection steps, one Dask task per run) on a LocalCluster of
+    ``workers`` processes, 1 thread each. Returns the runs, the simulated time of the runs (each
+    run's t_end) and the wall time of the analysis (the cluster's start-up excluded)."""
+    from orchestration import sweep
+    from orchestration.analysis import capability
+
+    client, cluster = sweep._client(workers)
+    try:
+        t = time.perf_counter()
+        capability.run_analysis(list(systems), out, headings=list(headings), stop_time=stop, bisect=bisect,
+                                client=client, overwrite=True, progress=False)
+        wall = time.perf_counter() - t
+    finally:
+        client.close()
+        cluster.close()
+    rows = sweep.read_csv(Path(out) / capability.RUNS_CSV)
+    sim = sum(float(r["t_end"]) for r in rows if r.get("t_end") not in (None, ""))
+    run_wall = [float(r["wall_time_s"]) for r in rows if r.get("wall_time_s") not in (None, "")]
+    return {"workers": workers, "runs": len(rows), "simulated_s": sim, "wall_s": wall,
+            "sim_h_per_wall_h": sim / wall, "run_wall_s": run_wall}
+
+
+def dask_report(out, workers=(1, 2), emit=print, **kw):
+    """:func:`capability_slice` on each number of workers, one after the other, and the scaling."""
+    res = []
+    for n in workers:
+        load0 = os.getloadavg()[0]
+        r = capability_slice(n, Path(out) / f"w{n}", **kw)
+        r["load"] = (load0, os.getloadavg()[0])
+        res.append(r)
+        emit(f"  capability slice on {n} worker(s): {r['runs']} runs, {r['simulated_s'] / 3600:.2f} simulated h in "
+             f"{r['wall_s']:.1f} s wall: {r['sim_h_per_wall_h']:.0f} simulated hours per wall hour "
+             f"(load {r['load'][0]:.1f} -> {r['load'][1]:.1f}; median run {statistics.median(r['run_wall_s']):.2f} s)")
+    if len(res) > 1:
+        emit(f"  scaling {res[-1]['workers']} / {res[0]['workers']} workers: "
+             f"{res[-1]['sim_h_per_wall_h'] / res[0]['sim_h_per_wall_h']:.2f}x (target >= 1.8x)")
+    return res

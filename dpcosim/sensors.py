@@ -77,7 +77,13 @@ class SensorParams:
     pos_period, pos_latency : float
         DGNSS sample period [s] (1 Hz) and latency [s].
     psi_white : float
-        Gyrocompass white noise std [rad].
+        Gyrocompass white noise std [rad] of one output of the gyro.
+    psi_rate : float
+        Gyrocompass output rate [Hz]. At a communication step h longer than 1 / psi_rate the heading
+        of a point carries the mean white noise of the step's n = round(h psi_rate) outputs (std
+        psi_white / sqrt(n): what a 1-Hz DP loop reading a 10-Hz gyro gets), so that the noise
+        power below the loop's bandwidth does not grow with the step (issue 25); at h <= 1 / psi_rate
+        every point is one output, as before.
     psi_bias_std, psi_bias_tau : float
         Gyrocompass slow bias (Gauss-Markov): std [rad], time constant [s].
     wind_speed_std, wind_angle_std : float
@@ -92,6 +98,7 @@ class SensorParams:
     pos_period: float = 1.0
     pos_latency: float = 0.2
     psi_white: float = math.radians(0.07)
+    psi_rate: float = 10.0
     psi_bias_std: float = math.radians(0.1)
     psi_bias_tau: float = 3600.0
     wind_speed_std: float = 0.5
@@ -149,6 +156,10 @@ class SensorSuite:
         self.pos_every = int(round(p.pos_period / self.h))
         self.wind_every = int(round(p.wind_period / self.h))
         self.latency_steps = int(round(p.pos_latency / self.h))
+        if not (p.psi_rate > 0 and math.isfinite(p.psi_rate)):
+            raise ValueError(f"psi_rate = {p.psi_rate!r} Hz must be positive and finite")
+        # gyro outputs per communication point (1 unless the step is longer than the gyro's period)
+        self.gyro_outputs = max(1, int(round(self.h * p.psi_rate))) if self.h * p.psi_rate > 1 + 1e-9 else 1
         self.phi_pos = gauss_markov_phi(p.pos_period, p.pos_gm_tau)
         self.phi_psi = gauss_markov_phi(self.h, p.psi_bias_tau)
         self.state = self.initial_state()
@@ -223,7 +234,10 @@ class SensorSuite:
             # gyrocompass: every point
             s["gm_psi"] = float(self._gm(SRC_GYRO_BIAS, m, s["gm_psi"], self.phi_psi, p.psi_bias_std, 1)[0])
             if not (self._in(self.freeze, tm) and math.isfinite(s["psi"])):
-                w = float(normals(self.seed, SRC_GYRO_WHITE, m, 1)[0])
+                if self.gyro_outputs == 1:
+                    w = float(normals(self.seed, SRC_GYRO_WHITE, m, 1)[0])
+                else:   # the mean of the step's gyro outputs (psi_rate)
+                    w = float(normals(self.seed, SRC_GYRO_WHITE, m, self.gyro_outputs).mean())
                 s["psi"] = ssa(psi + psi_wf + noise * (p.psi_white * w + s["gm_psi"]))
             # anemometer
             if m % self.wind_every == 0:

@@ -94,6 +94,23 @@ def test_gyro_white_and_bias():
     assert 0 < np.ptp(psi) < 0.06 * DEG
 
 
+def test_gyro_noise_per_point_is_the_mean_of_the_steps_outputs():
+    """psi_rate (issue 25): at h = 1 s a point's heading carries the mean white noise of the ten
+    10-Hz outputs of its step, std 0.07 deg / sqrt(10); at h = 0.1 s one output per point, the
+    same bits as a suite that never heard of psi_rate (rate = 1 / h), and std 0.07 deg."""
+    p = sensors.SensorParams(psi_bias_std=0.0, pos_latency=0.0)
+    o = run(sensors.SensorSuite(p, seed=5, h=1.0), 8000)
+    psi = np.array([r["psi"] for r in o])
+    assert psi.std() == pytest.approx(0.07 * DEG / math.sqrt(10), rel=0.05)
+    assert sensors.SensorSuite(p, h=1.0).gyro_outputs == 10
+    assert sensors.SensorSuite(p, h=0.05).gyro_outputs == 1      # faster than the gyro: one output
+    fine = run(sensors.SensorSuite(p, seed=5, h=0.1), 50)
+    one = run(sensors.SensorSuite(sensors.SensorParams(psi_bias_std=0.0, psi_rate=1.0), seed=5, h=0.1), 50)
+    assert [r["psi"] for r in fine] == [r["psi"] for r in one]
+    with pytest.raises(ValueError, match="psi_rate"):
+        sensors.SensorSuite(sensors.SensorParams(psi_rate=0.0), h=0.1)
+
+
 def test_relative_wind_hand_computed():
     # wind from north 10 m/s, ship heading north at u = 1: head wind 11 m/s from the bow
     assert sensors.relative_wind(10.0, 0.0, 0.0, 1.0, 0.0) == pytest.approx((11.0, 0.0))

@@ -48,6 +48,8 @@ class DPSensors(DPSlave):
         self.parameter("pos_period", d.pos_period, "s", "DGNSS sample period (1 Hz)", min=1e-3, max=60.0)
         self.parameter("pos_latency", d.pos_latency, "s", "DGNSS latency (0.1-0.5 s DP class)", min=0.0, max=10.0)
         self.parameter("psi_white_deg", d.psi_white / DEG, "deg", "Gyrocompass white noise std", min=0.0, max=10.0)
+        self.parameter("psi_rate", d.psi_rate, "1/s", "Gyrocompass output rate [Hz]: at a longer communication step a "
+                       "point's heading carries the mean white noise of the step's outputs", min=0.01, max=1000.0)
         self.parameter("psi_bias_deg", d.psi_bias_std / DEG, "deg", "Gyrocompass slow bias std (Gauss-Markov)",
                        min=0.0, max=10.0)
         self.parameter("psi_bias_tau", d.psi_bias_tau, "s", "Gyrocompass bias time constant", min=1e-3, max=1e7)
@@ -67,6 +69,7 @@ class DPSensors(DPSlave):
         p = sensors.SensorParams(
             pos_white=self.pos_white, pos_gm_std=self.pos_gm_std, pos_gm_tau=self.pos_gm_tau,
             pos_period=self.pos_period, pos_latency=self.pos_latency, psi_white=self.psi_white_deg * DEG,
+            psi_rate=self.psi_rate,
             psi_bias_std=self.psi_bias_deg * DEG, psi_bias_tau=self.psi_bias_tau,
             wind_speed_std=self.wind_speed_std, wind_angle_std=self.wind_angle_deg * DEG,
             wind_period=self.wind_period)
