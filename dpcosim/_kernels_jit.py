@@ -1008,3 +1008,107 @@ def observer_rk4(fp, z0, ym, valid, R, tau, A_w, K1, wc, T_b, K3, K4, Minv, negD
         for i in range(15):
             z[i] = z[i] + sd * (((k[0, i] + 2.0 * k[1, i]) + 2.0 * k[2, i]) + k[3, i])
     return z
+
+
+# ---- thrust allocation: the dual's Newton (reference: thrusters.Allocator._dual / _newton) -------------
+@njit(cache=True)
+def _alloc_dual(geom, s0, w, t, mu, g, pieces):
+    """Allocator._dual into ``g`` (n, 2) and ``pieces`` (n, 3); returns D(w). Python's float
+    operations in the reference's order."""
+    w0, w1, w2 = w[0], w[1], w[2]
+    D = w0 * t[0] + w1 * t[1] + w2 * t[2] - 0.5 * mu * (w0 * w0 + w1 * w1 + w2 * w2)
+    for i in range(geom.shape[0]):
+        T, ay, ax = geom[i, 0], geom[i, 1], geom[i, 2]
+        vx = T * (s0 * w0 + ay * w2)
+        vy = T * (s0 * w1 + ax * w2)
+        nv = math.sqrt(vx * vx + vy * vy)
+        if nv > 1.0:
+            D -= nv - 0.5
+            g[i, 0] = vx / nv
+            g[i, 1] = vy / nv
+        else:
+            D -= 0.5 * nv * nv
+            g[i, 0] = vx
+            g[i, 1] = vy
+        pieces[i, 0] = vx
+        pieces[i, 1] = vy
+        pieces[i, 2] = nv
+    return D
+
+
+@njit(cache=True)
+def alloc_newton(geom, s0, t, mu, w_in, tol, max_iter):
+    """Allocator._newton from the start ``w_in``: (g (n, 2), iterations, converged, w (3,))."""
+    n = geom.shape[0]
+    w = w_in.copy()
+    g = np.empty((n, 2))
+    pieces = np.empty((n, 3))
+    g2 = np.empty((n, 2))
+    pieces2 = np.empty((n, 3))
+    trial = np.empty(3)
+    Dw = _alloc_dual(geom, s0, w, t, mu, g, pieces)
+    scale = tol * (1.0 + math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]))
+    for iteration in range(1, max_iter + 1):
+        r0, r1, r2 = t[0] - mu * w[0], t[1] - mu * w[1], t[2] - mu * w[2]
+        k00 = mu
+        k11 = mu
+        k22 = mu
+        k01 = 0.0
+        k02 = 0.0
+        k12 = 0.0
+        for i in range(n):
+            T, ay, ax = geom[i, 0], geom[i, 1], geom[i, 2]
+            gx, gy = g[i, 0], g[i, 1]
+            vx, vy, nv = pieces[i, 0], pieces[i, 1], pieces[i, 2]
+            r0 -= T * s0 * gx
+            r1 -= T * s0 * gy
+            r2 -= T * (ay * gx + ax * gy)
+            c = T * T
+            p00, p11, p22 = s0 * s0, s0 * s0, ay * ay + ax * ax
+            p01, p02, p12 = 0.0, s0 * ay, s0 * ax
+            if nv > 1.0:
+                c /= nv
+                ux, uy = vx / nv, vy / nv
+                q0, q1, q2 = s0 * ux, s0 * uy, ay * ux + ax * uy
+                p00 -= q0 * q0
+                p11 -= q1 * q1
+                p22 -= q2 * q2
+                p01 -= q0 * q1
+                p02 -= q0 * q2
+                p12 -= q1 * q2
+            k00 += c * p00
+            k11 += c * p11
+            k22 += c * p22
+            k01 += c * p01
+            k02 += c * p02
+            k12 += c * p12
+        if math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) <= scale:
+            return g, iteration - 1, True, w
+        c00 = k11 * k22 - k12 * k12
+        c01 = k02 * k12 - k01 * k22
+        c02 = k01 * k12 - k02 * k11
+        det = k00 * c00 + k01 * c01 + k02 * c02
+        c11 = k00 * k22 - k02 * k02
+        c12 = k01 * k02 - k00 * k12
+        c22 = k00 * k11 - k01 * k01
+        d0 = (c00 * r0 + c01 * r1 + c02 * r2) / det
+        d1 = (c01 * r0 + c11 * r1 + c12 * r2) / det
+        d2 = (c02 * r0 + c12 * r1 + c22 * r2) / det
+        slope = r0 * d0 + r1 * d1 + r2 * d2
+        a = 1.0
+        while True:
+            trial[0] = w[0] + a * d0
+            trial[1] = w[1] + a * d1
+            trial[2] = w[2] + a * d2
+            D2 = _alloc_dual(geom, s0, trial, t, mu, g2, pieces2)
+            if D2 >= Dw + 1e-4 * a * slope or a < 1e-10:
+                break
+            a *= 0.5
+        step = a * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if a < 1e-10 or step <= 1e-14 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]):
+            return g, iteration, True, w
+        w[:] = trial
+        Dw = D2
+        g[:, :] = g2
+        pieces[:, :] = pieces2
+    return g, max_iter, False, w

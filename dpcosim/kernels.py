@@ -379,6 +379,18 @@ def observer_integrate(obs, z, ym, valid, R, tau, dt):
                              int(obs.substeps), float(dt))
 
 
+def alloc_newton(alloc, t, mu, w, tol, max_iter):
+    """thrusters.Allocator._newton compiled (the same float operations: the same bits); its start
+    w from the reference's own expression."""
+    geom = alloc.__dict__.get("_kernel_geom")
+    if geom is None:
+        geom = alloc.__dict__["_kernel_geom"] = np.array(alloc._geom, dtype=float).reshape(-1, 3)
+    t = np.array([float(v) for v in t])
+    w0 = alloc._AAinv @ t if w is None else np.array([float(v) for v in w])
+    g, iterations, converged, w1 = _jit.alloc_newton(geom, alloc._s0, t, float(mu), w0, float(tol), int(max_iter))
+    return g, int(iterations), bool(converged), w1.tolist()
+
+
 _SVD = {}
 
 

@@ -60,6 +60,8 @@ import math
 
 import numpy as np
 
+from . import kernels as _kernels
+
 # ---- layout --------------------------------------------------------------------------------------
 ETA1 = {"open": 800.0, "tunnel": 900.0, "ducted": 1200.0}   # DNV-ST-0111 [3.9.2], N / (m kW)^(2/3)
 ETA_M = {"azimuth": 0.93, "tunnel": 0.93, "shaft": 0.97}     # DNV-ST-0111 [3.9.2], mechanical losses
@@ -289,6 +291,8 @@ class Allocator:
         tol (1 + |t|) (converged, after the steps taken so far), then takes one Newton step, backtracking
         (halving) until the dual rises by at least 1e-4 a r.d (Armijo); returns (g (n, 2) ndarray,
         iterations (the Newton steps taken), converged, w)."""
+        if _kernels.ENABLED:                    # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
+            return _kernels.alloc_newton(self, t, mu, w, tol, max_iter)  # pragma: no mutate
         s0 = self._s0
         t = [float(v) for v in t]
         w = (self._AAinv @ np.array(t)).tolist() if w is None else [float(v) for v in w]

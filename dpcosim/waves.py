@@ -254,6 +254,10 @@ class IrregularSea:
         rao = rao_at(self.w, p.L)
         self.rao_re = np.ascontiguousarray(rao.real)
         self.rao_im = np.ascontiguousarray(rao.imag)
+        # the same numbers direction-major (3, 38, n): a direction's column is contiguous (long-crested
+        # seas read two per axis and step; the arithmetic is the same, so are the bits)
+        self._rao_re_dir = np.ascontiguousarray(self.rao_re.transpose(0, 2, 1))
+        self._rao_im_dir = np.ascontiguousarray(self.rao_im.transpose(0, 2, 1))
         self._cols = np.arange(n)
         # gusts: n log-spaced bins over GUST_BAND, a random frequency (uniform in ln f) inside each
         self.u10 = float(p.wind_speed)
@@ -327,8 +331,9 @@ class IrregularSea:
             re_t, im_t = self.rao_re[d], self.rao_im[d]
             if self.long_crested:
                 jj = int(j)
-                re = re_t[:, jj] * (1.0 - frac) + re_t[:, jj + 1] * frac
-                im = im_t[:, jj] * (1.0 - frac) + im_t[:, jj + 1] * frac
+                re_d, im_d = self._rao_re_dir[d], self._rao_im_dir[d]
+                re = re_d[jj] * (1.0 - frac) + re_d[jj + 1] * frac
+                im = im_d[jj] * (1.0 - frac) + im_d[jj + 1] * frac
             else:
                 re = re_t[cols, j] * (1.0 - frac) + re_t[cols, j + 1] * frac
                 im = im_t[cols, j] * (1.0 - frac) + im_t[cols, j + 1] * frac

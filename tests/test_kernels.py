@@ -162,6 +162,25 @@ def test_observer_step_same_bits(both):
 
 
 @compiled
+def test_thrust_allocation_same_bits(both):
+    """The allocation's dual Newton (issue 25): numpy's / Python's bits (forces, achieved force,
+    iterations, feasibility, convergence) on commands from well inside the capability to ten times
+    beyond it (Newton, and the continuation where Newton fails), for two capacity scales."""
+    from dpcosim import thrusters
+    rng = np.random.default_rng(4)
+    used = 0
+    for scale in (1.0, 0.5):
+        al = thrusters.Allocator(thrusters.DRILLSHIP, scale)
+        for _ in range(150):
+            c = rng.normal(size=3) * [2e6, 2e6, 2e8] * rng.choice([0.3, 1.0, 3.0, 10.0])
+            ref, got = both(lambda: al.allocate(c))
+            assert same(ref.f, got.f) and same(ref.tau, got.tau)
+            assert (ref.iterations, ref.feasible, ref.converged) == (got.iterations, got.feasible, got.converged)
+            used += ref.iterations > 0
+    assert used > 50                      # the Newton ran on many of them
+
+
+@compiled
 def test_svd_load_same_bits(both, monkeypatch):
     # an empty memo of the parameter-only constants: they are computed here, not found from an
     # earlier test (a forked mutation-test worker inherits the memo of its parent)
