@@ -121,6 +121,10 @@ def measure(fmus, stop, reps=3, steps=(0.1, 1.0)):
 def report(fmus, stop, reps=3, steps=(0.1, 1.0), emit=print):
     res = measure(fmus, stop, reps, steps)
     load = res[0]["load"]
+    copies = {n.split(".")[0]: bool(m.ENABLED) for n, m in list(sys.modules.items())
+              if n.endswith(".dpcosim.kernels") and hasattr(m, "ENABLED")}
+    emit("compiled kernels in the FMUs' copies of dpcosim: "
+         + ", ".join(f"{n[3:-4] if n.startswith('dp_') else n} {'on' if v else 'OFF'}" for n, v in sorted(copies.items())))
     emit(f"realistic loop vs headline loop: {stop:g} s simulated each, warm, median of {reps} interleaved "
          f"runs; load average {load[0]:.1f} -> {load[1]:.1f} -> {load[2]:.1f}")
     base = res[0]

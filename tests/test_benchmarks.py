@@ -33,7 +33,7 @@ def _run(script, *args):
 
 def test_benchmark_loops_report_identical_computation_past_the_delays():
     out = _run("run.py", "--stop", f"{STOP:g}", "--reps", "1", "--no-24h", "--no-libcosim", "--no-startup",
-               "--no-catalogue", "--no-sweep")
+               "--no-catalogue", "--no-sweep", "--no-realistic")
     assert f"{STOP:g} s simulated (200 steps)" in out
     assert "BLAS threads: OPENBLAS_NUM_THREADS=" in out
     assert float(re.search(r"loop real-time factor: ([0-9.]+)", out).group(1)) > 0
@@ -50,6 +50,20 @@ def test_benchmark_other_sections_run():
     out = _run("run.py", "--stop", "1", "--reps", "1", "--no-loops", "--no-24h", "--systems", "bcfaa_svd",
                "--sweep-stop", "0.5")
     assert "sweep: 16 runs of bcfaa_svd" in out and "16/16 ok" in out
+
+
+def test_realistic_loop_reports_every_fmu_and_the_master():
+    """benchmarks/realistic.py (issue 25): the headline loop and bcfaa_sea at h = 1 s, a real-time
+    factor each, and per loop the share of every one of its FMUs and of the master, which add up
+    to the instrumented loop (100 %, to the rounding of the printed shares)."""
+    out = _run("realistic.py", "--stop", "10", "--reps", "1", "--steps", "1")
+    assert re.search(r"bcfaa_sea h = 1 s .* real-time factor per worker +[0-9]+ +\(ratio to the headline [0-9.]+\)", out)
+    blocks = out.split("per-step share, ")[1:]
+    assert len(blocks) == 2
+    sea = blocks[1]
+    shares = dict(re.findall(r"^ {4}(\S+) +[0-9.]+ us +([0-9.]+) %$", sea, flags=re.M))
+    assert set(shares) == {"vessel", "environment", "sensors", "observer", "controller", "thrusters", "master"}
+    assert sum(map(float, shares.values())) == pytest.approx(100.0, abs=0.5)
 
 
 def test_fmi_floor_reports_every_call():

@@ -72,6 +72,7 @@ class DPObserver(DPSlave):
         self._obs_aided = False
         self._wind_filt = None
         self._wind_started = False
+        self._ff_cache = None
 
     def initialize(self):
         if not self.zeta > self.lam:
@@ -82,6 +83,7 @@ class DPObserver(DPSlave):
         self._observer = observer.PassiveObserver(self._params, substeps=self.substeps)
         self._wind = observer.WindFeedforward(T_f=self.wind_filter, ship=environment.EnvironmentParams(),
                                               scale=self.wind_model_scale)
+        self._ff_cache = None
         if self._obs_xi is None:
             self._obs_xi = np.zeros(6)
             self._obs_eta = np.array([self.x_hat0, self.y_hat0, self.psi_hat0], dtype=float)
@@ -99,7 +101,12 @@ class DPObserver(DPSlave):
     def _tau_ff(self):
         if not (self.wind_ff and self._wind_started):
             return np.zeros(3)
-        return self._wind.load(self._wind_filt)
+        # the outputs at t and the step from t take the same feedforward: computed once per filter
+        # state (a step or a restored state replaces the _wind_filt array; the cache holds the one it saw)
+        c = self._ff_cache
+        if c is None or c[0] is not self._wind_filt:
+            c = self._ff_cache = (self._wind_filt, self._wind.load(self._wind_filt))
+        return c[1].copy()
 
     def compute_outputs(self):
         eta, nu, xi, b = self._obs_eta, self._obs_nu, self._obs_xi, self._obs_b
