@@ -158,17 +158,28 @@ if __name__ == "__main__":
 
 
 # ---- Dask: a capability slice on 1 and 2 workers ------------------------------------------------------
+def _warm(client, system, n, out):
+    """One short run (10 s) of ``system`` per worker before the timing: each worker process pays its
+    first run's costs (imports, FMU extraction, numba's cache) outside the figure, as it would
+    once in a long analysis."""
+    from orchestration import sweep
+
+    sweep.run_sweep(system, [f"environment.direction_deg={','.join(str(10 * k) for k in range(n))}"], out,
+                    stop_time=10.0, client=client, overwrite=True, progress=False, figure=False)
+
+
 def capability_slice(workers, out, systems=("bcfaa_svd_thrusters",), headings=(0.0, 45.0, 90.0, 135.0),
                      stop=300.0, bisect=1):
     """A slice of the Level 3 capability analysis (orchestration/analysis/capability.py: per heading the
     bracketing search and ``bisect`` bisection steps, one Dask task per run) on a LocalCluster of
-    ``workers`` processes, 1 thread each. Returns the runs, the simulated time of the runs (each
+    ``workers`` processes, 1 thread each, warmed by one short run each. Returns the runs, the simulated time of the runs (each
     run's t_end) and the wall time of the analysis (the cluster's start-up excluded)."""
     from orchestration import sweep
     from orchestration.analysis import capability
 
     client, cluster = sweep._client(workers)
     try:
+        _warm(client, systems[0], workers, Path(out) / "warm")
         t = time.perf_counter()
         capability.run_analysis(list(systems), out, headings=list(headings), stop_time=stop, bisect=bisect,
                                 client=client, overwrite=True, progress=False)
@@ -197,4 +208,40 @@ def dask_report(out, workers=(1, 2), emit=print, **kw):
     if len(res) > 1:
         emit(f"  scaling {res[-1]['workers']} / {res[0]['workers']} workers: "
              f"{res[-1]['sim_h_per_wall_h'] / res[0]['sim_h_per_wall_h']:.2f}x (target >= 1.8x)")
+    return res
+
+
+def sea_slice(workers, out, system=REALISTIC, directions=(0.0, 45.0, 90.0, 135.0, 180.0, 225.0), stop=600.0):
+    """Runs of the realistic loop (``system`` at its own step, the sea from each of ``directions``) as a
+    sweep (orchestration/sweep.py: one Dask task per run) on a LocalCluster of ``workers`` processes;
+    simulated hours per wall hour (the cluster's start-up excluded)."""
+    from orchestration import sweep
+
+    client, cluster = sweep._client(workers)
+    try:
+        _warm(client, system, workers, Path(out) / "warm")
+        res = sweep.run_sweep(system, [f"environment.direction_deg={','.join(f'{d:g}' for d in directions)}"],
+                              out, stop_time=stop, client=client, overwrite=True, progress=False, figure=False)
+    finally:
+        client.close()
+        cluster.close()
+    ok = sum(1 for r in res.rows if r.get("status") == "ok")
+    sim = len(res.rows) * stop
+    return {"workers": workers, "runs": len(res.rows), "ok": ok, "simulated_s": sim, "wall_s": res.wall_time_s,
+            "sim_h_per_wall_h": sim / res.wall_time_s}
+
+
+def sea_dask_report(out, workers=(1, 2), emit=print, **kw):
+    res = []
+    for n in workers:
+        load0 = os.getloadavg()[0]
+        r = sea_slice(n, Path(out) / f"w{n}", **kw)
+        r["load"] = (load0, os.getloadavg()[0])
+        res.append(r)
+        emit(f"  {REALISTIC} runs on {n} worker(s): {r['ok']}/{r['runs']} ok, {r['simulated_s'] / 3600:.2f} simulated h "
+             f"in {r['wall_s']:.1f} s wall: {r['sim_h_per_wall_h']:.0f} simulated hours per wall hour "
+             f"(load {r['load'][0]:.1f} -> {r['load'][1]:.1f})")
+    if len(res) > 1:
+        emit(f"  scaling {res[-1]['workers']} / {res[0]['workers']} workers: "
+             f"{res[-1]['sim_h_per_wall_h'] / res[0]['sim_h_per_wall_h']:.2f}x")
     return res
