@@ -211,17 +211,21 @@ def dask_report(out, workers=(1, 2), emit=print, **kw):
     return res
 
 
-def sea_slice(workers, out, system=REALISTIC, directions=(0.0, 45.0, 90.0, 135.0, 180.0, 225.0), stop=600.0):
-    """Runs of the realistic loop (``system`` at its own step, the sea from each of ``directions``) as a
-    sweep (orchestration/sweep.py: one Dask task per run) on a LocalCluster of ``workers`` processes;
-    simulated hours per wall hour (the cluster's start-up excluded)."""
+def sea_slice(workers, out, system=REALISTIC, directions=(0.0, 45.0, 90.0, 135.0, 180.0, 225.0), stop=600.0,
+              h=None):
+    """Runs of the realistic loop (``system`` at its own step, or at ``h`` with :data:`STEP_SETTINGS`,
+    the sea from each of ``directions``) as a sweep (orchestration/sweep.py: one Dask task per run) on a
+    LocalCluster of ``workers`` processes; simulated hours per wall hour (the cluster's start-up
+    excluded)."""
     from orchestration import sweep
 
+    start = dict(STEP_SETTINGS[h]) if h is not None else None
     client, cluster = sweep._client(workers)
     try:
         _warm(client, system, workers, Path(out) / "warm")
         res = sweep.run_sweep(system, [f"environment.direction_deg={','.join(f'{d:g}' for d in directions)}"],
-                              out, stop_time=stop, client=client, overwrite=True, progress=False, figure=False)
+                              out, stop_time=stop, step_size=h, start=start, client=client, overwrite=True,
+                              progress=False, figure=False)
     finally:
         client.close()
         cluster.close()
@@ -238,7 +242,7 @@ def sea_dask_report(out, workers=(1, 2), emit=print, **kw):
         r = sea_slice(n, Path(out) / f"w{n}", **kw)
         r["load"] = (load0, os.getloadavg()[0])
         res.append(r)
-        emit(f"  {REALISTIC} runs on {n} worker(s): {r['ok']}/{r['runs']} ok, {r['simulated_s'] / 3600:.2f} simulated h "
+        emit(f"  {REALISTIC} runs (h = {kw.get('h') or 'the system file step'}) on {n} worker(s): {r['ok']}/{r['runs']} ok, {r['simulated_s'] / 3600:.2f} simulated h "
              f"in {r['wall_s']:.1f} s wall: {r['sim_h_per_wall_h']:.0f} simulated hours per wall hour "
              f"(load {r['load'][0]:.1f} -> {r['load'][1]:.1f})")
     if len(res) > 1:
