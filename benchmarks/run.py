@@ -18,11 +18,17 @@ damping, SVD environment, input delay T = [15, 10, 12] s), h = 0.1 s, 600 s simu
    thrust delay as a delay_line FMU), same FMUs, same step and stop time, and the ratio;
 5. 24 h simulated (864,000 steps) with the rows streamed to disk (run_system(keep=False)) in a
    subprocess, with its peak RSS growth (VmHWM after the run minus VmRSS before it);
-6. the irregular sea of issue 22 (BF 6, gusts) against the regular one: the environment FMU's cost
+6.-8. start-up, every catalogue system compiled against numpy, sweep throughput (see the sections);
+9. the realistic loop (issue 25, benchmarks/realistic.py): ``bcfaa_sea`` (vessel, irregular BF 6
+   sea, sensors, observer, BCFAA + predictor, delay, thrusters) at h = 0.1 s and at 1 s, warm, next to
+   ``bcfaa_svd`` in the same run: real-time factor per worker, its ratio to the headline loop, the
+   share of each FMU and of the master per step (``--no-realistic`` leaves it out).
+10. the irregular sea of issue 22 (BF 6, gusts) against the regular one: the environment FMU's cost
    per step (its FMI calls, one instrumented run each) and the loop's wall time.
 
 Options: ``--reps N`` (default 3), ``--stop S`` (default 600), ``--no-24h``, ``--no-sea``, ``--no-libcosim``,
-``--json FILE`` (write the figures).
+``--json FILE`` (write the figures), ``--quick`` (1 repetition, 120 s, the loops, the breakdown and
+the realistic loop only: a minute or two).
 """
 
 import argparse
@@ -59,7 +65,7 @@ def _system(stop, start=None):
     return system_mod.with_overrides(system_mod.load(SYSTEM), stop_time=stop, step_size=H, start=start)
 
 
-#: section 6: the irregular sea of issue 22 (docs/environment.md) in place of the paper's regular one
+#: section 10: the irregular sea of issue 22 (docs/environment.md) in place of the paper's regular one
 IRREGULAR = {"environment.sea": "irregular", "environment.beaufort": 6, "environment.gusts": 1,
              "environment.seed": 1}
 
@@ -359,7 +365,7 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--stop", type=float, default=600.0)
     ap.add_argument("--no-24h", action="store_true")
-    ap.add_argument("--no-sea", action="store_true", help="skip section 6 (irregular sea against regular)")
+    ap.add_argument("--no-sea", action="store_true", help="skip section 10 (irregular sea against regular)")
     ap.add_argument("--no-libcosim", action="store_true")
     ap.add_argument("--no-startup", action="store_true")
     ap.add_argument("--no-catalogue", action="store_true")
@@ -371,8 +377,15 @@ def main(argv=None):
     ap.add_argument("--no-exact", action="store_true", help="leave out the compiled exact mode "
                     "(DPCOSIM_NUMBA=exact) in the loops and the catalogue")
     ap.add_argument("--sweep-stop", type=float, help="stop time of each sweep run [s] (default --stop)")
+    ap.add_argument("--no-realistic", action="store_true", help="leave out the realistic loop (bcfaa_sea)")
+    ap.add_argument("--realistic-steps", default="0.1,1", help="steps of the realistic loop [s], comma-separated")
+    ap.add_argument("--quick", action="store_true", help="1 repetition of 120 s; loops, breakdown and the "
+                    "realistic loop only")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.reps, args.stop, args.no_exact = 1, 120.0, True
+        args.no_24h = args.no_libcosim = args.no_startup = args.no_catalogue = args.no_sweep = True
     stop, n_steps = args.stop, int(round(args.stop / H))
     fmus = ensure_fmus(quiet=True)
     print(f"system {SYSTEM}: h = {H} s, {stop:g} s simulated ({n_steps} steps), {args.reps} repetitions, "
@@ -391,7 +404,7 @@ def main(argv=None):
         kernels.set_enabled(bool(mode), exact=(mode == "exact"))
 
     if args.no_loops:
-        args.no_breakdown = args.no_libcosim = True
+        args.no_breakdown = args.no_libcosim = args.no_realistic = True
         args.reps_loops = 0
     else:
         args.reps_loops = args.reps
@@ -516,6 +529,14 @@ def main(argv=None):
     kernels.set_enabled(have_jit, exact=exact0)
     loop = statistics.median(loops[modes[0]]) if not args.no_loops else None
 
+    # ---- 9. the realistic loop (issue 25)
+    if not args.no_realistic:
+        from benchmarks import realistic
+        print()
+        figures["realistic"] = realistic.report(
+            fmus, stop, reps=args.reps, steps=tuple(float(v) for v in args.realistic_steps.split(",")),
+            emit=lambda line: print(line, flush=True))
+
     # ---- 4. libcosim
     if not args.no_libcosim:
         with tempfile.TemporaryDirectory(prefix="bench_osp_") as tmp:
@@ -589,7 +610,7 @@ def main(argv=None):
                   f"{sw['compiled']['sim_s_per_worker_cpu_s'] / sw['numpy fallback']['sim_s_per_worker_cpu_s']:.2f}x")
         figures["sweep"] = sw
 
-    # ---- 6. the irregular sea (issue 22) against the paper's regular one, one instrumented run each
+    # ---- 10. the irregular sea (issue 22) against the paper's regular one, one instrumented run each
     if not args.no_sea:
         sea = {}
         for name, start in (("regular", None), ("irregular", IRREGULAR)):

@@ -1,0 +1,251 @@
+"""The realistic DP loop (issue 25): the honest BCFAA system in an irregular sea, timed next to the
+headline loop, with the share of each FMU and of the master per step.
+
+``benchmarks/run.py`` calls :func:`report` (its section "realistic loop"); on its own:
+``python benchmarks/realistic.py [--stop S] [--reps N]``.
+
+The realistic loop is ``bcfaa_sea`` (systems/bcfaa_sea.toml: vessel, environment with the irregular
+BF 6 sea and gusts, sensors, observer, BCFAA with the predictor, the delay 15/10/12 s, thrusters).
+It runs at its system file's step and at h = 0.1 s (the step of the paper's systems): a step size
+of the honest systems needs the settings that depend on it (:data:`STEP_SETTINGS`: the sensors'
+sample grid and latency, the observer's RK4 substeps, the predictor's step). The honest systems
+keep h = 0.1 s: at 1 s the BCFAA loop's excursions grow by 27-66 % (docs/performance.md, "The
+realistic loop"); the coarser steps are measured here for what they would buy.
+"""
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import orchestration  # noqa: E402,F401  (first: single-threaded BLAS)
+
+from orchestration import system as system_mod  # noqa: E402
+from orchestration.master import Master  # noqa: E402
+
+#: start values of the honest systems that depend on the communication step h (systems/base/honest.toml
+#: holds those of its default step): the sensors sample on the grid of h (their periods and latency
+#: multiples of it), the observer's RK4 substep stays 0.05 s, the predictor is discretised at h.
+#: At h = 0.5 s and 1 s the DGNSS latency of 0.2 s is not a multiple of the step: it is taken as 0
+#: (docs/performance.md).
+STEP_SETTINGS = {
+    0.1: {"sensors.sample_step": 0.1, "sensors.pos_latency": 0.2, "observer.substeps": 2,
+          "controller.pred_step": 0.1},
+    0.2: {"sensors.sample_step": 0.2, "sensors.pos_latency": 0.2, "observer.substeps": 4,
+          "controller.pred_step": 0.2},
+    0.5: {"sensors.sample_step": 0.5, "sensors.pos_latency": 0.0, "observer.substeps": 10,
+          "controller.pred_step": 0.5},
+    1.0: {"sensors.sample_step": 1.0, "sensors.pos_latency": 0.0, "observer.substeps": 20,
+          "controller.pred_step": 1.0},
+}
+
+HEADLINE = "bcfaa_svd"
+REALISTIC = "bcfaa_sea"
+
+
+def honest_at(name, h, stop, start=None):
+    """System ``name`` (an honest one) at step ``h`` with :data:`STEP_SETTINGS` [h] applied."""
+    system = system_mod.load(name)
+    settings = dict(STEP_SETTINGS[h]) if "sensors" in system.components else {}
+    if "controller" in system.components and not system.components["controller"].start.get("predictor"):
+        settings.pop("controller.pred_step", None)
+    settings.update(start or {})
+    return system_mod.with_overrides(system, stop_time=stop, step_size=h, start=settings or None)
+
+
+def cases(stop, steps=(0.1, 1.0)):
+    """(label, system) of the headline loop at 0.1 s and the realistic loop at each of ``steps``."""
+    out = [(f"{HEADLINE} h = 0.1 s (headline)", system_mod.with_overrides(system_mod.load(HEADLINE),
+                                                                          stop_time=stop, step_size=0.1))]
+    for h in steps:
+        out.append((f"{REALISTIC} h = {h:g} s", honest_at(REALISTIC, h, stop)))
+    return out
+
+
+def run(system, fmus, instrument=False):
+    """One co-simulation; returns (Master.timing, per-FMU FMI time [s] or None)."""
+    master = Master(system, {k: str(v) for k, v in fmus.items()})
+    per = None
+    if instrument:
+        per = {}
+        clock = time.perf_counter
+        for name, slave in master.slaves.items():
+            acc = per.setdefault(name, [0.0])
+            for meth in ("get_real", "set_real", "do_step", "get_typed", "set_typed"):
+                orig = getattr(slave, meth, None)
+                if orig is None:
+                    continue
+
+                def timed(*args, _orig=orig, _acc=acc):
+                    t = clock()
+                    out = _orig(*args)
+                    _acc[0] += clock() - t
+                    return out
+                setattr(slave, meth, timed)
+    master.run(lambda row: None, logging_on=False)
+    return master.timing, ({n: v[0] for n, v in per.items()} if per is not None else None)
+
+
+def measure(fmus, stop, reps=3, steps=(0.1, 1.0)):
+    """Warm loops (a short run of each case first), ``reps`` interleaved timed runs per case and one
+    instrumented run each. Returns a list of dicts (label, h, loop times, RTF, breakdown)."""
+    cs = cases(stop, steps)
+    for _, system in cs:                       # warm: modules, numba's cache, the sea's tables
+        run(system_mod.with_overrides(system, stop_time=10.0), fmus)
+    loops = {label: [] for label, _ in cs}
+    load = [os.getloadavg()[0]]
+    for _ in range(reps):
+        for label, system in cs:
+            loops[label].append(run(system, fmus)[0]["loop_s"])
+    load.append(os.getloadavg()[0])
+    out = []
+    for label, system in cs:
+        timing, per = run(system, fmus, instrument=True)
+        n = timing["steps"]
+        fmi = sum(per.values())
+        loop = statistics.median(loops[label])
+        out.append({"label": label, "system": system.name, "h": system.experiment["step_size"], "steps": n,
+                    "stop_s": stop, "loop_s": loops[label], "rtf": stop / loop, "us_per_step": loop / n * 1e6,
+                    "instrumented_loop_s": timing["loop_s"],
+                    "per_fmu_us": {k: v / n * 1e6 for k, v in sorted(per.items(), key=lambda kv: -kv[1])},
+                    "master_us": (timing["loop_s"] - fmi) / n * 1e6})
+    load.append(os.getloadavg()[0])
+    for r in out:
+        r["load"] = load
+    return out
+
+
+def report(fmus, stop, reps=3, steps=(0.1, 1.0), emit=print):
+    res = measure(fmus, stop, reps, steps)
+    load = res[0]["load"]
+    copies = {n.split(".")[0]: bool(m.ENABLED) for n, m in list(sys.modules.items())
+              if n.endswith(".dpcosim.kernels") and hasattr(m, "ENABLED")}
+    emit("compiled kernels in the FMUs' copies of dpcosim: "
+         + ", ".join(f"{n[3:-4] if n.startswith('dp_') else n} {'on' if v else 'OFF'}" for n, v in sorted(copies.items())))
+    emit(f"realistic loop vs headline loop: {stop:g} s simulated each, warm, median of {reps} interleaved "
+         f"runs; load average {load[0]:.1f} -> {load[1]:.1f} -> {load[2]:.1f}")
+    base = res[0]
+    for r in res:
+        emit(f"  {r['label']:34s} loop {statistics.median(r['loop_s']):7.3f} s  ({r['steps']} steps, "
+             f"{r['us_per_step']:7.1f} us/step)  real-time factor per worker {r['rtf']:6.0f}  "
+             f"(ratio to the headline {r['rtf'] / base['rtf']:.2f})")
+    for r in res:
+        tot = r["instrumented_loop_s"] / r["steps"] * 1e6
+        emit(f"  per-step share, {r['label']} (one instrumented run, {tot:.0f} us/step):")
+        for name, us in r["per_fmu_us"].items():
+            emit(f"    {name:14s} {us:8.1f} us  {100 * us / tot:5.1f} %")
+        emit(f"    {'master':14s} {r['master_us']:8.1f} us  {100 * r['master_us'] / tot:5.1f} %")
+    return res
+
+
+def main(argv=None):
+    from orchestration.build import ensure_fmus
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stop", type=float, default=600.0)
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--steps", default="0.1,1", help="steps of the realistic loop [s], comma-separated")
+    args = ap.parse_args(argv)
+    report(ensure_fmus(quiet=True), args.stop, args.reps, tuple(float(s) for s in args.steps.split(",")))
+
+
+if __name__ == "__main__":
+    main()
+
+
+# ---- Dask: a capability slice on 1 and 2 workers ------------------------------------------------------
+def _warm(client, system, n, out):
+    """One short run (10 s) of ``system`` per worker before the timing: each worker process pays its
+    first run's costs (imports, FMU extraction, numba's cache) outside the figure, as it would
+    once in a long analysis."""
+    from orchestration import sweep
+
+    sweep.run_sweep(system, [f"environment.direction_deg={','.join(str(10 * k) for k in range(n))}"], out,
+                    stop_time=10.0, client=client, overwrite=True, progress=False, figure=False)
+
+
+def capability_slice(workers, out, systems=("bcfaa_svd_thrusters",), headings=(0.0, 45.0, 90.0, 135.0),
+                     stop=300.0, bisect=1):
+    """A slice of the Level 3 capability analysis (orchestration/analysis/capability.py: per heading the
+    bracketing search and ``bisect`` bisection steps, one Dask task per run) on a LocalCluster of
+    ``workers`` processes, 1 thread each, warmed by one short run each. Returns the runs, the simulated time of the runs (each
+    run's t_end) and the wall time of the analysis (the cluster's start-up excluded)."""
+    from orchestration import sweep
+    from orchestration.analysis import capability
+
+    client, cluster = sweep._client(workers)
+    try:
+        _warm(client, systems[0], workers, Path(out) / "warm")
+        t = time.perf_counter()
+        capability.run_analysis(list(systems), out, headings=list(headings), stop_time=stop, bisect=bisect,
+                                client=client, overwrite=True, progress=False)
+        wall = time.perf_counter() - t
+    finally:
+        client.close()
+        cluster.close()
+    rows = sweep.read_csv(Path(out) / capability.RUNS_CSV)
+    sim = sum(float(r["t_end"]) for r in rows if r.get("t_end") not in (None, ""))
+    run_wall = [float(r["wall_time_s"]) for r in rows if r.get("wall_time_s") not in (None, "")]
+    return {"workers": workers, "runs": len(rows), "simulated_s": sim, "wall_s": wall,
+            "sim_h_per_wall_h": sim / wall, "run_wall_s": run_wall}
+
+
+def dask_report(out, workers=(1, 2), emit=print, **kw):
+    """:func:`capability_slice` on each number of workers, one after the other, and the scaling."""
+    res = []
+    for n in workers:
+        load0 = os.getloadavg()[0]
+        r = capability_slice(n, Path(out) / f"w{n}", **kw)
+        r["load"] = (load0, os.getloadavg()[0])
+        res.append(r)
+        emit(f"  capability slice on {n} worker(s): {r['runs']} runs, {r['simulated_s'] / 3600:.2f} simulated h in "
+             f"{r['wall_s']:.1f} s wall: {r['sim_h_per_wall_h']:.0f} simulated hours per wall hour "
+             f"(load {r['load'][0]:.1f} -> {r['load'][1]:.1f}; median run {statistics.median(r['run_wall_s']):.2f} s)")
+    if len(res) > 1:
+        emit(f"  scaling {res[-1]['workers']} / {res[0]['workers']} workers: "
+             f"{res[-1]['sim_h_per_wall_h'] / res[0]['sim_h_per_wall_h']:.2f}x (target >= 1.8x)")
+    return res
+
+
+def sea_slice(workers, out, system=REALISTIC, directions=(0.0, 45.0, 90.0, 135.0, 180.0, 225.0), stop=600.0,
+              h=None):
+    """Runs of the realistic loop (``system`` at its own step, or at ``h`` with :data:`STEP_SETTINGS`,
+    the sea from each of ``directions``) as a sweep (orchestration/sweep.py: one Dask task per run) on a
+    LocalCluster of ``workers`` processes; simulated hours per wall hour (the cluster's start-up
+    excluded)."""
+    from orchestration import sweep
+
+    start = dict(STEP_SETTINGS[h]) if h is not None else None
+    client, cluster = sweep._client(workers)
+    try:
+        _warm(client, system, workers, Path(out) / "warm")
+        res = sweep.run_sweep(system, [f"environment.direction_deg={','.join(f'{d:g}' for d in directions)}"],
+                              out, stop_time=stop, step_size=h, start=start, client=client, overwrite=True,
+                              progress=False, figure=False)
+    finally:
+        client.close()
+        cluster.close()
+    ok = sum(1 for r in res.rows if r.get("status") == "ok")
+    sim = len(res.rows) * stop
+    return {"workers": workers, "runs": len(res.rows), "ok": ok, "simulated_s": sim, "wall_s": res.wall_time_s,
+            "sim_h_per_wall_h": sim / res.wall_time_s}
+
+
+def sea_dask_report(out, workers=(1, 2), emit=print, **kw):
+    res = []
+    for n in workers:
+        load0 = os.getloadavg()[0]
+        r = sea_slice(n, Path(out) / f"w{n}", **kw)
+        r["load"] = (load0, os.getloadavg()[0])
+        res.append(r)
+        emit(f"  {REALISTIC} runs (h = {kw.get('h') or 'the system file step'}) on {n} worker(s): {r['ok']}/{r['runs']} ok, {r['simulated_s'] / 3600:.2f} simulated h "
+             f"in {r['wall_s']:.1f} s wall: {r['sim_h_per_wall_h']:.0f} simulated hours per wall hour "
+             f"(load {r['load'][0]:.1f} -> {r['load'][1]:.1f})")
+    if len(res) > 1:
+        emit(f"  scaling {res[-1]['workers']} / {res[0]['workers']} workers: "
+             f"{res[-1]['sim_h_per_wall_h'] / res[0]['sim_h_per_wall_h']:.2f}x")
+    return res
