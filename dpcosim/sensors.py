@@ -159,7 +159,8 @@ class SensorSuite:
         if not (p.psi_rate > 0 and math.isfinite(p.psi_rate)):
             raise ValueError(f"psi_rate = {p.psi_rate!r} Hz must be positive and finite")
         # gyro outputs per communication point (1 unless the step is longer than the gyro's period)
-        self.gyro_outputs = max(1, int(round(self.h * p.psi_rate))) if self.h * p.psi_rate > 1 + 1e-9 else 1
+        # outputs of the gyro per step: one at h <= 1.5 / psi_rate (round half to even: 0.5 -> 0)
+        self.gyro_outputs = max(1, int(round(self.h * p.psi_rate)))
         self.phi_pos = gauss_markov_phi(p.pos_period, p.pos_gm_tau)
         self.phi_psi = gauss_markov_phi(self.h, p.psi_bias_tau)
         self.state = self.initial_state()
@@ -234,10 +235,9 @@ class SensorSuite:
             # gyrocompass: every point
             s["gm_psi"] = float(self._gm(SRC_GYRO_BIAS, m, s["gm_psi"], self.phi_psi, p.psi_bias_std, 1)[0])
             if not (self._in(self.freeze, tm) and math.isfinite(s["psi"])):
-                if self.gyro_outputs == 1:
-                    w = float(normals(self.seed, SRC_GYRO_WHITE, m, 1)[0])
-                else:   # the mean of the step's gyro outputs (psi_rate)
-                    w = float(normals(self.seed, SRC_GYRO_WHITE, m, self.gyro_outputs).mean())
+                # the mean of the step's gyro outputs (psi_rate); of one output, that output: the
+                # stream's first number whatever its length, so h <= 0.1 s keeps its bits
+                w = float(normals(self.seed, SRC_GYRO_WHITE, m, self.gyro_outputs).mean())
                 s["psi"] = ssa(psi + psi_wf + noise * (p.psi_white * w + s["gm_psi"]))
             # anemometer
             if m % self.wind_every == 0:

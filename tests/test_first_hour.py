@@ -77,6 +77,14 @@ def test_sigint_ends_the_run_with_130_and_keeps_the_rows(built_fmus, tmp_path):
     assert not (out / "motion.png").exists()          # no figures after an interruption
 
 
+def _default_sigint():
+    """The child starts with SIGINT's default action, as a program started from a terminal. A child
+    inherits an ignored SIGINT, and Python then installs no KeyboardInterrupt handler: in two
+    full-suite runs (never alone) this test's run ended 0, as if the signal was ignored after the
+    master restored the handler it found; which earlier test leaves SIGINT ignored is not known."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_while_drawing_the_figures_keeps_the_whole_run(built_fmus, tmp_path):
     """SIGINT as soon as the run's last step is done (the figures are being drawn): exit 130, no
     traceback, the message says the run was complete, and results.csv has every row."""
@@ -84,7 +92,7 @@ def test_sigint_while_drawing_the_figures_keeps_the_whole_run(built_fmus, tmp_pa
     proc = subprocess.Popen([sys.executable, "orchestration/cosim.py", "--system", "bcfaa_svd_thrusters",
                              "--stop-time", "60", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "DPCOSIM_PROGRESS": "lines"})
+                            env={**os.environ, "DPCOSIM_PROGRESS": "lines"}, preexec_fn=_default_sigint)
     try:
         for line in proc.stderr:
             if "100 %" in line:

@@ -104,6 +104,10 @@ def test_gyro_noise_per_point_is_the_mean_of_the_steps_outputs():
     assert psi.std() == pytest.approx(0.07 * DEG / math.sqrt(10), rel=0.05)
     assert sensors.SensorSuite(p, h=1.0).gyro_outputs == 10
     assert sensors.SensorSuite(p, h=0.05).gyro_outputs == 1      # faster than the gyro: one output
+    # round(h psi_rate), at least one (steps that divide the 1 s GNSS period): 12 Hz x 0.1 s -> 1,
+    # 15 Hz -> 2 (1.5, half to even), 25 Hz -> 2 (2.5), 30 Hz -> 3, 4 Hz -> 1 (0.4 -> 0)
+    got = [sensors.SensorSuite(sensors.SensorParams(psi_rate=r), h=0.1).gyro_outputs for r in (12, 15, 25, 30, 4)]
+    assert got == [1, 2, 2, 3, 1]
     fine = run(sensors.SensorSuite(p, seed=5, h=0.1), 50)
     one = run(sensors.SensorSuite(sensors.SensorParams(psi_bias_std=0.0, psi_rate=1.0), seed=5, h=0.1), 50)
     assert [r["psi"] for r in fine] == [r["psi"] for r in one]
