@@ -842,12 +842,16 @@ def test_newton_stops_at_the_first_iterate_within_its_tolerance():
         g = v / np.maximum(np.hypot(*v.T), 1.0)[:, None]
         return np.linalg.norm(t - mu * np.asarray(w) - A @ g.ravel())
 
-    # w_0 (the least-norm dual start) and w_1 .. w_4 (Newton converges in 4 steps on this command)
-    res = [residual(np.linalg.solve(A @ A.T, t))] + [residual(al._newton(t, mu, max_iter=k)[3]) for k in range(1, 5)]
-    assert res[4] < 1e-12 < res[3]
+    # w_0 (the least-norm dual start) and w_1 .. w_8: Newton reaches the residual's rounding floor
+    # in K steps on this command. The floor depends on the BLAS kernel numpy runs: < 1e-12 with
+    # Haswell's, 1.5e-8 with OPENBLAS_CORETYPE=Sandybridge's (measured); so K is the first iterate
+    # within 1e-9 (1 + |t|) (2.5e-7), well above both floors, and the rule is checked before it
+    res = [residual(np.linalg.solve(A @ A.T, t))] + [residual(al._newton(t, mu, max_iter=k)[3]) for k in range(1, 9)]
     scale = 1.0 + np.linalg.norm(t)
-    for k in range(4):
+    K = next(k for k, r in enumerate(res) if r <= 1e-9 * scale)
+    assert K >= 3 and res[K - 1] > 1e-6 * scale, res
+    for k in range(K):
         tol = res[k] / scale * (1 - 1e-3)                    # w_k just misses it
-        expected = next(j for j in range(5) if res[j] <= tol * scale)
+        expected = next(j for j in range(K + 1) if res[j] <= tol * scale)
         _, iterations, converged, _ = al._newton(t, mu, tol=tol)
         assert converged and iterations == expected > k, (k, res)
