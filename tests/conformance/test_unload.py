@@ -78,7 +78,10 @@ def _valgrind_exit(fmu_path):
     cmd = ["valgrind", "--error-limit=no", "--num-callers=8", sys.executable, str(DRIVER), "cycles", args]
     # numpy kernels (DPCOSIM_NUMBA=0): the check is about pythonfmu's unload hook, and numba's LLVM
     # under memcheck takes minutes (it exceeded the timeout on a loaded machine)
-    env = {**os.environ, "PYTHONMALLOC": "malloc", "DPCOSIM_NUMBA": "0"}
+    # OpenBLAS's kernel pinned to Haswell (AVX2): valgrind emulates no AVX-512, so under
+    # OPENBLAS_CORETYPE=SkylakeX (or on a CPU that selects it) the child died of SIGILL in dgesv
+    # (exit -4, seen); the test is about freed memory at exit, not about the BLAS kernel
+    env = {**os.environ, "PYTHONMALLOC": "malloc", "DPCOSIM_NUMBA": "0", "OPENBLAS_CORETYPE": "Haswell"}
     return subprocess.Popen(cmd, cwd=str(HERE), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
