@@ -117,7 +117,10 @@ def kernels_to_compile():
 
     if os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
         return None
-    if importlib.util.find_spec("numba") is None:
+    try:
+        if importlib.util.find_spec("numba") is None:
+            return None
+    except ImportError:     # an install whose numba cannot be imported is one without it
         return None
     source = ROOT / "dpcosim" / "_kernels_jit.py"
     if not source.is_file():
