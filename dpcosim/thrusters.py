@@ -226,7 +226,10 @@ class Layout:
         if case not in groups:
             raise ValueError(f"failure case {case!r}: not one of {list(self.failure_cases)!r}"
                              + (" ('worst' is the envelope over the groups: take each group)" if case == "worst" else ""))
-        return self.without(groups[case])
+        after = self.without(groups[case])
+        if not after.available.any():
+            raise ValueError(f"failure case {case!r} takes every thruster: no post-failure capability")
+        return after
 
     @property
     def failed_mask(self):
@@ -236,6 +239,24 @@ class Layout:
 
 #: words of the failure-case vocabulary that are not group names
 FAILURE_CASE_WORDS = ("intact", "worst")
+
+
+def lowest_group(limits):
+    """The worst-case single failure: the redundancy group with the lowest value in ``limits``
+    (an ordered mapping {failure case: limit}, e.g. the limiting wind speed [m/s] after each
+    group's failure; the words ``"intact"`` and ``"worst"`` are skipped, they are no groups).
+    Ties go to the first group in the mapping's order (a layout's group order). Values are
+    compared as given (numbers, or tuples such as (Beaufort number, wind speed)). Returns None
+    when ``limits`` names no group. The one rule of the Level 1 curves' worst case
+    (orchestration/analysis/failure.py), the quasi-static envelope and the group the 'worst' mode
+    runs (orchestration/analysis/capability.py)."""
+    best = None
+    for case, value in limits.items():
+        if case in FAILURE_CASE_WORDS:
+            continue
+        if best is None or value < limits[best]:
+            best = case
+    return best
 
 
 def indices_to_mask(indices):

@@ -62,8 +62,8 @@ def main(argv=None):
     p.add_argument("--failures", choices=("intact", "all", "worst"), help="intact | all (intact and each "
                    "redundancy group's failure; the default of level 3 and 1 when the layout has groups) | worst "
                    "(intact and, per heading, the group of the lowest static limit)")
-    p.add_argument("--guess", type=int, help="first Beaufort number of every search (default: the bare "
-                   "static limit of its failure case)")
+    p.add_argument("--guess", help="first Beaufort number of every search, or per heading HEADING:BF,... "
+                   "(e.g. 0:9,90:5; default: the bare static limit of its failure case)")
     p.add_argument("--guess-offset", type=int, default=0, help="first Beaufort number = the bare static "
                    "limit + N (e.g. -3 for an honest system in Level 3; --resume keeps the recorded one)")
     p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
@@ -104,6 +104,8 @@ def main(argv=None):
         protocol = args.protocol or {None: None, 1: "level1", 3: "level3"}[args.level]
         if args.protocol and args.level and protocol != {1: "level1", 3: "level3"}[args.level]:
             p.error(f"--protocol {args.protocol} and --level {args.level} disagree")
+        if args.guess is not None:
+            args.guess = cap.parse_guess(args.guess)
         seeds = None
         if args.seeds:
             try:

@@ -228,7 +228,7 @@ def test_level1_after_a_failure_by_hand(heading):
     t_max = 1200.0 * (4.0 * 4500.0 * 0.93) ** (2.0 / 3.0)
     params = cap.environment_params(start={})
     centre = cap.Failure("centre", (0, 5))
-    lay = cap.surviving_layout(DRILLSHIP, centre)
+    lay = DRILLSHIP.after(centre.name)        # the one post-failure layout (dpcosim.thrusters)
     assert lay.failed == (0, 5) and dict(DRILLSHIP.redundancy_groups)["centre"] == (0, 5)   # the layout's own group
     limits = {}
     for n, layout in ((6, DRILLSHIP), (4, lay)):
@@ -245,7 +245,15 @@ def test_level1_after_a_failure_by_hand(heading):
     assert limits[4][0] < limits[6][0]
 
 
-def test_quasi_static_rows_with_failures_and_the_envelope():
+def test_quasi_static_rows_with_failures_and_the_envelope(monkeypatch):
+    from dataclasses import replace
+
+    from dpcosim import thrusters as th
+
+    # a made-up group 'bow' (the three forward thrusters) beside the drillship's own: the
+    # post-failure layout is the layout's (Layout.after), so the group must be the layout's
+    monkeypatch.setitem(th.LAYOUTS, "drillship",
+                        replace(th.DRILLSHIP, groups=th.DRILLSHIP.groups + (("bow", (0, 1, 2)),)))
     sysdef = system_mod.load("pid_svd_thrusters")
     fails = [cap.INTACT, cap.Failure("centre", (0, 5)), cap.Failure("bow", (0, 1, 2))]
     rows = cap.quasi_static_rows([0.0, 90.0], sysdef, failures=fails)

@@ -468,26 +468,15 @@ def failure_cases(groups, mode="intact"):
     return [INTACT] + [Failure(n, tuple(sorted(g))) for n, g in groups.items()]
 
 
-def surviving_layout(layout, failure):
-    """The layout in failure case ``failure``: dpcosim.thrusters' ``Layout.without`` (the same
-    thrusters, those of the group held at zero thrust, so that the allocation solves the same
-    problem: the post-failure Level 1 capability)."""
-    if failure.intact:
-        return layout
-    if len(set(failure.thrusters)) >= layout.n:
-        raise ValueError(f"failure {failure.name!r} takes every thruster")
-    return layout.without(failure.thrusters)
-
-
 def worst_groups(qs_rows, failures, column="qs_bare_wind"):
     """Per heading the failure group whose quasi-static limit (``column``) is lowest (ties: the
-    first in ``failures``): the worst-case single failure the 'worst' mode runs in the time domain."""
+    first in ``failures``; dpcosim.thrusters.lowest_group, the one rule of the worst case): the
+    worst-case single failure the 'worst' mode runs in the time domain."""
+    from dpcosim.thrusters import lowest_group
+
     groups = [f for f in failures if not f.intact]
-    out = {}
-    for q in qs_rows:
-        vals = [(_float(q[f"{column}@{f.name}"]), i) for i, f in enumerate(groups)]
-        out[q["heading_deg"]] = groups[min(vals)[1]].name if groups else None
-    return out
+    return {q["heading_deg"]: lowest_group({f.name: _float(q[f"{column}@{f.name}"]) for f in groups})
+            for q in qs_rows}
 
 
 # ---- conditions, runs, verdicts: the protocols -----------------------------------------------------
@@ -742,12 +731,19 @@ def window_metrics(results, criterion, eta_d=(0.0, 0.0, 0.0), limits=None):
 
 
 WINDOW_FILE = "window.npz"       # per run: the assessed window's distance and heading error samples
+#: the environment's outputs kept in window.npz's 1-s series beside pose and thrust (the load's
+#: total, gust and slowly varying drift parts, the gusting wind speed: what limited a condition,
+#: orchestration/analysis/limiting.py; runs made before they were kept have none, and limiting.py
+#: rebuilds them from the seed)
+WINDOW_ENV_SERIES = tuple(f"environment.{n}" for n in (
+    "tau_env_x", "tau_env_y", "tau_env_n", "tau_wind_x", "tau_wind_y", "tau_wind_n",
+    "tau_drift_x", "tau_drift_y", "tau_drift_n", "wind_speed_true"))
 
 
 def level3_run(rid, system, params, out_dir, experiment, fmus, fixed, criterion, limits=None, keep_results=False):
     """One Level 3 co-simulation (a Dask task): its runs.csv row with :func:`window_metrics`; the
-    window's samples go to ``runs/<id>/window.npz`` (with a 1-s series of pose and thrust, the raw
-    run), and results.csv (every signal at every step: ~150 MB per 3 h) is removed unless
+    window's samples go to ``runs/<id>/window.npz`` (with a 1-s series of pose, thrust and the
+    environment's load, :data:`WINDOW_ENV_SERIES`: the raw run), and results.csv (every signal at every step: ~150 MB per 3 h) is removed unless
     ``keep_results``."""
     import numpy as np
 
@@ -768,7 +764,7 @@ def level3_run(rid, system, params, out_dir, experiment, fmus, fixed, criterion,
         t = res["time"]
         every = max(1, int(round(1.0 / max(float(experiment["step_size"]), 1e-9))))
         cols = [c for c in ("vessel.x", "vessel.y", "vessel.psi", "thrusters.power")
-                + tuple(f"thrusters.thrust_{i}" for i in range(1, 7)) if c in res.dtype.names]
+                + tuple(f"thrusters.thrust_{i}" for i in range(1, 7)) + WINDOW_ENV_SERIES if c in res.dtype.names]
         np.savez_compressed(run_dir / WINDOW_FILE, pos=pos, heading=head, time_1s=t[::every],
                             **{f"series_{c}": res[c][::every] for c in cols})
         if not keep_results and (run_dir / "results.csv").exists():
@@ -952,6 +948,8 @@ def quasi_static_rows(headings, sysdef, env_start=None, factors=LEVEL1, extra=Tr
     the groups, and ``qs_level1_group@worst`` the group that gives it)."""
     import numpy as np
 
+    from dpcosim.thrusters import lowest_group
+
     params = environment_params(sysdef, env_start)
     layout, scale = _layout_of(sysdef)
     vstart = sysdef.components["vessel"].start
@@ -962,7 +960,7 @@ def quasi_static_rows(headings, sysdef, env_start=None, factors=LEVEL1, extra=Tr
     for h in headings:
         row = {"heading_deg": h}
         for f in [INTACT] + groups:
-            lay = surviving_layout(layout, f)
+            lay = layout.after(f.name)          # the one post-failure layout (dpcosim.thrusters)
             w1, b1 = quasi_static_limit(h, params, lay, scale, factors, bias, rule)
             w0, b0 = quasi_static_limit(h, params, lay, scale, BARE, bias, rule)
             sfx = "" if f.intact else f"@{f.name}"
@@ -970,8 +968,9 @@ def quasi_static_rows(headings, sysdef, env_start=None, factors=LEVEL1, extra=Tr
                         f"qs_bare_bf{sfx}": b0})
         if groups:
             for kind in ("level1", "bare"):
-                w, g = min((row[f"qs_{kind}_wind@{f.name}"], f.name) for f in groups)
-                row.update({f"qs_{kind}_wind@{WORST}": w, f"qs_{kind}_bf@{WORST}": row[f"qs_{kind}_bf@{g}"],
+                g = lowest_group({f.name: row[f"qs_{kind}_wind@{f.name}"] for f in groups})
+                row.update({f"qs_{kind}_wind@{WORST}": row[f"qs_{kind}_wind@{g}"],
+                            f"qs_{kind}_bf@{WORST}": row[f"qs_{kind}_bf@{g}"],
                             f"qs_{kind}_group@{WORST}": g})
         out.append(row)
     return out
@@ -1046,10 +1045,41 @@ def make_plan(systems, headings, criterion, protocol="regular", stop_time=300.0,
     return Plan(sysdefs, proto, criterion, experiment, fixed, list(headings), fails)
 
 
+def parse_guess(text):
+    """A --guess value: one Beaufort number for every search (``'9'`` -> 9), or one per heading
+    (``'0:9,90:5'`` -> {0.0: 9, 90.0: 5}; headings not named fall back to the bare static limit plus
+    the offset). Raises ValueError naming the value."""
+    text = str(text).strip()
+    try:
+        if ":" not in text:
+            return int(text)
+        out = {}
+        for item in text.split(","):
+            h, _, bf = item.partition(":")
+            out[float(h)] = int(bf)
+        return out
+    except ValueError:
+        raise ValueError(f"--guess {text!r}: expected a Beaufort number or HEADING:BF pairs, "
+                         f"comma-separated (e.g. 0:9,90:5)") from None
+
+
+def guess_at(guess, heading_deg):
+    """The first Beaufort number that ``guess`` (None, an int, or {heading: BF}, its keys numbers
+    or, as read back from capability.json, strings) gives at ``heading_deg``; None: not given."""
+    if guess is None:
+        return None
+    if isinstance(guess, dict):
+        for h, bf in guess.items():
+            if abs(float(h) - float(heading_deg)) < 1e-9:
+                return int(bf)
+        return None
+    return int(guess)
+
+
 def make_searches(plan, qs, mode="intact", bisect=2, guess=None, guess_offset=0):
     """The searches of an analysis: key (system, heading, failure name) -> the protocol's search,
     first guess the bare static limit of that failure case plus ``guess_offset`` Beaufort numbers
-    (or ``guess`` for every search); 'worst' keeps, per heading, only the group with the lowest
+    (or ``guess``: for every search, or {heading: BF} per heading, :func:`guess_at`); 'worst' keeps, per heading, only the group with the lowest
     bare static limit beside the intact case. The guess changes which conditions are tried first,
     not the run ids: a --resume with another guess reuses every run."""
     if plan.protocol.name == "level1":
@@ -1063,7 +1093,8 @@ def make_searches(plan, qs, mode="intact", bisect=2, guess=None, guess_offset=0)
                 if mode == "worst" and not f.intact and f.name != worst[h]:
                     continue
                 sfx = "" if f.intact else f"@{f.name}"
-                first = int(guess) if guess is not None else int(q[f"qs_bare_bf{sfx}"]) + int(guess_offset)
+                g = guess_at(guess, h)
+                first = g if g is not None else int(q[f"qs_bare_bf{sfx}"]) + int(guess_offset)
                 out[(s, h, f.name)] = plan.protocol.search(max(first, 1), bisect)
     return out
 
@@ -1223,6 +1254,41 @@ def _drive(loop, plan, out, writer, record, state, client=None, workers=None, sc
         if own:
             sweep.close_quietly(own)
 
+def _runs_done(loop, key):
+    """The number of runs the search ``key`` used that were run (a failing Level 3 condition lists
+    every seed's run, but the seeds after the first that failed are never run)."""
+    return len({r for r in loop.used.get(key, []) if r in loop.runs})
+
+
+def seed_subset_results(plan_for, runs, guesses, seed_sets, bisect=0):
+    """Seed sensitivity from one set of runs, running nothing: for each seed set of ``seed_sets``
+    (e.g. (1,), (1, 2, 3), (1, ..., 5)) the searches ``guesses`` ({(system, heading, failure
+    name): first Beaufort number}) replayed with the protocol of ``plan_for(seeds)`` (a
+    :class:`Plan`, as :func:`make_plan` gives) over ``runs`` (run id -> decided runs.csv row; the
+    run ids do not depend on the seed set, so the runs of the largest set serve every subset).
+    Returns {seeds: {key: {'beaufort', 'wind_limit', 'wind_fail', 'complete', 'missing' (run ids
+    the replay needs that ``runs`` lacks), 'run_ids' (the runs used), 'conditions' ([(wind speed,
+    holds, [rows])] in the order tried)}}}."""
+    out = {}
+    for seeds in seed_sets:
+        plan = plan_for(tuple(seeds))
+        proto = plan.protocol
+        searches = {k: proto.search(int(g), bisect) for k, g in guesses.items()}
+        loop = Loop(proto, searches, runs=runs, failures={f.name: f for f in plan.failures})
+        res = {}
+        for key in searches:
+            need = loop.step(key)
+            search = searches[key]
+            conds = [(w, h, loop.conditions[(key, w)][1]) for w, h in search.tried.items()
+                     if (key, w) in loop.conditions]
+            res[key] = {**search.result, "complete": search.stage == "done" and not search.failed and not need,
+                        "missing": [s.run_id for s in need],
+                        "run_ids": [r for r in dict.fromkeys(loop.used.get(key, [])) if r in runs],
+                        "conditions": conds}
+        out[tuple(seeds)] = res
+    return out
+
+
 def heading_rows(plan, loop, qs, mode="intact"):
     """capability.csv rows: per heading the quasi-static columns and, per system and failure case
     searched, the search's result (``<name>.beaufort``, ``.wind_limit``, ``.wind_fail``, ``.runs``,
@@ -1248,7 +1314,7 @@ def heading_rows(plan, loop, qs, mode="intact"):
                 prefix = name if f.intact else f"{name}@{f.name}"
                 cells = {"beaufort": res["beaufort"] if complete else math.nan,
                          "wind_limit": res["wind_limit"] if complete else math.nan,
-                         "wind_fail": res["wind_fail"], "runs": len(set(loop.used.get(key, []))),
+                         "wind_fail": res["wind_fail"], "runs": _runs_done(loop, key),
                          "status": "done" if complete else (search.failed or "incomplete")}
                 row.update({f"{prefix}.{k}": v for k, v in cells.items()})
                 if not f.intact:
@@ -1417,9 +1483,22 @@ def _fmt(w, bf, h):
     return f"{w_txt} m/s (BF {bf_txt}) at {h_txt}"
 
 
+#: the polar plots' orientation: theta zero at the top ("N") = environment from ahead, theta
+#: increasing clockwise (direction -1), so 90 deg (from starboard) is on the right, as on a ship
+#: seen from above with the bow up
+POLAR_ORIENTATION = "0 deg = from ahead (top), clockwise towards starboard (90 deg, right)"
+
+
+def has_data(values):
+    """True when a curve has a value to draw at some heading (not every entry NaN or missing): a
+    curve without one is neither drawn nor listed in a polar plot's legend (:func:`polar_curves`)."""
+    return any(math.isfinite(_float(v)) for v in values)
+
+
 def polar_figure(rows, names, path, title=""):
-    """Polar capability plot: limiting wind speed per heading (0 = from ahead, clockwise = from
-    starboard), one curve per system and the two quasi-static curves."""
+    """Polar capability plot: limiting wind speed per heading (:data:`POLAR_ORIENTATION`), one
+    curve per system and the two quasi-static curves. A curve with no value at any heading (e.g.
+    no search complete) is not drawn and is named under the legend instead."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -1431,9 +1510,13 @@ def polar_figure(rows, names, path, title=""):
     ax.set_theta_zero_location("N")
     ax.set_theta_direction(-1)
     th = [r["heading_deg"] for r in rows]
+    omitted = []
 
     def curve(col, style, label, **kw):
-        r = [_float(row[col]) for row in rows]
+        r = [_float(row.get(col)) for row in rows]
+        if not has_data(r):
+            omitted.append(label)
+            return
         r = [0.0 if not math.isfinite(v) else v for v in r]
         ax.plot(np.radians(th + th[:1]), r + r[:1], style, label=label, **kw)
 
@@ -1452,18 +1535,55 @@ def polar_figure(rows, names, path, title=""):
     ax.set_yticklabels([f"BF{b}\n{environment.BEAUFORT[b].wind_speed:g}" for b in environment.BEAUFORT_NUMBERS[::2]],
                        fontsize=7)
     ax.set_rlim(0, ticks[-1])
-    ax.set_title(f"DP capability: limiting wind speed [m/s] per environment direction off the bow\n{title}",
-                 fontsize=9, pad=20)
+    ax.set_title(f"DP capability: limiting wind speed [m/s] per environment direction off the bow\n"
+                 f"({POLAR_ORIENTATION})\n{title}", fontsize=9, pad=20)
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.2), fontsize=8)
+    if omitted:
+        fig.text(0.5, 0.0, "not drawn (no heading with a result): " + "; ".join(omitted), ha="center",
+                 va="top", fontsize=7)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return Path(path)
 
+def polar_curves(rows, name, groups, kind, level="L3"):
+    """The curves of one of :func:`capability_polars`' two polars: ``kind`` 'bf' (the DP capability
+    number) or 'wind' (the limiting wind speed [m/s]). Returns (curves, omitted): curves a list of
+    ``{'label', 'values', 'style', 'color', 'lw'}`` (values per row, NaN = a gap: an incomplete
+    search; BF -1, not even calm water, drawn as 0), Level 1 (dashed) and time domain (solid) for
+    the intact vessel, each group's failure and the worst-case envelope where the rows have those
+    columns at every heading; omitted the labels of the curves that have columns but no value at
+    any heading (:func:`has_data`): they are not drawn and not in the legend."""
+    def vals(col):
+        v = [_float(r.get(col)) for r in rows]
+        return [math.nan if not math.isfinite(x) else max(x, 0.0) for x in v]
+
+    cases = [("", "intact", 0, 2.0)] + [(f"@{g}", f"after {g} failure", 2 + i, 0.9) for i, g in enumerate(groups)]
+    if groups:
+        cases.append((f"@{WORST}", "worst-case failure (envelope)", 1, 2.6))
+    curves, omitted = [], []
+    for sfx, label, color, lw in cases:
+        cols = [(f"qs_level1_{'bf' if kind == 'bf' else 'wind'}{sfx}", "--", lw * 0.7, f"Level 1, {label}")]
+        if name is not None:
+            cols.append((f"{name}{sfx}.{'beaufort' if kind == 'bf' else 'wind_limit'}", "-o", lw,
+                         f"{level} {name}, {label}"))
+        for col, style, width, text in cols:
+            if not (rows and all(col in r for r in rows)):     # e.g. a group not searched ('worst' mode)
+                continue
+            v = vals(col)
+            if not has_data(v):
+                omitted.append(text)
+                continue
+            curves.append({"label": text, "values": v, "style": style, "color": f"C{color}", "lw": width})
+    return curves, omitted
+
+
 def capability_polars(rows, name, groups, path, title="", level="L3"):
     """Two polar plots side by side for one system: the DP capability number (the highest
     Beaufort number that holds) and the limiting wind speed [m/s] per environment direction off
-    the bow, each with the intact vessel, every redundancy group's failure and the worst-case
-    envelope, in the time domain (solid; ``name`` None: none) and Level 1 (dashed)."""
+    the bow (:data:`POLAR_ORIENTATION`), each with the intact vessel, every redundancy group's
+    failure and the worst-case envelope, in the time domain (solid; ``name`` None: none) and
+    Level 1 (dashed); :func:`polar_curves` chooses the curves (one without any value is left out
+    and named under the legend)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -1474,27 +1594,16 @@ def capability_polars(rows, name, groups, path, title="", level="L3"):
     fig, axes = plt.subplots(1, 2, figsize=(15, 8), subplot_kw={"projection": "polar"})
     th = [r["heading_deg"] for r in rows]
     tt = np.radians(th + th[:1])
-
-    def vals(col):      # an incomplete search is a gap in its curve; BF -1 (not even calm water) is 0
-        v = [_float(r.get(col)) for r in rows]
-        return [math.nan if not math.isfinite(x) else max(x, 0.0) for x in v]
-
-    cases = [("", "intact", 0, 2.0)] + [(f"@{g}", f"after {g} failure", 2 + i, 0.9) for i, g in enumerate(groups)]
-    if groups:
-        cases.append((f"@{WORST}", "worst-case failure (envelope)", 1, 2.6))
+    omitted = []
     for ax, (kind, unit) in zip(axes, (("bf", "DP capability number (Beaufort)"), ("wind", "limiting wind speed [m/s]"))):
         ax.set_theta_zero_location("N")
         ax.set_theta_direction(-1)
-        for sfx, label, color, lw in cases:
-            qcol = f"qs_level1_{'bf' if kind == 'bf' else 'wind'}{sfx}"
-            if rows and all(qcol in r for r in rows):
-                v = vals(qcol)
-                ax.plot(tt, v + v[:1], "--", color=f"C{color}", lw=lw * 0.7, label=f"Level 1, {label}")
-            if name is not None:
-                tcol = f"{name}{sfx}.{'beaufort' if kind == 'bf' else 'wind_limit'}"
-                if rows and all(tcol in r for r in rows):    # a group searched at every heading ('all')
-                    v = vals(tcol)
-                    ax.plot(tt, v + v[:1], "-o", color=f"C{color}", lw=lw, ms=2.5, label=f"{level} {name}, {label}")
+        curves, left = polar_curves(rows, name, groups, kind, level)
+        omitted = omitted or left
+        for c in curves:
+            v = c["values"]
+            ax.plot(tt, v + v[:1], c["style"], color=c["color"], lw=c["lw"],
+                    **({"ms": 2.5} if "o" in c["style"] else {}), label=c["label"])
         if kind == "bf":
             ax.set_rticks(range(0, 12, 2))
             ax.set_rlim(0, 11)
@@ -1505,8 +1614,11 @@ def capability_polars(rows, name, groups, path, title="", level="L3"):
             ax.set_rlim(0, ticks[-1])
         ax.set_title(unit, fontsize=10, pad=18)
     axes[0].legend(loc="upper left", bbox_to_anchor=(-0.25, -0.05), fontsize=7, ncol=2)
-    fig.suptitle(f"DP capability{': ' + name if name else ''} (environment direction off the bow, clockwise "
-                 f"from starboard)\n{title}", fontsize=10)
+    if omitted:
+        axes[1].text(0.5, -0.08, "not drawn (no heading with a result):\n" + "\n".join(omitted),
+                     transform=axes[1].transAxes, ha="center", va="top", fontsize=7)
+    fig.suptitle(f"DP capability{': ' + name if name else ''} (environment direction off the bow: "
+                 f"{POLAR_ORIENTATION})\n{title}", fontsize=10)
     fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return Path(path)

@@ -35,34 +35,31 @@ from orchestration.analysis.capability import (AT_SET_POINT, BARE, LEVEL1, envir
 
 
 # ---- Level 1 per failure case ------------------------------------------------------------------------
-def failure_layouts(layout):
-    """{case: Layout} for ``"intact"`` and every redundancy group of ``layout`` (not ``"worst"``)."""
-    return {case: layout.after(case) for case in layout.failure_cases if case != "worst"}
-
-
 def level1_limits(heading_deg, params, layout, capacity_scale=1.0, factors=LEVEL1, extra_load=None,
                   rule="energy"):
     """{case: (limiting wind [m/s], Beaufort number)} of the static balance at ``heading_deg`` for
-    every failure case of ``layout``: intact, each group failed, and ``"worst"`` (the lowest wind
-    over the groups; intact when the layout has no groups)."""
-    out = {case: quasi_static_limit(heading_deg, params, lay, capacity_scale, factors, extra_load, rule)
-           for case, lay in failure_layouts(layout).items()}
-    out["worst"] = out[_lowest_group(out)]
+    every failure case of ``layout``: intact, each group failed (``Layout.after``, the one
+    post-failure layout), and ``"worst"`` (the lowest wind over the groups, dpcosim.thrusters
+    ``lowest_group``: first in the layout's order on a tie; intact when the layout has no groups)."""
+    out = {case: quasi_static_limit(heading_deg, params, layout.after(case), capacity_scale, factors,
+                                    extra_load, rule)
+           for case in layout.failure_cases if case != "worst"}
+    out["worst"] = out[_worst_case(out)]
     return out
 
 
-def _lowest_group(limits):
-    """The group of the lowest limit in ``{case: (wind, Beaufort)}`` (first on a tie; 'intact' and
-    'worst' are not groups), or 'intact' when the layout has no groups."""
-    groups = [c for c in limits if c not in ("intact", "worst")]
-    return min(groups, key=lambda c: limits[c][0]) if groups else "intact"
+def _worst_case(limits):
+    """The group of the lowest limiting wind in ``{case: (wind, Beaufort)}``, 'intact' without groups."""
+    from dpcosim.thrusters import lowest_group
+
+    return lowest_group({c: w for c, (w, _) in limits.items()}) or "intact"
 
 
 def worst_group(heading_deg, params, layout, capacity_scale=1.0, factors=LEVEL1, extra_load=None, rule="energy"):
     """The group whose failure gives the lowest Level 1 limit at ``heading_deg`` (first on a tie)."""
     if not layout.redundancy_groups:
         raise ValueError("the layout defines no redundancy groups")
-    return _lowest_group(level1_limits(heading_deg, params, layout, capacity_scale, factors, extra_load, rule))
+    return _worst_case(level1_limits(heading_deg, params, layout, capacity_scale, factors, extra_load, rule))
 
 
 def system_layout(sysdef):
@@ -89,7 +86,7 @@ def level1_rows(headings, sysdef, env_start=None, factors=LEVEL1, rule="energy")
         row = {"heading_deg": h}
         for case, (w, b) in lim.items():
             row[f"l1_{case}_wind"], row[f"l1_{case}_bf"] = w, b
-        row["worst_group"] = _lowest_group(lim)
+        row["worst_group"] = _worst_case(lim)
         rows.append(row)
     return rows
 

@@ -1,0 +1,134 @@
+"""The capability analysis' helpers of issue 24's last wave, each alone and without simulation:
+the one worst-case rule and the one post-failure layout (used by both capability.py and
+failure.py), per-heading first guesses, the seed-subset replay of docs/capability_seeds.py, and
+the polar plots' legend rule (a curve without data is neither drawn nor listed)."""
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from dpcosim import thrusters as th
+from orchestration import system as system_mod
+from orchestration.analysis import capability as cap
+
+
+# ---- one worst-case rule, one post-failure layout -------------------------------------------------------
+def test_lowest_group_takes_the_lowest_and_the_first_on_a_tie():
+    assert th.lowest_group({"intact": 1.0, "port": 27.0, "centre": 26.5, "starboard": 26.9, "worst": 0.0}) == "centre"
+    # a tie goes to the first group in the mapping's order (not the alphabet: 'centre' < 'port')
+    assert th.lowest_group({"port": 32.6, "centre": 32.6, "starboard": 32.6}) == "port"
+    assert th.lowest_group({"starboard": 20.0, "port": 20.0}) == "starboard"
+    assert th.lowest_group({"intact": 5.0, "worst": 1.0}) is None            # no group
+    assert th.lowest_group({}) is None
+    # tuples compare as given: (Beaufort number, wind speed)
+    assert th.lowest_group({"port": (6, 13.8), "centre": (6, 12.0), "starboard": (7, 17.1)}) == "centre"
+
+
+def test_after_is_the_one_post_failure_layout_and_refuses_a_group_taking_every_thruster():
+    lay = th.DRILLSHIP.after("port")
+    assert lay.failed == (1, 3) and list(lay.available) == [True, False, True, False, True, True]
+    everything = replace(th.DRILLSHIP, groups=(("all", (0, 1, 2, 3, 4, 5)),))
+    with pytest.raises(ValueError, match="'all' takes every thruster"):
+        everything.after("all")
+
+
+def test_failure_and_capability_name_the_same_worst_group():
+    """failure.level1_rows (the Level 1 curves per failure case) and capability.quasi_static_rows
+    (the analysis' Level 1 envelope) pick the worst group by one rule: the same group at every
+    heading, ties included (0 deg: every group holds the table's top, 32.6 m/s, so the first
+    group of the layout, 'port'; before, capability.py took the alphabetical first, 'centre')."""
+    from orchestration.analysis import failure
+
+    sysdef = system_mod.load("bcfaa_sea")
+    headings = [0.0, 90.0]
+    fails = cap.failure_cases(cap.redundancy_groups(th.DRILLSHIP), "all")
+    qs = cap.quasi_static_rows(headings, sysdef, failures=fails)
+    l1 = failure.level1_rows(headings, sysdef)
+    for q, r in zip(qs, l1):
+        assert q["qs_level1_group@worst"] == r["worst_group"]
+        assert q["qs_level1_wind@worst"] == r["l1_worst_wind"]
+    assert qs[0]["qs_level1_group@worst"] == "port" and qs[0]["qs_level1_wind@worst"] == 32.6
+    assert qs[1]["qs_level1_group@worst"] == "port"          # the hand check's group at 90 deg
+    # the 'worst' mode's time-domain group comes from the same rule (on the bare curve)
+    assert cap.worst_groups(qs, fails) == {0.0: "port", 90.0: qs[1]["qs_bare_group@worst"]}
+
+
+# ---- per-heading first guesses ---------------------------------------------------------------------------
+def test_parse_guess_and_guess_at():
+    assert cap.parse_guess("9") == 9
+    assert cap.parse_guess("0:9, 90:5,230:5") == {0.0: 9, 90.0: 5, 230.0: 5}
+    with pytest.raises(ValueError, match="--guess '0:x'"):
+        cap.parse_guess("0:x")
+    g = {0.0: 9, 90.0: 5}
+    assert cap.guess_at(g, 0) == 9 and cap.guess_at(g, 90.0) == 5 and cap.guess_at(g, 230.0) is None
+    assert cap.guess_at({"0.0": 9, "90.0": 5}, 90.0) == 5               # as read back from capability.json
+    assert cap.guess_at(7, 123.0) == 7 and cap.guess_at(None, 0.0) is None
+
+
+def test_make_searches_takes_a_guess_per_heading_and_the_static_one_elsewhere():
+    plan = cap.make_plan(["bcfaa_sea"], [0.0, 90.0, 230.0], cap.Criterion(), "level3", seeds=(1,), ramp=600.0,
+                         window=300.0)
+    qs = [{"heading_deg": h, "qs_bare_bf": 11 if h == 0.0 else 9} for h in (0.0, 90.0, 230.0)]
+    s = cap.make_searches(plan, qs, "intact", 0, {0.0: 9, 90.0: 5}, guess_offset=-3)
+    assert s[("bcfaa_sea", 0.0, "intact")].guess == 9
+    assert s[("bcfaa_sea", 90.0, "intact")].guess == 5
+    assert s[("bcfaa_sea", 230.0, "intact")].guess == 6             # not given: bare 9 + offset -3
+
+
+# ---- the seed-subset replay (docs/capability_seeds.py) ---------------------------------------------------
+def stand_in(limits, ran):
+    """A made-up executor: seed s holds up to limits[s] m/s."""
+    def execute(spec):
+        ran.append(spec.run_id)
+        seed = spec.params["environment.seed"]
+        return {"run_id": spec.run_id, "status": "ok", "decided": True,
+                "holds": spec.params["environment.wind_speed"] <= limits[seed],
+                "seed": seed, "wind_speed": spec.params["environment.wind_speed"]}
+    return execute
+
+
+def test_seed_subsets_replay_from_the_runs_of_the_largest():
+    """The 5-seed search's runs hold everything the 1- and 3-seed searches need: replaying those
+    from them (cap.seed_subset_results, nothing run) gives the same limits and run counts as
+    searching with each seed set alone, and a subset's replay asks for no run."""
+    limits = {1: 25.0, 2: 22.0, 3: 24.0, 4: 21.0, 5: 26.0}
+    plan_for = lambda seeds: cap.make_plan(["pid_sea"], [90.0], cap.Criterion(), "level3", seeds=seeds,  # noqa: E731
+                                           ramp=600.0, window=300.0)
+    key = ("pid_sea", 90.0, "intact")
+    alone, runs = {}, {}
+    for seeds in ((1,), (1, 2, 3), (1, 2, 3, 4, 5)):
+        proto = plan_for(seeds).protocol
+        loop = cap.Loop(proto, {key: proto.search(9, 0)}, runs=runs)
+        cap.solve_locally(loop, stand_in(limits, []))
+        runs = loop.runs
+        alone[seeds] = (loop.searches[key].result["beaufort"], len({r for r in loop.used[key] if r in runs}))
+    got = cap.seed_subset_results(plan_for, runs, {key: 9}, [(1,), (1, 2, 3), (1, 2, 3, 4, 5)], bisect=0)
+    for seeds, res in got.items():
+        r = res[key]
+        assert r["complete"] and not r["missing"]
+        assert (r["beaufort"], len(r["run_ids"])) == alone[seeds]
+    # BF 9 (24.4 m/s) holds for seeds 1, 3 and 5, not 2 and 4; BF 8 (20.7 m/s) for every seed
+    assert [got[s][key]["beaufort"] for s in got] == [9, 8, 8]
+    # a replay from too few runs reports the missing ones instead of running them
+    few = {k: v for k, v in runs.items() if v["seed"] == 1}
+    part = cap.seed_subset_results(plan_for, few, {key: 9}, [(1, 2, 3)], bisect=0)[(1, 2, 3)][key]
+    assert not part["complete"] and part["missing"]
+
+
+# ---- the polar plots' legend rule ------------------------------------------------------------------------
+def test_polar_curves_leave_out_curves_without_data():
+    nan = math.nan
+    rows = [{"heading_deg": h, "qs_level1_bf": 10, "qs_level1_bf@port": 9, "qs_level1_bf@worst": 9,
+             "s.beaufort": b, "s@port.beaufort": nan, "s@worst.beaufort": nan}
+            for h, b in ((0.0, 9), (90.0, nan), (180.0, -1))]
+    curves, omitted = cap.polar_curves(rows, "s", ["port"], "bf")
+    labels = [c["label"] for c in curves]
+    assert labels == ["Level 1, intact", "L3 s, intact", "Level 1, after port failure",
+                      "Level 1, worst-case failure (envelope)"]
+    assert omitted == ["L3 s, after port failure", "L3 s, worst-case failure (envelope)"]
+    intact = curves[1]["values"]
+    assert intact[0] == 9 and math.isnan(intact[1]) and intact[2] == 0.0   # a gap; BF -1 drawn as 0
+    assert not cap.has_data([nan, "", None]) and cap.has_data([nan, 0.0])
+    # the orientation the title states is the plot's: zero at the top, clockwise (to starboard)
+    assert "clockwise towards starboard" in cap.POLAR_ORIENTATION
