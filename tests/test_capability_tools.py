@@ -132,3 +132,76 @@ def test_polar_curves_leave_out_curves_without_data():
     assert not cap.has_data([nan, "", None]) and cap.has_data([nan, 0.0])
     # the orientation the title states is the plot's: zero at the top, clockwise (to starboard)
     assert "clockwise towards starboard" in cap.POLAR_ORIENTATION
+
+
+# ---- what limited a condition (orchestration/analysis/limiting.py) -------------------------------------
+def test_deciding_conditions_per_heading():
+    from orchestration.analysis import limiting
+
+    def row(h, w, holds, seed=1, failure="intact"):
+        return {"system": "s", "heading_deg": str(h), "wind_speed": str(w), "holds": str(holds), "decided": "True",
+                "seed": str(seed), "failure": failure, "run_id": f"{h}-{w}-{seed}"}
+    rows = [row(0.0, 0.0, True), row(0.0, 24.4, True), row(0.0, 28.4, False), row(90.0, 10.7, True),
+            row(90.0, 10.7, True, 2), row(90.0, 13.8, True), row(90.0, 13.8, False, 2), row(90.0, 17.1, False),
+            row(90.0, 5.4, False, failure="port"), {**row(90.0, 7.9, False), "decided": "False"}]
+    d = limiting.deciding_conditions(rows, "s")
+    assert d[0.0]["held"][0] == 24.4 and d[0.0]["failed"][0] == 28.4
+    assert d[90.0]["held"][1][0]["run_id"] == "90.0-10.7-1" and 0.0 not in [w for w, _ in [d[90.0]["held"]]]
+    assert d[90.0]["held"][0] == 10.7 and len(d[90.0]["held"][1]) == 2
+    assert d[90.0]["failed"][0] == 13.8                  # seed 2 failed there; the undecided 7.9 is no result
+    assert limiting.deciding_conditions(rows, "s", "port")[90.0]["failed"][0] == 5.4
+    assert limiting.deciding_conditions(rows, "s", "port")[90.0]["held"] is None   # a failure case's calm run is its own
+    assert list(limiting.deciding_conditions(rows, "s", headings=[90.0])) == [90.0]
+
+
+def test_window_figures_of_a_made_up_record():
+    """excursion, thrust_use and load_figures on a record whose answers are known by hand: a 20 s
+    record, window from 10 s; the ship 3 m to port at 12 s (offset bearing 270 deg off the bow
+    with psi = 0), heading error 4 deg at 15 s; thruster 1 at capability for 3 of the window's 10
+    samples; an environment from 90 deg (starboard) pushing -Y."""
+    import numpy as np
+
+    from orchestration.analysis import limiting
+
+    t = np.arange(20.0)
+    x, y, psi = np.zeros(20), np.zeros(20), np.zeros(20)
+    y[12] = -3.0
+    psi[15] = math.radians(-4.0)
+    y[5] = -9.0                                             # in the ramp: not judged
+    s = {"time_1s": t, "vessel.x": x, "vessel.y": y, "vessel.psi": psi,
+         "thrusters.thrust_1": np.where((t >= 12) & (t < 15), 100.0, 50.0), "thrusters.thrust_2": np.full(20, -40.0)}
+    e = limiting.excursion(s, 10.0)
+    assert e["max_pos_m"] == 3.0 and e["t_max_pos_s"] == 12.0 and e["offset_bearing_deg"] == pytest.approx(270.0)
+    assert e["max_heading_deg"] == pytest.approx(4.0) and e["t_max_heading_s"] == 15.0
+    u = limiting.thrust_use(s, [100.0, 200.0], 10.0)
+    assert u["max"] == [1.0, 0.2] and u["share_at_capability"] == [0.3, 0.0] and u["any_at_capability"] == 0.3
+    assert u["total_max"] == pytest.approx(140.0 / 300.0) and u["total_mean"] == pytest.approx((0.3 * 140 + 0.7 * 90) / 300)
+    env = {f"environment.tau_{p}_{a}": np.zeros(20) for p in limiting.LOAD_PARTS for a in "xyn"}
+    env["environment.tau_wind_y"] = -np.where(t == 17, 30.0, 10.0)          # a gust at 17 s
+    env["environment.tau_drift_y"] = -np.full(20, 5.0)
+    env["environment.tau_env_y"] = env["environment.tau_wind_y"] + env["environment.tau_drift_y"]
+    env["environment.tau_env_n"] = np.where(t == 13, -7.0, 1.0)
+    L = limiting.load_figures(env, t, 90.0, 10.0)
+    assert L["env"]["push_mean"] == pytest.approx(17.0) and L["env"]["push_peak"] == pytest.approx(35.0)
+    assert L["wind"]["push_peak"] == pytest.approx(30.0) and L["drift"]["push_std"] == pytest.approx(0.0)
+    assert L["t_peak_push_s"] == 17.0 and L["peak_load"] == [0.0, -35.0, 1.0]
+    assert L["env"]["yaw_peak"] == -7.0 and L["env"]["yaw_mean"] == pytest.approx(0.2)
+
+
+def test_peak_capacity_multiple_by_the_axis_capacity():
+    """holds_peak_statically: a pure surge load of the intact drillship against dpcosim.thrusters'
+    axis capacity (the largest pure surge force, an independent computation): the multiple is the
+    capacity over the need (the plant's bias load added: bcfaa_sea's 2e5 N surge, 2e5 N sway,
+    1e7 N m - so the need is not pure surge: compare against the allocation directly)."""
+    import numpy as np
+
+    from orchestration.analysis import limiting
+
+    sysdef = system_mod.load("bcfaa_sea")
+    load = np.array([-2.0e6, 0.0, 0.0])
+    m = limiting.holds_peak_statically(load, sysdef)
+    alloc = th.Allocator(th.DRILLSHIP)
+    need = -(load + np.array([2e5, 2e5, 1e7]))
+    assert alloc.allocate(m * need * 0.999).feasible and not alloc.allocate(m * need * 1.001).feasible
+    assert m > 1.0                                          # 2 MN is well inside six 785 kN thrusters
+    assert limiting.holds_peak_statically(load, sysdef, "centre") < m     # two fewer thrusters
