@@ -123,6 +123,9 @@ def environment_sea(start):
     if beaufort:
         s = environment.beaufort_sea_state(beaufort)
         hs, tp = s.hs, s.tp
+    elif not hs:        # the irregular sea of the regular wave's energy (or height) and period (calm: a = 0)
+        factor = 2.0 * math.sqrt(2.0) if str(start.get("wave_amplitude_rule", "energy")) == "energy" else 2.0
+        hs, tp = factor * p.wave_amplitude, math.sqrt(2.0 * math.pi * p.wave_length / environment.G)
     sea = waves.IrregularSea(hs, tp, p.wave_direction_deg, p, peak_factor=float(start.get("peak_factor", 0.0)),
                              spreading_s=float(start.get("spreading_s", 0.0)),
                              components=int(start.get("components", 400)), seed=int(start.get("seed", 0)),
