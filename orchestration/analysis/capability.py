@@ -743,8 +743,8 @@ WINDOW_ENV_SERIES = tuple(f"environment.{n}" for n in (
 def level3_run(rid, system, params, out_dir, experiment, fmus, fixed, criterion, limits=None, keep_results=False):
     """One Level 3 co-simulation (a Dask task): its runs.csv row with :func:`window_metrics`; the
     window's samples go to ``runs/<id>/window.npz`` (with a 1-s series of pose, thrust and the
-    environment's load, :data:`WINDOW_ENV_SERIES`: the raw run), and results.csv (every signal at every step: ~150 MB per 3 h) is removed unless
-    ``keep_results``."""
+    environment's load, :data:`WINDOW_ENV_SERIES`: the raw run), and results.csv (every signal at
+    every step: ~150 MB per 3 h) is removed unless ``keep_results``."""
     import numpy as np
 
     from orchestration import sweep
