@@ -1079,8 +1079,8 @@ def guess_at(guess, heading_deg):
 def make_searches(plan, qs, mode="intact", bisect=2, guess=None, guess_offset=0):
     """The searches of an analysis: key (system, heading, failure name) -> the protocol's search,
     first guess the bare static limit of that failure case plus ``guess_offset`` Beaufort numbers
-    (or ``guess``: for every search, or {heading: BF} per heading, :func:`guess_at`); 'worst' keeps, per heading, only the group with the lowest
-    bare static limit beside the intact case. The guess changes which conditions are tried first,
+    (or ``guess``: for every search, or {heading: BF} per heading, :func:`guess_at`); 'worst'
+    keeps, per heading, only the group with the lowest bare static limit beside the intact case. The guess changes which conditions are tried first,
     not the run ids: a --resume with another guess reuses every run."""
     if plan.protocol.name == "level1":
         return {}
