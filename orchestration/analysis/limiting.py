@@ -305,9 +305,16 @@ def explain(out_dir, system, failure="intact", headings=None, criterion=None):
     ramp = float(c["transient_s"])
     sysdef = system_mod.load(system)
     rows = sweep.read_csv(out_dir / cap.RUNS_CSV)
+    if failure == "worst":          # every group searched ('worst' mode: one per heading), by heading
+        groups = sorted({r.get("failure") for r in rows if r.get("system") == system
+                         and r.get("failure") not in (None, "", "intact")})
+        cases = [(h, g, d) for g in groups for h, d in deciding_conditions(rows, system, g, headings).items()]
+        cases.sort(key=lambda c: c[0])
+    else:
+        cases = [(h, failure, d) for h, d in deciding_conditions(rows, system, failure, headings).items()]
     res = []
-    for h, d in deciding_conditions(rows, system, failure, headings).items():
-        item = {"heading_deg": h, "system": system, "failure": failure,
+    for h, case, d in cases:
+        item = {"heading_deg": h, "system": system, "failure": case,
                 "held_wind": d["held"][0] if d["held"] else math.nan,
                 "failed_wind": d["failed"][0] if d["failed"] else math.nan}
         if d["failed"]:
@@ -339,7 +346,8 @@ def markdown(items):
                 continue
             L, th = f["load"], f["thrust"]
             lines.append(
-                f"| {it['heading_deg']:g} | {kind} | {f['wind_speed']:.1f} ({f['seed']}) | {f['max_pos_m']:.2f} at "
+                f"| {it['heading_deg']:g} | {kind}{'' if it['failure'] == 'intact' else ', ' + it['failure'] + ' failed'} "
+                f"| {f['wind_speed']:.1f} ({f['seed']}) | {f['max_pos_m']:.2f} at "
                 f"{f['t_max_pos_s']:.0f} ({f['offset_bearing_deg']:.0f}) | {f['max_heading_deg']:.2f} | "
                 f"{f.get('broken', '-')} | {max(th['max']):.2f}, {100 * th['any_at_capability']:.0f} % | "
                 f"{L['env']['push_mean'] / 1e3:.0f} / {L['env']['push_std'] / 1e3:.0f} / {L['env']['push_peak'] / 1e3:.0f} "
@@ -354,7 +362,8 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="a Level 3 capability analysis' output folder (read only)")
     p.add_argument("--system", default="bcfaa_sea")
-    p.add_argument("--failure", default="intact")
+    p.add_argument("--failure", default="intact", help="intact | a redundancy group | worst (every group "
+                   "searched, per heading: the 'worst' mode's)")
     p.add_argument("--headings", help="comma-separated [deg] (default: every heading with runs)")
     p.add_argument("--json", help="write the figures to this file")
     p.add_argument("--markdown", help="write the table to this file")
