@@ -205,3 +205,58 @@ def test_peak_capacity_multiple_by_the_axis_capacity():
     assert alloc.allocate(m * need * 0.999).feasible and not alloc.allocate(m * need * 1.001).feasible
     assert m > 1.0                                          # 2 MN is well inside six 785 kN thrusters
     assert limiting.holds_peak_statically(load, sysdef, "centre") < m     # two fewer thrusters
+
+
+def test_explain_on_a_made_up_folder_per_group_and_the_broken_limit(tmp_path):
+    """explain() on a folder written here (runs.csv, capability.json, per run window.npz with the
+    environment's series kept, metadata.json): 'worst' reads every group searched; the failed
+    condition's deciding run is its failing seed, the held one's the seed of the largest distance;
+    'broken' names the limit exceeded (6 m > 5 m; 2 deg < 3 deg)."""
+    import json
+
+    import numpy as np
+
+    from orchestration.analysis import limiting
+
+    t = np.arange(0.0, 31.0)
+    rows = []
+    def run(rid, group, wind, seed, holds, peak):
+        d = tmp_path / "runs" / rid
+        d.mkdir(parents=True)
+        y = np.where(t == 25, -peak, 0.0)
+        env = {n: np.zeros(len(t)) for n in cap.WINDOW_ENV_SERIES}
+        env["environment.tau_env_y"] = env["environment.tau_drift_y"] = -np.full(len(t), 1e5)
+        np.savez(d / "window.npz", pos=np.abs(y[t >= 20]), heading=np.zeros(11), time_1s=t,
+                 **{"series_vessel.x": np.zeros(len(t)), "series_vessel.y": y,
+                    "series_vessel.psi": np.radians(np.where(t == 22, 2.0, 0.0))},
+                 **{f"series_thrusters.thrust_{i}": np.full(len(t), 1e5) for i in range(1, 7)},
+                 **{f"series_{k}": v for k, v in env.items()})
+        (d / "metadata.json").write_text(json.dumps({"components": {"environment": {"start": {
+            "direction_deg": 90.0, "sea": "irregular"}}}}))
+        rows.append({"run_id": rid, "system": "bcfaa_sea", "heading_deg": 90.0, "wind_speed": wind, "seed": seed,
+                     "failure": group, "status": "ok", "decided": True, "holds": holds, "max_pos_after_m": peak})
+    run("a1", "port", 5.4, 1, True, 2.0)
+    run("a2", "port", 5.4, 2, True, 3.0)            # the held condition's largest distance
+    run("b1", "port", 7.9, 1, True, 4.0)
+    run("b2", "port", 7.9, 2, False, 6.0)           # the failing seed
+    run("c1", "centre", 10.7, 1, False, 6.5)
+    with open(tmp_path / cap.RUNS_CSV, "w", newline="") as f:
+        import csv
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (tmp_path / cap.SPEC).write_text(json.dumps({"criterion": {"position_m": 5.0, "heading_deg": 3.0,
+                                                               "transient_s": 20.0}}))
+    items = limiting.explain(tmp_path, "bcfaa_sea", "worst")
+    by = {it["failure"]: it for it in items}
+    assert set(by) == {"port", "centre"}
+    port = by["port"]
+    assert (port["held_wind"], port["failed_wind"]) == (5.4, 7.9)
+    assert port["held"]["run_id"] == "a2" and port["held"]["max_pos_m"] == 3.0
+    assert port["failed"]["run_id"] == "b2" and port["failed"]["broken"] == "position"
+    assert port["failed"]["max_heading_deg"] == pytest.approx(2.0) and port["failed"]["t_max_pos_s"] == 25.0
+    assert port["failed"]["environment_series"] == "kept"
+    assert port["failed"]["load"]["env"]["push_mean"] == pytest.approx(1e5)       # from 90 deg, -Y pushes
+    assert "held" not in by["centre"] and by["centre"]["failed"]["run_id"] == "c1"
+    table = limiting.markdown(items)
+    assert "held, port failed" in table and "failed, centre failed" in table
