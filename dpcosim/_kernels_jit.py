@@ -18,12 +18,13 @@ reference's.
 
 Why a second copy at all (issue 25 item 3): a reference that numba can compile as it is is written
 once in its physics module and compiled from there (dpcosim.kernels.register / compiled: the
-observer's RK4, the allocation's Newton). The kernels here stay where the reference's bits are
-those of numpy's own vectorised routines, which numba's ``np.exp``, ``np.sum`` and ``@`` (libm's
-exp, other summation orders, scipy's BLAS) would not give: the fuzzy basis (numpy's exp loop and
-pairwise sums), the predictor (numpy's dgemv / ddot / dgemm calls, and the horizon's dgemv replayed
-lane by lane), the SVD loads (numpy.interp's formula); and vessel_step / bcfaa_terms, copies of
-references already written on floats (candidates for the one-source form).
+observer's RK4, the allocation's Newton, the vessel's RK4 ``vessel.rk4``; dpcosim.kernels.link where
+a composition here calls it: the law's non-fuzzy part ``bcfaa.law_terms``, :func:`bcfaa_terms`
+below is its placeholder). The kernels here stay where the reference's bits are those of numpy's
+own vectorised routines, which numba's ``np.exp``, ``np.sum`` and ``@`` (libm's exp, other
+summation orders, scipy's BLAS) would not give: the fuzzy basis (numpy's exp loop and pairwise
+sums), the predictor (numpy's dgemv / ddot / dgemm calls, and the horizon's dgemv replayed lane by
+lane), the SVD loads (numpy.interp's formula).
 """
 
 import math
@@ -345,54 +346,6 @@ def theta_step(thetaT, xi0, xi1, xi2, c0, c1, c2, h):
     for i in range(n):
         t2[i] = t2[i] - (xi2[i] * c2) * h
     return thetaT
-
-
-# ---- vessel, eq. 1 with RK4 (reference: vessel.step) ------------------------------------------------
-@njit(cache=True)
-def vessel_step(x, u, n, dt, Minv, D, q, b):
-    """n classical RK4 substeps of dt [s] of eq. 1 with the input held: the reference's float
-    arithmetic in its order (force = g - D nu - q |nu| nu + b, nu_dot = M_true^-1 force)."""
-    a11, a12, a13 = Minv[0, 0], Minv[0, 1], Minv[0, 2]
-    a21, a22, a23 = Minv[1, 0], Minv[1, 1], Minv[1, 2]
-    a31, a32, a33 = Minv[2, 0], Minv[2, 1], Minv[2, 2]
-    d11, d12, d13 = D[0, 0], D[0, 1], D[0, 2]
-    d21, d22, d23 = D[1, 0], D[1, 1], D[1, 2]
-    d31, d32, d33 = D[2, 0], D[2, 1], D[2, 2]
-    q1, q2, q3 = q[0], q[1], q[2]
-    b1, b2, b3 = b[0], b[1], b[2]
-    X, Y, P, U, V, R = x[0], x[1], x[2], x[3], x[4], x[5]
-    g1, g2, g3 = u[0] + u[3], u[1] + u[4], u[2] + u[5]
-    hd = 0.5 * dt
-    sd = dt / 6.0
-    k = np.empty((4, 6))
-    for _ in range(n):
-        for st in range(4):
-            if st == 0:
-                p, uu, vv, rr = P, U, V, R
-            elif st == 3:
-                p, uu, vv, rr = P + dt * k[2, 2], U + dt * k[2, 3], V + dt * k[2, 4], R + dt * k[2, 5]
-            else:
-                p, uu, vv, rr = (P + hd * k[st - 1, 2], U + hd * k[st - 1, 3], V + hd * k[st - 1, 4],
-                                 R + hd * k[st - 1, 5])
-            c, s = math.cos(p), math.sin(p)
-            f1 = g1 - (d11 * uu + d12 * vv + d13 * rr) - q1 * abs(uu) * uu + b1
-            f2 = g2 - (d21 * uu + d22 * vv + d23 * rr) - q2 * abs(vv) * vv + b2
-            f3 = g3 - (d31 * uu + d32 * vv + d33 * rr) - q3 * abs(rr) * rr + b3
-            k[st, 0] = c * uu - s * vv
-            k[st, 1] = s * uu + c * vv
-            k[st, 2] = rr
-            k[st, 3] = a11 * f1 + a12 * f2 + a13 * f3
-            k[st, 4] = a21 * f1 + a22 * f2 + a23 * f3
-            k[st, 5] = a31 * f1 + a32 * f2 + a33 * f3
-        X = X + sd * (k[0, 0] + 2.0 * k[1, 0] + 2.0 * k[2, 0] + k[3, 0])
-        Y = Y + sd * (k[0, 1] + 2.0 * k[1, 1] + 2.0 * k[2, 1] + k[3, 1])
-        P = P + sd * (k[0, 2] + 2.0 * k[1, 2] + 2.0 * k[2, 2] + k[3, 2])
-        U = U + sd * (k[0, 3] + 2.0 * k[1, 3] + 2.0 * k[2, 3] + k[3, 3])
-        V = V + sd * (k[0, 4] + 2.0 * k[1, 4] + 2.0 * k[2, 4] + k[3, 4])
-        R = R + sd * (k[0, 5] + 2.0 * k[1, 5] + 2.0 * k[2, 5] + k[3, 5])
-    out = np.empty(6)
-    out[0], out[1], out[2], out[3], out[4], out[5] = X, Y, P, U, V, R
-    return out
 
 
 # ---- SVD loads, eq. 32-40 (reference: environment.svd_load) ------------------------------------------
@@ -753,29 +706,15 @@ def one_step_nu(fp, Phi, Gamma, nu, delivered, w):
 
 
 # ---- the compensated BCFAA command (reference: predictor.bcfaa_compensated with future="hold") -------
-@njit(cache=True)
-def bcfaa_terms(eta, nu, K1, K2, eta_d, M, D, out):
-    """The non-fuzzy part of eq. 16/27 at (eta, nu): out[0, i] = known_i (M alpha1_dot + D nu),
-    out[1, i] = (R^T z1)_i, out[2, i] = K2_i z2_i, out[3, i] = z2_i (eq. 7-8); bcfaa._terms's
-    float arithmetic in its order."""
-    k11, k12, k13 = K1[0], K1[1], K1[2]
-    x, y, psi = eta[0], eta[1], eta[2]
-    u, v, r = nu[0], nu[1], nu[2]
-    z1x, z1y, z1n = x - eta_d[0], y - eta_d[1], _ssa(psi - eta_d[2])
-    c, s = math.cos(psi), math.sin(psi)
-    a0, a1, a2 = -k11 * z1x, -k12 * z1y, -k13 * z1n
-    al0, al1, al2 = c * a0 + s * a1, -s * a0 + c * a1, a2
-    out[3, 0], out[3, 1], out[3, 2] = u - al0, v - al1, r - al2
-    e0, e1 = c * u - s * v, s * u + c * v
-    b0, b1, b2 = -k11 * e0, -k12 * e1, -k13 * r
-    ad0 = (r * -s) * a0 + (r * c) * a1 + (c * b0 + s * b1)
-    ad1 = (r * -c) * a0 + (r * -s) * a1 + (-s * b0 + c * b1)
-    ad2 = b2
-    out[1, 0], out[1, 1], out[1, 2] = c * z1x + s * z1y, -s * z1x + c * z1y, z1n
-    for i in range(3):
-        out[0, i] = (M[i, 0] * ad0 + M[i, 1] * ad1 + M[i, 2] * ad2) + (D[i, 0] * u + D[i, 1] * v + D[i, 2] * r)
-        out[2, i] = K2[i] * out[3, i]
-    return out
+def bcfaa_terms(eta, nu, K1, K2, eta_d, M, D):
+    """The non-fuzzy part of eq. 16/27 at (eta, nu): bcfaa.law_terms itself, linked in at load.
+
+    A placeholder, never compiled: :func:`bcfaa_command` runs in the copy of this module that
+    dpcosim.kernels.linked() imports, whose source is this file's with
+    ``from <the twin of bcfaa.law_terms> import law_terms as bcfaa_terms`` appended (one source:
+    the reference's own text, compiled; the twin's content address is part of that copy's, so
+    numba's cache follows any change of either)."""
+    raise NotImplementedError("bcfaa_terms is linked at load: call bcfaa_command from dpcosim.kernels.linked()")
 
 
 @njit(cache=True)
@@ -790,7 +729,6 @@ def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big,
     e = eta.copy()
     v = nu.copy()
     n_prev = 0
-    terms = np.empty((4, 3))
     x6 = np.empty(6)
     for i in range(3):
         tau[i] = 0.0
@@ -803,7 +741,7 @@ def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big,
             else:
                 e, v = end_state_fast(Phi, Gamma, PhiC, GammaC, gw, h, e, v, w, U)
             n_prev = nl
-        bcfaa_terms(e, v, K1, K2, eta_d, M, D, terms)
+        known, rtz1, k2z2, z2 = bcfaa_terms(e, v, K1, K2, eta_d, M, D)
         first = -1
         for j in range(3):
             if n[j] != nl:
@@ -817,11 +755,11 @@ def bcfaa_command(fp, iw, exact, history, head, lag, n, levels, Phi, Gamma, big,
             else:
                 xi_p[j, :] = xi_p[first, :]
             fz = ddot(fp, xi_p.shape[1], thetaT[j], xi_p[j])
-            tau[j] = terms[0, j] + fz - terms[1, j] - terms[2, j] - ff[j]
+            tau[j] = known[j] + fz - rtz1[j] - k2z2[j] - ff[j]
             for i in range(3):
                 eta_p[j, i] = e[i]
                 nu_p[j, i] = v[i]
-                z2_p[j, i] = terms[3, i]
+                z2_p[j, i] = z2[i]
     return tau
 
 

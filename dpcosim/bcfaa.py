@@ -71,34 +71,67 @@ def initial_theta(params):
 
 
 def _ssa(a):
-    """gnc.ssa on a Python float (same arithmetic as its numpy form)."""
+    """gnc.ssa on a float (same arithmetic as its numpy form)."""
     w = (a + math.pi) % (2.0 * math.pi) - math.pi
     return w + 2.0 * math.pi if w <= -math.pi else w
 
 
-def _terms(eta, nu, params):
-    """The non-fuzzy part of eq. 16/27 on floats: (known - R^T z1 - K2 z2 as a 3-tuple, z2)."""
-    (k11, k12, k13), (K21, K22, K23), (d1, d2, d3), M, D = params._scalars
-    x, y, psi = (float(v) for v in eta)
-    u, v, r = (float(w) for w in nu)
-    z1x, z1y, z1n = x - d1, y - d2, _ssa(psi - d3)
+# ---- the law's non-fuzzy part on floats: one source, run as it is or compiled ----------------------
+# Written for numba as well as for Python (floats, tuples or numpy arrays; math only): the compiled
+# compensated command (dpcosim/_kernels_jit.py bcfaa_command) calls the compiled twin of this very
+# source (dpcosim.kernels.link: the same float operations in the same order, the same bits).
+def _known_row(Mi, Di, ad0, ad1, ad2, u, v, r):
+    """Row i of M alpha1_dot + D nu (Mi, Di the rows of M and D)."""
+    return (Mi[0] * ad0 + Mi[1] * ad1 + Mi[2] * ad2) + (Di[0] * u + Di[1] * v + Di[2] * r)
+
+
+def law_terms(eta, nu, K1, K2, eta_d, M, D):
+    """The non-fuzzy part of eq. 16/27 at (eta, nu), on floats.
+
+    Parameters
+    ----------
+    eta, nu : (3,) sequences of float
+        Pose [m, m, rad] and body velocity [m/s, m/s, rad/s].
+    K1, K2 : (3,) sequences of float
+        The gains' diagonals [1/s], [N s/m, N s/m, N m s/rad].
+    eta_d : (3,) sequence of float
+        Set-point [m, m, rad].
+    M, D : (3, 3) nested sequences or arrays of float
+        The controller's nominal model (eq. 44-45).
+
+    Returns
+    -------
+    known, rtz1, k2z2, z2 : 3-tuples of float
+        M alpha1_dot + D nu [N, N, N m], R^T z1 [m, m, rad], K2 z2 [N, N, N m] and z2 of eq. 7
+        [m/s, m/s, rad/s] (the command is known + theta^T xi - R^T z1 - K2 z2 - feedforward).
+    """
+    x, y, psi = float(eta[0]), float(eta[1]), float(eta[2])
+    u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
+    z1x, z1y, z1n = x - eta_d[0], y - eta_d[1], _ssa(psi - eta_d[2])
     c, s = math.cos(psi), math.sin(psi)
-    a0, a1, a2 = -k11 * z1x, -k12 * z1y, -k13 * z1n           # -K1 z1
+    a0, a1, a2 = -K1[0] * z1x, -K1[1] * z1y, -K1[2] * z1n       # -K1 z1
     al0, al1, al2 = c * a0 + s * a1, -s * a0 + c * a1, a2       # alpha1 = R^T (-K1 z1), eq. 8
     z2 = (u - al0, v - al1, r - al2)                            # eq. 7
     e0, e1 = c * u - s * v, s * u + c * v                        # z1_dot = R nu
-    b0, b1, b2 = -k11 * e0, -k12 * e1, -k13 * r                  # -K1 z1_dot
+    b0, b1, b2 = -K1[0] * e0, -K1[1] * e1, -K1[2] * r            # -K1 z1_dot
     # alpha1_dot = Rdot^T (-K1 z1) + R^T (-K1 z1_dot), Rdot = r dR/dpsi
     ad0 = (r * -s) * a0 + (r * c) * a1 + (c * b0 + s * b1)
     ad1 = (r * -c) * a0 + (r * -s) * a1 + (-s * b0 + c * b1)
     ad2 = b2
-    out = []
-    for i in range(3):
-        Mi, Di = M[i], D[i]
-        known = (Mi[0] * ad0 + Mi[1] * ad1 + Mi[2] * ad2) + (Di[0] * u + Di[1] * v + Di[2] * r)
-        rtz1 = (c * z1x + s * z1y, -s * z1x + c * z1y, z1n)[i]
-        out.append((known, rtz1, (K21, K22, K23)[i] * z2[i]))
-    return out, z2
+    known = (_known_row(M[0], D[0], ad0, ad1, ad2, u, v, r), _known_row(M[1], D[1], ad0, ad1, ad2, u, v, r),
+             _known_row(M[2], D[2], ad0, ad1, ad2, u, v, r))
+    rtz1 = (c * z1x + s * z1y, -s * z1x + c * z1y, z1n)
+    k2z2 = (K2[0] * z2[0], K2[1] * z2[1], K2[2] * z2[2])
+    return known, rtz1, k2z2, z2
+
+
+_kernels.link("bcfaa_terms", law_terms, _ssa, _known_row)   # the compiled command's twin (dpcosim/kernels.py)
+
+
+def _terms(eta, nu, params):
+    """:func:`law_terms` with the parameters' floats: ([(known_i, rtz1_i, k2z2_i) per channel], z2)."""
+    known, rtz1, k2z2, z2 = law_terms(eta, nu, *params._scalars)
+    return [(known[0], rtz1[0], k2z2[0]), (known[1], rtz1[1], k2z2[1]), (known[2], rtz1[2], k2z2[2])], z2
 
 
 def errors(eta, nu, params):

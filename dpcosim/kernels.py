@@ -20,9 +20,13 @@ wrapper needs of theirs comes in as an argument (environment._kernel_inputs, the
 
 One source (issue 25 item 3). Where the reference can itself be numba's input (floats and numpy
 arrays, ``math`` and ``np`` only), it is written once in its physics module, registered at import
-(:func:`register`) and compiled as it is (:func:`compiled`): observer.observer_rk4 and
-thrusters.dual_newton. Their source goes through the same content-addressed cache as
-_kernels_jit.py (below), so an FMU's fresh extraction folder costs no compilation. The kernels of
+(:func:`register`) and compiled as it is (:func:`compiled`): observer.observer_rk4,
+thrusters.dual_newton and vessel.rk4. Where a composition of _kernels_jit.py calls such a reference
+(the compensated command calls bcfaa.law_terms), the physics module links it under the name the
+composition calls (:func:`link`), and the composition runs from :func:`linked`, the copy of
+_kernels_jit.py that imports the reference's twin under that name. Their source goes through the
+same content-addressed cache as _kernels_jit.py (below), so an FMU's fresh extraction folder costs
+no compilation. The kernels of
 _kernels_jit.py remain where the reference's bits are those of numpy's vectorised exp, pairwise
 sums or BLAS, which numba's own exp, sum and ``@`` do not reproduce (docs/performance.md, "One
 source per kernel", lists every kernel, its reference and its copies).
@@ -76,6 +80,7 @@ _jit = None
 ROUTINES = np.zeros(7, dtype=np.int64)
 _IW = np.zeros(5, dtype=np.int64)
 _SOURCE = Path(__file__).with_name("_kernels_jit.py")
+_JIT_SOURCE = b""           # its text, read once at load (linked() builds on it)
 _STAMP = 946684800          # 2000-01-01: a fixed mtime, so every copy has numba's same source stamp
 
 
@@ -344,6 +349,8 @@ def status():
 # ---- one source: a reference written for numba, compiled as it is -----------------------------------
 _TWINS = {}
 _SOURCES = {}
+_LINKS = {}
+_LINKED = None
 _TWIN_HEADER = (b'"""Compiled twins of dpcosim references (written by dpcosim.kernels.compiled: do not edit)."""\n'
                 b"import math\n\nimport numpy as np\nfrom numba import njit\n")
 
@@ -377,6 +384,41 @@ def register(function, *helpers):
         _SOURCES[function] = twin_source(*helpers, function)
     except (OSError, TypeError):         # no source text (a .pyc-only install): the reference runs
         _SOURCES[function] = None
+
+
+def link(name, function, *helpers):
+    """Make ``function`` (a reference written once in its physics module, as for :func:`register`,
+    with its ``helpers``) the kernel ``name`` that the compositions of _kernels_jit.py call (a
+    placeholder of that name there says so): :func:`linked` gives the copy of _kernels_jit.py in
+    which ``name`` is the compiled twin of ``function``. Called by the physics module at import;
+    where the source cannot be read (a .pyc-only install) the compiled kernels are switched off in
+    this copy (a composition cannot call the Python reference), with the reason."""
+    global ENABLED, REASON
+    if _jit is None:
+        return
+    register(function, *helpers)
+    if _SOURCES.get(function) is None:
+        ENABLED = False
+        REASON = f"no source text of {function.__module__}.{function.__name__} for the compiled kernels: numpy fallback"
+        return
+    _LINKS[name] = function
+
+
+def linked():
+    """_kernels_jit.py with its links (:func:`link`): the source read at load with one line per link
+    appended, ``from <the twin's module> import <function> as <name>``, written to the
+    content-addressed cache and imported once per process like the twins (:func:`_load`). The twin's
+    module name is its content address, so this copy's address changes with the reference's source
+    and numba's cache never serves a composition compiled against another reference. Call it only
+    when :data:`ENABLED`; the compositions that call a linked kernel run from here."""
+    global _LINKED
+    if _LINKED is None:
+        lines = [_JIT_SOURCE, b"\n\n# ---- linked at load (dpcosim.kernels.link): references written once, compiled ----\n"]
+        for name in sorted(_LINKS):
+            function = _LINKS[name]
+            lines.append(f"from {_load(_SOURCES[function]).__name__} import {function.__name__} as {name}\n".encode())
+        _LINKED = _load(b"".join(lines))
+    return _LINKED
 
 
 def compiled(function):
@@ -418,10 +460,11 @@ def _vessel_arrays(params):
     return got
 
 
-def vessel_step(x, u, n, dt, params):
-    """vessel.step's RK4 (n substeps of dt)."""
+def vessel_step(x, u, n, dt, params, rk4):
+    """vessel.step's RK4 (n substeps of dt): the compiled twin of ``rk4`` (vessel.rk4, one source) on
+    float64 arrays (so that one compiled signature serves every caller)."""
     Minv, D, q, b = _vessel_arrays(params)
-    return _jit.vessel_step(np.asarray(x, dtype=float), np.asarray(u, dtype=float), n, dt, Minv, D, q, b)
+    return compiled(rk4)(np.asarray(x, dtype=float), np.asarray(u, dtype=float), int(n), float(dt), Minv, D, q, b)
 
 
 _SVD = {}
@@ -527,7 +570,7 @@ def bcfaa_compensated(pred, state, eta, nu, theta, ff, params, load=None):
     # the contiguous rows of theta.T (a row-major theta is copied: the sums are then those of
     # contiguous vectors, equal to the reference's strided ddot to rounding)
     thetaT = theta.T if theta.flags.f_contiguous else np.ascontiguousarray(theta.T)
-    _jit.bcfaa_compensated(ROUTINES, _IW, EXACT, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha,
+    linked().bcfaa_compensated(ROUTINES, _IW, EXACT, state.w_hat, state.nu_pred, bool(state.primed), pred.alpha,
                            arrays[10], state.x_hat, pred.beta, ff if load is None else np.ascontiguousarray(load, dtype=float),
                            pred.use_measured_load, state.history, int(state.head), arrays[7], arrays[8], arrays[9],
                            arrays[0], arrays[1], arrays[11], arrays[12], arrays[13], arrays[2], arrays[3], arrays[4], pred.h,
@@ -555,7 +598,8 @@ def predictor_update(pred, state, eta, nu, u_now, load=None):
 # ---- load (at the end: the routine checks above need the wrappers' helpers) ------------------------------
 if _wanted():
     try:
-        _jit = _load()
+        _JIT_SOURCE = _SOURCE.read_bytes()
+        _jit = _load(_JIT_SOURCE)
         _start_numba(_jit)
         #: numpy's own exp loop and BLAS routines for the kernels (see _find_routines)
         ROUTINES = _check_routines(_find_routines())

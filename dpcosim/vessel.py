@@ -120,34 +120,70 @@ def step(x, u, h, params):
     fastest mode of -M^-1 D at 1.17 1/s, the local error per substep is ~(0.012)^5 / 120 of the
     state scale, so the trajectory does not depend on the communication step beyond ~1e-10.
 
-    The arithmetic is :func:`rhs` and the RK4 stages written out on Python floats, in numpy's
-    order of operations: numpy's per-call overhead on 3- and 6-vectors was 90 % of the cost. It
-    agrees with the same RK4 on arrays of :func:`rhs` (tests/test_vessel.py) to rounding (numpy's 3x3 products may use
-    fused multiply-adds; ~1e-16 relative).
+    The substeps are :func:`rk4` (floats; its compiled twin where the kernels are on: the same
+    source, the same bits).
     """
     if not h > 0:
         raise ValueError(f"step size must be positive, got {h!r}")
     n = max(1, math.ceil(h / params.max_substep - 1e-9))
     dt = h / n
-    if _kernels.ENABLED:                        # compiled (dpcosim/kernels.py); this code is the reference  # pragma: no mutate
-        return _kernels.vessel_step(x, u, n, dt, params)  # pragma: no mutate
-    (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = params._Minv_rows
-    (d11, d12, d13), (d21, d22, d23), (d31, d32, d33) = params._D_rows
-    q1, q2, q3 = params._d_quad_list
-    b1, b2, b3 = params._bias_list
-    X, Y, P, U, V, R = (float(v) for v in x)
-    t1, t2, t3, e1, e2, e3 = (float(v) for v in u)
-    g1, g2, g3 = t1 + e1, t2 + e2, t3 + e3
+    if _kernels.ENABLED:                        # the compiled twin of rk4 (dpcosim/kernels.py)  # pragma: no mutate
+        return _kernels.vessel_step(x, u, n, dt, params, rk4)  # pragma: no mutate
+    return rk4(x, u, n, dt, params._Minv_rows, params._D_rows, params._d_quad_list, params._bias_list)
+
+
+# ---- eq. 1 with RK4 on floats: one source, run as it is or compiled ---------------------------------
+# Written for numba as well as for Python (floats, tuples or numpy arrays; math only):
+# dpcosim.kernels.compiled() gives the compiled twin of this very source (the same float operations
+# in the same order, no fast-math: the same bits).
+def rk4(x, u, n, dt, Minv, D, q, b):
+    """``n`` classical RK4 substeps of ``dt`` [s] of eq. 1 from ``x`` with the input ``u`` held.
+
+    :func:`rhs` and the RK4 stages written out on floats, in numpy's order of operations
+    (force = tau + tau_env - D nu - q |nu| nu + b, nu_dot = M_true^-1 force): numpy's per-call
+    overhead on 3- and 6-vectors was 90 % of the cost. It agrees with the same RK4 on arrays of
+    :func:`rhs` (tests/test_vessel.py) to rounding (numpy's 3x3 products may use fused multiply-adds;
+    ~1e-16 relative).
+
+    Parameters
+    ----------
+    x : (6,) sequence of float
+        ``[x, y, psi, u, v, r]`` [m, m, rad, m/s, m/s, rad/s].
+    u : (6,) sequence of float
+        ``[tau, tau_env]`` [N, N, N m, N, N, N m], held.
+    n : int
+        Number of substeps.
+    dt : float
+        Substep [s].
+    Minv, D : (3, 3) nested sequences or arrays of float
+        M_true^-1 [1/kg, ...] and D_true [N s/m, ...] (VesselParams ``_Minv``, ``_D``).
+    q, b : (3,) sequences of float
+        Quadratic damping [N s^2/m^2, N s^2/m^2, N m s^2/rad^2] and bias [N, N, N m].
+
+    Returns
+    -------
+    (6,) ndarray
+        The state after ``n dt``.
+    """
+    a11, a12, a13 = Minv[0][0], Minv[0][1], Minv[0][2]
+    a21, a22, a23 = Minv[1][0], Minv[1][1], Minv[1][2]
+    a31, a32, a33 = Minv[2][0], Minv[2][1], Minv[2][2]
+    d11, d12, d13 = D[0][0], D[0][1], D[0][2]
+    d21, d22, d23 = D[1][0], D[1][1], D[1][2]
+    d31, d32, d33 = D[2][0], D[2][1], D[2][2]
+    q1, q2, q3 = q[0], q[1], q[2]
+    b1, b2, b3 = b[0], b[1], b[2]
+    X, Y, P, U, V, R = float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5])
+    g1, g2, g3 = float(u[0]) + float(u[3]), float(u[1]) + float(u[4]), float(u[2]) + float(u[5])
     hd = 0.5 * dt
     sd = dt / 6.0
-    cos, sin, fabs = math.cos, math.sin, abs
 
     def f(P, U, V, R):
         """eq. 1 at one stage: (x_dot, y_dot, psi_dot, u_dot, v_dot, r_dot)."""
-        c, s = cos(P), sin(P)
-        f1 = g1 - (d11 * U + d12 * V + d13 * R) - q1 * fabs(U) * U + b1
-        f2 = g2 - (d21 * U + d22 * V + d23 * R) - q2 * fabs(V) * V + b2
-        f3 = g3 - (d31 * U + d32 * V + d33 * R) - q3 * fabs(R) * R + b3
+        c, s = math.cos(P), math.sin(P)
+        f1 = g1 - (d11 * U + d12 * V + d13 * R) - q1 * abs(U) * U + b1
+        f2 = g2 - (d21 * U + d22 * V + d23 * R) - q2 * abs(V) * V + b2
+        f3 = g3 - (d31 * U + d32 * V + d33 * R) - q3 * abs(R) * R + b3
         return (c * U - s * V, s * U + c * V, R,
                 a11 * f1 + a12 * f2 + a13 * f3, a21 * f1 + a22 * f2 + a23 * f3, a31 * f1 + a32 * f2 + a33 * f3)
 
@@ -162,5 +198,9 @@ def step(x, u, h, params):
         U = U + sd * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
         V = V + sd * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
         R = R + sd * (k1r + 2.0 * k2r + 2.0 * k3r + k4r)
-    return np.array([X, Y, P, U, V, R])
+    out = np.empty(6)
+    out[0], out[1], out[2], out[3], out[4], out[5] = X, Y, P, U, V, R
+    return out
 
+
+_kernels.register(rk4)      # its compiled twin: this source, the same bits (dpcosim/kernels.py)

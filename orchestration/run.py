@@ -108,11 +108,13 @@ def kernels_to_compile():
     """The folder numba will cache the kernels in when they are not compiled yet for this source
     (a first run with numba installed and not switched off), else None.
 
-    Looks, without importing numba, for numba's index file (``*.nbi``) of the vessel step kernel
-    in the content-addressed kernel copy that dpcosim/kernels.py makes (its docstring: "Start-up and numba's on-disk cache").
+    Looks, without importing numba, for numba's index file (``*.nbi``) of the vessel's RK4
+    (``vessel.rk4``, every DP system runs it) in the content-addressed copy of its compiled twin
+    that dpcosim/kernels.py makes (its docstring: "Start-up and numba's on-disk cache"; ``register``
+    / ``compiled``): a copy whose text holds this tree's ``rk4`` source.
     """
-    import hashlib
     import importlib.util
+    import inspect
     import os
 
     if os.environ.get("DPCOSIM_NUMBA", "1").strip().lower() in ("0", "false", "no", "off"):
@@ -122,18 +124,28 @@ def kernels_to_compile():
             return None
     except ImportError:     # an install whose numba cannot be imported is one without it
         return None
-    source = ROOT / "dpcosim" / "_kernels_jit.py"
-    if not source.is_file():
+    source = ROOT / "dpcosim" / "vessel.py"
+    if not (source.is_file() and (ROOT / "dpcosim" / "_kernels_jit.py").is_file()):
         return None
-    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
-    roots = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
-    roots.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dpcosim-kernels" / digest)
-    for root in roots:
-        # the vessel's step (every DP system runs it): the load-time checks and the build compile
-        # a few helpers, so their index files alone do not mean the run's kernels are compiled
-        if root.is_dir() and any(root.rglob(f"dpcosim_kernels_{digest}.vessel_step-*.nbi")):
-            return None
-    return roots[-1]
+    lines = source.read_text().splitlines(keepends=True)
+    first = next((i for i, line in enumerate(lines) if line.startswith("def rk4(")), None)
+    if first is None:
+        return None
+    block = "".join(inspect.getblock(lines[first:]))        # what inspect.getsource(vessel.rk4) reads
+    numba_dir = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
+    folders = [d / "dpcosim-kernels" for d in numba_dir]
+    folders.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dpcosim-kernels")
+    for folder in folders:
+        for twin in folder.glob("*/dpcosim_kernels_*.py"):
+            try:
+                if block not in twin.read_text():
+                    continue
+            except OSError:
+                continue
+            for root in numba_dir + [twin.parent]:       # numba's index: in NUMBA_CACHE_DIR, else next to the copy
+                if root.is_dir() and any(root.rglob(f"{twin.stem}.rk4-*.nbi")):
+                    return None
+    return folders[0]
 
 
 def _say(text):

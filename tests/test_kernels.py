@@ -135,7 +135,35 @@ def test_vessel_step_same_bits(both):
             x = rng.normal(size=6) * [10, 10, 1, 1, 1, 0.05]
             u = np.concatenate((rng.normal(size=3) * [1e6, 1e6, 1e8], rng.normal(size=3) * [1e5, 1e5, 1e7]))
             ref, got = both(lambda: vessel.step(x, u, h, vp))
-            assert np.array_equal(ref, got), (ref, got)
+            assert same(ref, got), (ref, got)
+    # the compiled twin ran, not the reference again: a numba dispatcher of this very source (issue 25:
+    # the hand-written _kernels_jit.vessel_step copy is gone)
+    twin = kernels.compiled(vessel.rk4)
+    assert twin is not vessel.rk4 and twin.py_func.__code__.co_code == vessel.rk4.__code__.co_code
+    assert not hasattr(kernels._jit, "vessel_step") and twin.signatures
+
+
+@compiled
+def test_law_terms_compiled_is_the_reference_bit_for_bit():
+    """bcfaa.law_terms (the law's non-fuzzy part, eq. 7-8, 16/27) and its compiled twin, the one the
+    compiled compensated command calls (kernels.linked().bcfaa_terms): the same bits on random
+    states (headings over several turns, so that the wrap of z1_psi acts), set-points and gains,
+    and the same numbers as the readable form bcfaa.errors / alpha1_dot to rounding."""
+    law = bcfaa.BCFAAParams()
+    twin = kernels.linked().bcfaa_terms
+    assert twin is kernels.compiled(bcfaa.law_terms) and twin.py_func.__code__.co_code == bcfaa.law_terms.__code__.co_code
+    arrays = kernels._law_arrays(law)[:5]
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        eta, nu = rng.normal(size=3) * [20, 20, 8], rng.normal(size=3) * [1, 1, 0.05]
+        ref = bcfaa.law_terms(eta, nu, *law._scalars)
+        got = twin(eta, nu, *arrays)
+        assert same(np.array(ref), np.array(got))
+        known, rtz1, k2z2, z2 = ref
+        z1, _, z2_np = bcfaa.errors(eta, nu, law)
+        known_np = law.M @ bcfaa.alpha1_dot(eta, nu, law) + law.D @ nu
+        assert rel(z2_np, z2) < 1e-13 and rel(known_np, known) < 1e-12
+        assert rel(bcfaa.rotation(eta[2]).T @ z1, rtz1) < 1e-13 and rel(law.K2 * z2_np, k2z2) < 1e-13
 
 
 @compiled

@@ -847,6 +847,9 @@ def test_integer_inputs_reach_the_kernels_as_float64_and_give_numpys_bits(monkey
     lists, an integer step): the same results as the numpy code, and no kernel specialised for
     another type at run time (numba would compile it then: a stall of seconds in a time step)."""
     dispatchers = {n: d for n, d in vars(JIT).items() if hasattr(d, "signatures") and hasattr(d, "py_func")}
+    dispatchers.update({"linked." + n: d for n, d in vars(kernels.linked()).items()
+                        if hasattr(d, "signatures") and hasattr(d, "py_func")})
+    dispatchers.update({"twin." + f.__name__: kernels.compiled(f) for f in (vessel.rk4, bcfaa.law_terms)})
 
     def compiled_signatures():
         return {n: len(d.signatures) for n, d in dispatchers.items()}
@@ -954,7 +957,8 @@ def test_compensated_command_with_a_measured_load(monkeypatch):
                                      x_hat=rng.normal(size=6) * [10, 10, 1, 1, 1, 0.1])
     theta = np.asfortranarray(rng.normal(size=(law.basis.size, 3)) * 1e6)
     eta, nu, ff = np.array([-10.0, -5.0, -0.17]), np.array([0.3, -0.2, 0.01]), np.array([2e4, -1e4, 3e5])
-    dispatchers = [d for d in vars(JIT).values() if hasattr(d, "signatures") and hasattr(d, "py_func")]
+    dispatchers = [d for m in (JIT, kernels.linked()) for d in vars(m).values()
+                   if hasattr(d, "signatures") and hasattr(d, "py_func")]
     monkeypatch.setattr(kernels, "ENABLED", True)
     monkeypatch.setattr(kernels, "EXACT", True)
     results = {}
@@ -1086,7 +1090,9 @@ def test_twins_are_compiled_from_a_content_addressed_copy_of_their_own_source():
     from dpcosim import gnc, observer, thrusters
     expected = {thrusters.dual_newton: [thrusters._dual, thrusters.dual_newton],
                 observer.observer_rk4: [observer._mv, observer._mv_t, gnc.ssa_float, observer.observer_rhs,
-                                        observer.observer_rk4]}
+                                        observer.observer_rk4],
+                vessel.rk4: [vessel.rk4],
+                bcfaa.law_terms: [bcfaa._ssa, bcfaa._known_row, bcfaa.law_terms]}
     for f, parts in expected.items():
         twin = kernels.compiled(f)
         source = kernels._SOURCES[f]
@@ -1104,6 +1110,43 @@ def test_twins_are_compiled_from_a_content_addressed_copy_of_their_own_source():
             assert ast.get_source_segment(source.decode(), d).split("\n", 1)[1] == \
                 textwrap.dedent(inspect.getsource(p)).split("\n", 1)[1].rstrip("\n")
         assert kernels.compiled(f) is twin                  # imported once
+
+
+@compiled
+def test_linked_copy_imports_each_linked_twin_under_the_name_its_composition_calls():
+    """kernels.link / linked (one source where a composition of _kernels_jit.py calls a reference):
+    the linked copy is _kernels_jit.py's text as read at load plus one import line per link, from
+    the twin's content-addressed module; its own address covers that line (a changed reference
+    gives another copy, so numba's cache never serves a stale composition); in the copy imported at
+    load the name is a placeholder that refuses to run (never compiled)."""
+    mod = kernels.linked()
+    source = Path(mod.__file__).read_bytes()
+    assert Path(mod.__file__).parent.name == hashlib.sha256(source).hexdigest()[:16]
+    assert source.startswith(kernels._JIT_SOURCE) and source.startswith(kernels._SOURCE.read_bytes())
+    twin = kernels.compiled(bcfaa.law_terms)
+    tail = source[len(kernels._JIT_SOURCE):].decode()
+    assert f"from {twin.py_func.__module__} import law_terms as bcfaa_terms\n" in tail
+    assert mod.bcfaa_terms is twin and kernels._LINKS == {"bcfaa_terms": bcfaa.law_terms}
+    assert kernels.linked() is mod                                  # imported once
+    with pytest.raises(NotImplementedError, match="linked at load"):
+        JIT.bcfaa_terms(np.zeros(3), np.zeros(3), np.ones(3), np.ones(3), np.zeros(3), np.eye(3), np.eye(3))
+    assert not hasattr(JIT.bcfaa_terms, "signatures")               # plain Python: nothing compiled it
+
+
+def test_a_link_without_source_text_switches_the_kernels_off(monkeypatch):
+    """A linked function whose source cannot be read: a composition cannot call the Python function,
+    so this copy runs numpy, saying why."""
+    namespace = {}
+    exec("def g(x):\n    return x + 1\n", namespace)
+    g = namespace["g"]
+    monkeypatch.setattr(kernels, "_jit", kernels._jit or types.SimpleNamespace())
+    monkeypatch.setattr(kernels, "_SOURCES", {})
+    monkeypatch.setattr(kernels, "_LINKS", {})
+    monkeypatch.setattr(kernels, "ENABLED", True)
+    monkeypatch.setattr(kernels, "REASON", "")
+    kernels.link("g_kernel", g)
+    assert kernels.ENABLED is False and "no source text of" in kernels.REASON and ".g " in kernels.REASON
+    assert kernels._LINKS == {}
 
 
 def test_a_function_without_source_text_runs_as_it_is(monkeypatch):
