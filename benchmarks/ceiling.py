@@ -92,6 +92,12 @@ def main(argv=None):
     print(f"FMI floor (minimal pythonfmu slave, raw ctypes, min of {args.repeat} x {args.number} calls; load "
           f"{load[0]:.1f}): getReal {floor['get_real']:.2f} us, setReal {floor['set_real']:.2f} us, doStep "
           f"{floor['do_step']:.2f} us (a bare ctypes call {floor['ctypes']:.2f} us)")
+    head = system_mod.with_overrides(system_mod.load(realistic.HEADLINE), stop_time=args.stop, step_size=0.1)
+    realistic.run(system_mod.with_overrides(head, stop_time=10.0), fmus)                  # warm
+    head_loops = [realistic.run(head, fmus)[0]["loop_s"] for _ in range(args.reps)]
+    head_rtf = args.stop / statistics.median(head_loops)
+    print(f"headline loop {realistic.HEADLINE} at h = 0.1 s, {args.stop:g} s simulated, warm: real-time factor "
+          f"{head_rtf:.0f} (median of {args.reps}: {', '.join(f'{args.stop / x:.0f}' for x in head_loops)})")
     for h in (float(s) for s in args.steps.split(",")):
         system = realistic.honest_at(realistic.REALISTIC, h, args.stop)
         realistic.run(system_mod.with_overrides(system, stop_time=10.0), fmus)          # warm
@@ -103,6 +109,7 @@ def main(argv=None):
         loop = statistics.median(loops)
         print(f"\n{realistic.REALISTIC} at h = {h:g} s, {args.stop:g} s simulated, warm: real-time factor per worker "
               f"{args.stop / loop:.0f} (median of {args.reps}: {', '.join(f'{args.stop / x:.0f}' for x in loops)}; "
+              f"{args.stop / loop / head_rtf:.2f} x the headline loop's; "
               f"{loop / n * 1e6:.0f} us per step); instrumented run {timing['loop_s'] / n * 1e6:.0f} us per step:")
         print(f"  {'FMU':12s} {'calls/step (get, set, step, typed)':36s} {'measured us/step':>16s} {'floor us/step':>14s}")
         floor_sum = 0.0
