@@ -1,6 +1,7 @@
 """Evidence for docs/observer.md (issue 23): the honest systems in a 3 h irregular BF 6 sea.
 
-    python docs/observer_checks.py [--runs DIR] [--seeds 1,2,3] [--no-run] [--json FILE]
+    python docs/observer_checks.py [--runs DIR] [--seeds 1,2,3] [--no-run] [--json FILE] [--raw-tv 0,1]
+                                   [--oracle-from OLD_JSON]
 
 Runs (or reuses, when DIR/<run>/results.csv reaches its stop time; ``--no-run``: whatever DIR holds,
 a partial file up to its last full row) and prints, at h = 0.1 s:
@@ -206,6 +207,12 @@ def main(argv=None):
     ap.add_argument("--seeds", default="1,2,3", help="seeds of the main runs (seed 1 also: raw, oracle)")
     ap.add_argument("--no-run", action="store_true", help="run nothing: use the (possibly partial) runs in DIR")
     ap.add_argument("--json", type=Path, default=JSON, help="where the figures are written (default %(default)s)")
+    ap.add_argument("--raw-tv", default=",".join(f"{x:g}" for x in RAW_TV),
+                    help="rawnav.T_v of the raw-measurement runs [s] (default %(default)s; 0 is the reference)")
+    ap.add_argument("--oracle-from", type=Path, metavar="JSON",
+                    help="do not run the oracle systems: take their figures (and window) from this earlier "
+                         "observer_results.json; the oracle runs do not read the observer, so a retuned "
+                         "observer leaves them unchanged. The honest side is recomputed over that window")
     args = ap.parse_args(argv)
     global NO_RUN
     NO_RUN = args.no_run
@@ -267,7 +274,7 @@ def main(argv=None):
         if d is None:
             continue
         spectra = {}
-        for tv in RAW_TV:
+        for tv in [float(x) for x in args.raw_tv.split(",") if x.strip()]:
             r = run(runs, f"{name}_raw_Tv{tv:g}", f"{name}_raw", RAW_STOP, start={"rawnav.T_v": tv,
                     "environment.seed": seeds[0], "sensors.seed": seeds[0]})
             if r is None:
@@ -298,6 +305,21 @@ def main(argv=None):
                   f"{k_obs['power_MW']:.2f} MW)")
         if spectra:
             plot_spectra(spectra, name)
+        if args.oracle_from is not None:
+            prev = json.loads(args.oracle_from.read_text())["oracle"].get(name)
+            if prev is not None:
+                t0, t1 = prev["window"]
+                t1 = min(t1, float(d["time"][-1]))
+                k = keeping(d, window(d, t0, t1))
+                out["oracle"][name] = dict(window=[t0, t1], honest=k, oracle=prev["oracle"],
+                                           oracle_from=str(args.oracle_from))
+                o_k = prev["oracle"]
+                for label, kk in (("honest", k), ("oracle", o_k)):
+                    print(f"6. {label:<6} same sea, {t0 / 60:.0f}-{t1 / 60:.0f} min: max |pos| {kk['pos_max']:.2f} m "
+                          f"(95 % {kk['pos_p95']:.2f}), max |psi| {kk['psi_max']:.2f} deg, mean power "
+                          f"{kk['power_MW']:.2f} MW, wear {fmt3(kk['wear'])}"
+                          + ("" if label == "honest" else f" (from {args.oracle_from})"))
+            continue
         o = run(runs, f"{name}_oracle_3h_s{seeds[0]}", f"{name}_oracle", STOP,
                 start={"sensors.dropout_start": DROP_AT, "sensors.dropout_duration": DROP_LEN,
                        "environment.seed": seeds[0], "sensors.seed": seeds[0]})

@@ -173,7 +173,7 @@ def wf_intensity(std, w0, lam):
 
 def tune(M, D, Tp, lam=0.1, T_b=1.0e4, wf_std=(0.1, 0.1, math.radians(0.1)),
          pos_white=0.2, pos_gm=0.4, pos_period=1.0, psi_white=math.radians(0.07),
-         psi_bias=math.radians(0.1), force_std=(1.0e5, 5.0e5, 4.0e6), force_corr=10.0,
+         psi_bias=math.radians(0.1), force_std=(2.0e4, 1.5e5, 1.0e6), force_corr=10.0,
          bias_std=(2.0e4, 1.5e5, 1.5e6), bias_corr=100.0):
     """EKF figures for a ship (M, D) in a sea of peak period Tp [s], from the sensor figures of SPEC
     section 10 and the load's variation (docs/observer_ekf.md "Tuning").
@@ -195,6 +195,11 @@ def tune(M, D, Tp, lam=0.1, T_b=1.0e4, wf_std=(0.1, 0.1, math.radians(0.1)),
     force_std, force_corr : sequence of 3 float, float
         Std [N, N, N m] and correlation time [s] of the fast unmodelled force, a first-order process
         approximated as white noise of the same low-frequency spectrum: q_nu = 2 force_std^2 force_corr.
+        The defaults put q_nu at the spectral density the plant's fast unmodelled load (slowly varying
+        drift, gust residue; BF 6) has at the wave band's long-period edge, periods 12-18 s (measured
+        1.7e4, 1.3e5, 7.0e5, rounded up): a white model set at the load's low-frequency level claimed
+        20-300x the real load inside the 4-15 s band and let the wave-frequency motion into nu^
+        (docs/observer_ekf.md "Tuning").
     bias_std, bias_corr : sequence of 3 float, float
         The bias's change [N, N, N m] expected over bias_corr [s]: q_b = bias_std^2 / bias_corr
         (a random walk's variance grows by q_b per second).

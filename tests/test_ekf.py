@@ -66,7 +66,8 @@ def test_tuning_figures_by_hand(p):
     assert np.diag(f.R).tolist() == pytest.approx([2.0, 2.0, p.r[2]], rel=1e-12)     # held 10 steps
     w0 = 2 * math.pi / TP
     assert p.q_w[0] == pytest.approx(4 * 0.1 * w0 * 0.1 ** 2, rel=1e-12)
-    assert p.q_nu.tolist() == pytest.approx([2 * 1e10 * 10, 2 * 25e10 * 10, 2 * 16e12 * 10], rel=1e-12)
+    # fast-force noise: force_std 2e4 N, 1.5e5 N, 1e6 N m over 10 s (the plant's load density at 12-18 s)
+    assert p.q_nu.tolist() == pytest.approx([2 * 4e8 * 10, 2 * 2.25e10 * 10, 2 * 1e12 * 10], rel=1e-12)
     assert p.q_b.tolist() == pytest.approx([4e8 / 100, 2.25e10 / 100, 2.25e12 / 100], rel=1e-12)
 
 
@@ -119,7 +120,7 @@ def test_steady_state_gain_is_the_riccati_solution(p):
     P = solve_discrete_are(Phi.T, H.T, Qd, R)
     K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
     st = ekf.EKFState()
-    for _ in range(3500):                       # slowest closed-loop mode ~220 s: 16 time constants
+    for _ in range(3500):                       # slowest closed-loop mode < 220 s: > 16 time constants
         st = f.step(st, np.zeros(3), True, np.zeros(3))
     assert np.all(st.vector() == 0)
     scale = np.sqrt(np.outer(np.diag(P), np.diag(P)))       # each entry against its variances
@@ -145,22 +146,53 @@ def steady_filter(p, h=0.1):
     return Phi, K, H, G
 
 
+def band_transfer(p, h=0.1, n=200):
+    """Mean over the 4-15 s band (n frequencies, evenly spaced in rad/s) of |G_ii|^2 of the steady
+    filter's transfer from the measured pose y_i to the a-priori estimate eta^_i, per axis (G from
+    x^-_{k+1} = Phi (I - K H) x^-_k + Phi K y_k)."""
+    Phi, K, H, _ = steady_filter(p, h)
+    A, B = Phi @ (np.eye(15) - K @ H), Phi @ K
+    out = np.zeros(3)
+    for w in np.linspace(2 * math.pi / 15, 2 * math.pi / 4, n):
+        G = np.linalg.solve(np.exp(1j * w * h) * np.eye(15) - A, B)
+        out += np.abs(np.diag(G[6:9, :])) ** 2
+    return out / n
+
+
+def test_default_q_keeps_the_wave_band_out_of_the_pose_estimate(p):
+    """Issue 23's wave-filtering target is a tenth of the raw-fed command's 4-15 s power. The raw
+    reference feeds the controller the measured pose itself (transfer 1); the default Q (force_std
+    2e4 N, 1.5e5 N, 1e6 N m: the plant's fast unmodelled load's density at 12-18 s, docs/observer_ekf.md
+    "Tuning") passes at most 10 % of the band's pose power (flat across the band) to eta^ on every axis:
+    0.7 / 0.5 / 7.3 %. The first tuning (1e5, 5e5, 4e6 N m: the load's level near zero frequency)
+    passed 24 % in yaw, and in the 3 h BF 6 runs its command reached 0.23 of the raw one in yaw (PID)
+    and sway (BCFAA)."""
+    new = band_transfer(p)
+    np.testing.assert_allclose(new, [0.0068, 0.0045, 0.0731], rtol=0.05)
+    assert np.all(new <= 0.1), new
+    old = band_transfer(ekf.tune(M, D, TP, force_std=(1.0e5, 5.0e5, 4.0e6)))
+    assert old[2] > 0.2 and np.all(new < 0.35 * old), (old, new)
+
+
 def test_bias_converges_to_a_constant_load(p):
     """Ship at rest (psi = 0) under a constant load b0 balanced by the thrust (tau = -b0): the
     bias estimate reaches the steady filter's fixed point x = Phi (I - K H) x + Phi K y + G tau
     (DARE gain, solved here) within 0.2 % of b0 after 6 of its slowest time constants T_s, and has
     covered at least 1 - e^-1 of the way after 2 T_s. The fixed point is short of b0 by the leak
-    of the Markov bias b' = -b / T_b (T_b = 1e4 s, the passive observer's): 1.4-2.4 %. Step 0.5 s
-    (the filter's R follows the step: a fix held two steps)."""
+    of the Markov bias b' = -b / T_b (T_b = 1e4 s, the passive observer's): 0.5-0.8 % with the
+    default Q (force_std 2e4 N, 1.5e5 N, 1e6 N m, docs/observer_ekf.md "Tuning"; the first tuning,
+    force_std 1e5 / 5e5 / 4e6, had T_s = 224 s and a leak of 1.4-2.4 %: the less fast force noise the
+    filter assumes, the more of a slow innovation it gives the bias). Step 0.5 s (the filter's R
+    follows the step: a fix held two steps)."""
     h = 0.5
     Phi, K, H, G = steady_filter(p, h)
     A_cl = Phi @ (np.eye(15) - K @ H)
     Ts = -h / np.log(np.abs(np.linalg.eigvals(A_cl))).max()
-    assert 150 < Ts < 300                       # 224 s with the default tuning
+    assert 60 < Ts < 90                         # 74.6 s with the default tuning (224 s with the first)
     b0 = np.array([2e5, -4e5, 3e6])
     x_ss = np.linalg.solve(np.eye(15) - A_cl, G @ -b0)
     leak = (b0 - x_ss[9:12]) / b0
-    assert np.all((0.01 < leak) & (leak < 0.03)), leak
+    assert np.all((0.004 < leak) & (leak < 0.01)), leak      # 0.75, 0.50, 0.81 %
     f = ekf.ExtendedKalmanFilter(p, h=h)
     st = ekf.EKFState()
     err = {}

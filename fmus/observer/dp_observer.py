@@ -83,11 +83,11 @@ class DPObserver(DPSlave):
         self.parameter("ekf_wf_std_xy", 0.1, "m", "EKF Q: std of the WF surge/sway motion", min=0.0, max=100.0)
         self.parameter("ekf_wf_std_psi", math.radians(0.1), "rad", "EKF Q: std of the WF yaw motion",
                        min=0.0, max=1.0)
-        self.parameter("ekf_force_std_x", 1.0e5, "N", "EKF Q: std of the fast unmodelled surge force",
+        self.parameter("ekf_force_std_x", 2.0e4, "N", "EKF Q: std of the fast unmodelled surge force",
                        min=0.0, max=1e9)
-        self.parameter("ekf_force_std_y", 5.0e5, "N", "EKF Q: std of the fast unmodelled sway force",
+        self.parameter("ekf_force_std_y", 1.5e5, "N", "EKF Q: std of the fast unmodelled sway force",
                        min=0.0, max=1e9)
-        self.parameter("ekf_force_std_n", 4.0e6, "N.m", "EKF Q: std of the fast unmodelled yaw moment",
+        self.parameter("ekf_force_std_n", 1.0e6, "N.m", "EKF Q: std of the fast unmodelled yaw moment",
                        min=0.0, max=1e12)
         self.parameter("ekf_force_corr", 10.0, "s", "EKF Q: correlation time of the fast unmodelled load",
                        min=1e-3, max=1e5)
