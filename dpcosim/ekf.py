@@ -197,9 +197,9 @@ def tune(M, D, Tp, lam=0.1, T_b=1.0e4, wf_std=(0.1, 0.1, math.radians(0.1)),
         approximated as white noise of the same low-frequency spectrum: q_nu = 2 force_std^2 force_corr.
         The defaults put q_nu at the spectral density the plant's fast unmodelled load (slowly varying
         drift, gust residue; BF 6) has at the wave band's long-period edge, periods 12-18 s (measured
-        1.7e4, 1.3e5, 7.0e5, rounded up): a white model set at the load's low-frequency level claimed
-        20-300x the real load inside the 4-15 s band and let the wave-frequency motion into nu^
-        (docs/observer_ekf.md "Tuning").
+        1.7e4, 1.4e5, 6.9e5, rounded up); the first defaults (1e5, 5e5, 4e6) claimed 50-210x the real
+        load inside the 4-15 s band and let the wave-frequency motion into nu^ (docs/observer_ekf.md
+        "Retuned for wave filtering").
     bias_std, bias_corr : sequence of 3 float, float
         The bias's change [N, N, N m] expected over bias_corr [s]: q_b = bias_std^2 / bias_corr
         (a random walk's variance grows by q_b per second).
