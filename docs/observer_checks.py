@@ -304,7 +304,7 @@ def main(argv=None):
                   f"power {k_raw['power_MW']:.2f} MW (observer {k_obs['pos_max']:.2f} m, {100 * k_obs['sat']:.1f} %, "
                   f"{k_obs['power_MW']:.2f} MW)")
         if spectra:
-            plot_spectra(spectra, name)
+            plot_spectra(spectra, name, window=(RAW_FROM, t_end))
         if args.oracle_from is not None:
             prev = json.loads(args.oracle_from.read_text())["oracle"].get(name)
             if prev is not None:
@@ -367,8 +367,8 @@ def plot_main(d, name):
     plt.close(fig)
 
 
-def plot_spectra(spectra, name):
-    """spectra: {T_v: [(f, P_observer, P_raw) per axis]}."""
+def plot_spectra(spectra, name, window=(RAW_FROM, RAW_STOP)):
+    """spectra: {T_v: [(f, P_observer, P_raw) per axis]}; window: the compared interval [s]."""
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.8))
     first = True
     for tv, sp in spectra.items():
@@ -382,7 +382,7 @@ def plot_spectra(spectra, name):
         first = False
     ax[0].set_ylabel("PSD [N^2/Hz, N^2 m^2/Hz]")
     ax[0].legend(fontsize=7)
-    fig.suptitle(f"{name}: commanded thrust spectra, {RAW_FROM:.0f}-{RAW_STOP:.0f} s, same seed (grey: 4-15 s band)")
+    fig.suptitle(f"{name}: commanded thrust spectra, {window[0]:.0f}-{window[1]:.0f} s, same seed (grey: 4-15 s band)")
     fig.tight_layout()
     fig.savefig(FIG / f"{name}_wave_filtering.png", dpi=110)
     plt.close(fig)
