@@ -24,7 +24,6 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,6 +35,7 @@ import orchestration  # noqa: E402,F401  (first: single-threaded BLAS)
 import fmi_floor  # noqa: E402
 import realistic  # noqa: E402
 from orchestration.master import Master  # noqa: E402
+from benchmarks.instrument import time_fmi_calls  # noqa: E402
 from orchestration import system as system_mod  # noqa: E402
 
 KINDS = {"get_real": "getReal", "set_real": "setReal", "do_step": "doStep", "get_typed": "getInteger/Boolean",
@@ -46,23 +46,11 @@ def counted_run(system, fmus):
     """One co-simulation with every FMI call of the master counted and timed: (timing, {fmu: {kind:
     [calls, seconds]}})."""
     master = Master(system, {k: str(v) for k, v in fmus.items()})
-    per = {}
-    clock = time.perf_counter
-    for name, slave in master.slaves.items():
-        for meth in KINDS:
-            orig = getattr(slave, meth, None)
-            if orig is None:
-                continue
-            acc = per.setdefault(name, {}).setdefault(meth, [0, 0.0])
-
-            def timed(*args, _orig=orig, _acc=acc):
-                t = clock()
-                out = _orig(*args)
-                _acc[1] += clock() - t
-                _acc[0] += 1
-                return out
-            setattr(slave, meth, timed)
+    calls = time_fmi_calls(master, tuple(KINDS))
     master.run(lambda row: None, logging_on=False)
+    per = {}
+    for (name, meth), (seconds, n) in calls.items():
+        per.setdefault(name, {})[meth] = [n, seconds]
     return master.timing, per
 
 

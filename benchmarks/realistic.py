@@ -27,6 +27,7 @@ import orchestration  # noqa: E402,F401  (first: single-threaded BLAS)
 
 from orchestration import system as system_mod  # noqa: E402
 from orchestration.master import Master  # noqa: E402
+from benchmarks.instrument import per_fmu_seconds, time_fmi_calls  # noqa: E402
 
 #: the honest systems' start values that follow the communication step h are set by
 #: orchestration/system.py ``step_settings`` whenever a step is given (cosim.py --step-size, sweeps,
@@ -60,26 +61,10 @@ def run(system, fmus, instrument=False):
     def sink(row, _cpu=cpu):
         if not _cpu:
             _cpu.append(time.process_time())
-    per = None
-    if instrument:
-        per = {}
-        clock = time.perf_counter
-        for name, slave in master.slaves.items():
-            acc = per.setdefault(name, [0.0])
-            for meth in ("get_real", "set_real", "do_step", "get_typed", "set_typed"):
-                orig = getattr(slave, meth, None)
-                if orig is None:
-                    continue
-
-                def timed(*args, _orig=orig, _acc=acc):
-                    t = clock()
-                    out = _orig(*args)
-                    _acc[0] += clock() - t
-                    return out
-                setattr(slave, meth, timed)
+    calls = time_fmi_calls(master) if instrument else None
     master.run(sink, logging_on=False)
     timing = dict(master.timing, cpu_loop_s=time.process_time() - cpu[0])
-    return timing, ({n: v[0] for n, v in per.items()} if per is not None else None)
+    return timing, (per_fmu_seconds(calls) if calls is not None else None)
 
 
 def measure(fmus, stop, reps=3, steps=(0.1, 1.0)):

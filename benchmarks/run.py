@@ -55,6 +55,7 @@ from dpcosim.vessel import VesselParams  # noqa: E402
 from orchestration import system as system_mod  # noqa: E402
 from orchestration.build import ensure_fmus  # noqa: E402
 from orchestration.master import Master  # noqa: E402
+from benchmarks.instrument import time_fmi_calls  # noqa: E402
 
 SYSTEM = "bcfaa_svd"
 H = 0.1
@@ -78,20 +79,7 @@ def cosim(fmus, stop, instrument=False, start=None):
     rows = []
     calls = None
     if instrument:
-        calls = {}
-        clock = time.perf_counter
-        for name, slave in master.slaves.items():
-            for meth in ("get_real", "set_real", "do_step"):
-                orig = getattr(slave, meth)
-                acc = calls.setdefault((name, meth), [0.0, 0])
-
-                def timed(*args, _orig=orig, _acc=acc):
-                    t = clock()
-                    out = _orig(*args)
-                    _acc[0] += clock() - t
-                    _acc[1] += 1
-                    return out
-                setattr(slave, meth, timed)
+        calls = time_fmi_calls(master, ("get_real", "set_real", "do_step"))
     marks = {}
 
     def progress(k, n, _cpu=time.process_time):
