@@ -1054,7 +1054,8 @@ def test_kernels_module_imports_no_physics_module():
             names.append(node.module)
         elif isinstance(node, ast.Import):
             names.extend(a.name for a in node.names)
-    tops = {n.split(".")[0] for n in names}
+    # a mutation run's copy of kernels.py imports mutmut's trampoline (tests/mutation/run.py): not ours
+    tops = {n.split(".")[0] for n in names} - {"mutmut"}
     assert "dpcosim" not in tops and not tops & set(PHYSICS), sorted(tops)
     assert tops <= {"ctypes", "glob", "hashlib", "importlib", "inspect", "math", "os", "sys", "tempfile",
                     "textwrap", "pathlib", "numpy", "numba"}, sorted(tops)

@@ -109,8 +109,9 @@ def _scipy_reduced(tau, layout):
     obj = lambda g: float(np.sum((S * (B @ (D * g) - tau)) ** 2))
     cons = [{"type": "ineq", "fun": lambda g, k=k: 1.0 - g[2 * k] ** 2 - g[2 * k + 1] ** 2} for k in range(len(act))]
     best = None
+    rng = np.random.default_rng(2401)       # own starts: the reference must not depend on test order
     for start in range(4):
-        g0 = RNG.uniform(-0.5, 0.5, 2 * len(act))
+        g0 = rng.uniform(-0.5, 0.5, 2 * len(act))
         res = minimize(obj, g0, constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
         if best is None or res.fun < best.fun:
             best = res
@@ -126,7 +127,9 @@ def test_infeasible_commands_get_the_least_error_over_the_rest(mask):
         r = al.allocate(tau)
         ours = float(np.sum((S * (r.tau - tau)) ** 2))
         assert not r.feasible
-        assert ours <= _scipy_reduced(tau, L) + 1e-9
+        # relative: the two optima agree to ~1e-10 of a squared error of ~30 (SLSQP's and the
+        # allocator's own convergence), which an absolute 1e-9 does not always cover
+        assert ours <= _scipy_reduced(tau, L) * (1.0 + 1e-9) + 1e-12
         assert np.all(np.hypot(r.f[0::2], r.f[1::2])[list(L.failed)] == 0.0)
 
 
