@@ -447,3 +447,32 @@ def test_post_failure_run_through_the_master(tmp_path):
     assert np.abs(res["controller.tau_x"]).max() <= reduced[0] * 1.0001
     assert np.abs(res["controller.tau_x"]).max() > 0.5 * reduced[0]      # it does push against them
     assert np.all(res["thrusters.tau_max_x"] == pytest.approx(reduced[0]))
+
+
+def test_the_lowest_group_wins_and_a_tie_goes_to_the_first_in_order():
+    """Hand-made limits: the lowest value wins; on a tie the first group in the mapping's order (a
+    layout's order) is the worst case, not the last; the words 'intact' and 'worst' are no groups."""
+    assert th.lowest_group({"intact": 1.0, "port": 5.0, "centre": 5.0, "starboard": 6.0, "worst": 0.0}) == "port"
+    assert th.lowest_group({"starboard": 5.0, "port": 5.0}) == "starboard"
+    assert th.lowest_group({"port": 7.0, "centre": 6.5, "starboard": 6.5}) == "centre"
+    assert th.lowest_group({"intact": 3.0}) is None
+
+
+def test_after_names_what_is_wrong_with_a_failure_case():
+    """Layout.after refuses what is no single failure, saying which: an unknown name lists the
+    cases; 'worst' adds that it is the envelope over the groups (and only 'worst' says so); a group
+    that takes every thruster leaves no post-failure capability."""
+    from dataclasses import replace
+
+    cases = list(th.DRILLSHIP.failure_cases)
+    with pytest.raises(ValueError) as err:
+        th.DRILLSHIP.after("bow")
+    assert str(err.value) == f"failure case 'bow': not one of {cases!r}"
+    with pytest.raises(ValueError) as err:
+        th.DRILLSHIP.after("worst")
+    assert str(err.value) == (f"failure case 'worst': not one of {cases!r}"
+                              " ('worst' is the envelope over the groups: take each group)")
+    everything = replace(th.DRILLSHIP, groups=(("all", (0, 1, 2, 3, 4, 5)),))
+    with pytest.raises(ValueError) as err:
+        everything.after("all")
+    assert str(err.value) == "failure case 'all' takes every thruster: no post-failure capability"
