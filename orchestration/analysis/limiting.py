@@ -44,20 +44,11 @@ from pathlib import Path
 if __package__ in (None, ""):                       # run as a script: the repository on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from orchestration.analysis import capability as cap  # noqa: E402  (runs.csv's cells: cap._float, cap._true)
+
 #: a thruster is at capability when it delivers at least this share of its maximum thrust
 AT_CAPABILITY = 0.98
 LOAD_PARTS = ("env", "wind", "drift")
-
-
-def _f(v):
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _true(v):
-    return v is True or str(v) in ("True", "true", "1")
 
 
 # ---- the deciding conditions ----------------------------------------------------------------------
@@ -71,13 +62,13 @@ def deciding_conditions(rows, system, failure="intact", headings=None):
     for r in rows:
         if r.get("system") != system or (r.get("failure") or "intact") != failure:
             continue
-        if not _true(r.get("decided")):
+        if not cap._true(r.get("decided")):
             continue
-        w = _f(r.get("wind_speed"))
+        w = cap._float(r.get("wind_speed"))
         if w == 0.0:
             calm.append(r)
             continue
-        by.setdefault(_f(r.get("heading_deg")), {}).setdefault(w, []).append(r)
+        by.setdefault(cap._float(r.get("heading_deg")), {}).setdefault(w, []).append(r)
     out = {}
     for h in sorted(by):
         if headings is not None and not any(abs(h - x) < 1e-9 for x in headings):
@@ -85,8 +76,8 @@ def deciding_conditions(rows, system, failure="intact", headings=None):
         conds = dict(by[h])
         if calm:
             conds.setdefault(0.0, calm)
-        held = [w for w, rs in conds.items() if all(_true(r.get("holds")) for r in rs)]
-        failed = [w for w, rs in conds.items() if any(not _true(r.get("holds")) for r in rs)]
+        held = [w for w, rs in conds.items() if all(cap._true(r.get("holds")) for r in rs)]
+        failed = [w for w, rs in conds.items() if any(not cap._true(r.get("holds")) for r in rs)]
         out[h] = {"held": (max(held), conds[max(held)]) if held else None,
                   "failed": (min(failed), conds[min(failed)]) if failed else None}
     return out
@@ -243,7 +234,6 @@ def load_figures(env, t, theta_deg, ramp_s):
 def level1_mean(theta_deg, wind_speed, sysdef):
     """DNV-ST-0111 Level 1's mean load at ``wind_speed`` from ``theta_deg`` (the regular wave of
     equal energy, capability.mean_load): (push [N], yaw moment [N m])."""
-    from orchestration.analysis import capability as cap
 
     b = cap.mean_load(theta_deg, wind_speed, cap.environment_params(sysdef))
     th = math.radians(theta_deg)
@@ -273,19 +263,18 @@ def holds_peak_statically(peak_load, sysdef, failure="intact"):
 
 def explain_run(out_dir, row, sysdef, ramp_s):
     """The figures of one run (module docstring) from its window.npz and metadata.json."""
-    from orchestration.analysis import capability as cap
 
     series, meta = load_series(out_dir, row["run_id"])
     start = meta["components"]["environment"]["start"] if meta else {}
-    theta = float(start.get("direction_deg", _f(row.get("heading_deg"))))
+    theta = float(start.get("direction_deg", cap._float(row.get("heading_deg"))))
     kept = all(n in series for n in cap.WINDOW_ENV_SERIES)
     env = {n: series[n] for n in cap.WINDOW_ENV_SERIES} if kept else rebuild_environment(series, start)
     t_max, _ = cap._thruster_limits(sysdef)
     loads = load_figures(env, series["time_1s"], theta, ramp_s)
-    wind = _f(row.get("wind_speed"))
+    wind = cap._float(row.get("wind_speed"))
     l1_push, l1_yaw = level1_mean(theta, wind, sysdef)
     failure = row.get("failure") or "intact"
-    return {"run_id": row["run_id"], "seed": row.get("seed"), "wind_speed": wind, "holds": _true(row.get("holds")),
+    return {"run_id": row["run_id"], "seed": row.get("seed"), "wind_speed": wind, "holds": cap._true(row.get("holds")),
             "environment_series": "kept" if kept else "rebuilt from the seed",
             **excursion(series, ramp_s), "thrust": thrust_use(series, t_max, ramp_s), "load": loads,
             "level1_push": l1_push, "level1_yaw": l1_yaw,
@@ -297,7 +286,6 @@ def explain(out_dir, system, failure="intact", headings=None, criterion=None):
     run and of the held condition's worst seed: a list of dicts (heading, the two wind speeds,
     'failed' and 'held' from :func:`explain_run`, the broken limit)."""
     from orchestration import sweep, system as system_mod
-    from orchestration.analysis import capability as cap
 
     out_dir = Path(out_dir)
     spec = json.loads((out_dir / cap.SPEC).read_text())
@@ -318,7 +306,7 @@ def explain(out_dir, system, failure="intact", headings=None, criterion=None):
                 "held_wind": d["held"][0] if d["held"] else math.nan,
                 "failed_wind": d["failed"][0] if d["failed"] else math.nan}
         if d["failed"]:
-            bad = [r for r in d["failed"][1] if not _true(r.get("holds"))][0]
+            bad = [r for r in d["failed"][1] if not cap._true(r.get("holds"))][0]
             f = explain_run(out_dir, bad, sysdef, ramp)
             f["broken"] = ("position" if f["max_pos_m"] > c["position_m"] else "") + (
                 " and heading" if f["max_heading_deg"] > c["heading_deg"] else "")
@@ -327,7 +315,7 @@ def explain(out_dir, system, failure="intact", headings=None, criterion=None):
                 f["broken"] = f["broken"][4:]
             item["failed"] = f
         if d["held"] and d["held"][0] > 0.0:
-            worst = max(d["held"][1], key=lambda r: _f(r.get("max_pos_after_m")))
+            worst = max(d["held"][1], key=lambda r: cap._float(r.get("max_pos_after_m")))
             item["held"] = explain_run(out_dir, worst, sysdef, ramp)
         res.append(item)
     return res
