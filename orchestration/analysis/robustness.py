@@ -573,7 +573,10 @@ def map_figure(cells, path, title="", criterion="settle", assess_from=None):
     what = ("settles = final |e| < 0.5 m, < 1 deg" if criterion == "settle" else
             f"settles = keeps station: max |e_xy| <= {HOLD['xy']:g} m, |e_psi| <= {math.degrees(HOLD['psi']):g} deg "
             f"for t >= {assess_from:g} s")
-    fig.suptitle(f"Robustness map{': ' + title if title else ''}\n{what}; "
+    # the station criterion's line is long: the colour's meaning gets a line of its own, so the
+    # title fits a two-panel figure (issue 23's maps were cut at both edges)
+    sep = "; " if criterion == "settle" else "\n"
+    fig.suptitle(f"Robustness map{': ' + title if title else ''}\n{what}{sep}"
                  f"colour = IAE / (IAE_nodelay + |e0| T)", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
